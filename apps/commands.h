@@ -1,0 +1,27 @@
+// The gdlam subcommands (DESIGN 3). Each registers its CLI11 options and a callback that parses,
+// calls one library function and reports (STYLE "apps/": thin, no math).
+#pragma once
+
+#include <CLI/CLI.hpp>  // CLI::App
+
+#include <string>
+#include <vector>
+
+#include "proto/config.pb.h"  // pb::Config
+
+namespace gdlam::apps {
+
+/// --config and repeatable --set, shared by every subcommand that takes a config.
+struct ConfigArgs {
+  std::string path;
+  std::vector<std::string> overrides;
+  void Add(CLI::App* cmd, bool required);
+  /// The validated config; the schema's defaults when no --config was given.
+  pb::Config Load() const;
+};
+
+void AddSynth(CLI::App* app);
+void AddIngest(CLI::App* app);
+void AddInspect(CLI::App* app);
+
+}  // namespace gdlam::apps

@@ -1,0 +1,32 @@
+// gdlam: one command, one subcommand per job. A UserError is printed once and exits 1.
+#include <CLI/CLI.hpp>
+
+#include <cstdio>
+#include <exception>
+
+#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect
+#include "common/error.h"   // UserError
+#include "common/log.h"     // InitLogging
+
+int main(int argc, char** argv) {
+  CLI::App app{"gdlam: train, evaluate and export GDLAM latent action models"};
+  app.require_subcommand(1);
+  std::string level = "info";
+  app.add_option("--log-level", level, "trace, debug, info, warn, error or off")->capture_default_str();
+  app.parse_complete_callback([&] { gdlam::InitLogging(level); });
+  gdlam::apps::AddSynth(&app);
+  gdlam::apps::AddIngest(&app);
+  gdlam::apps::AddInspect(&app);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  } catch (const gdlam::UserError& e) {
+    std::fprintf(stderr, "gdlam: error: %s\n", e.what());
+    return 1;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "gdlam: unexpected error (please report it): %s\n", e.what());
+    return 2;
+  }
+  return 0;
+}

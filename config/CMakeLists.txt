@@ -1,0 +1,3 @@
+gdlam_library(gdlam_config
+  SOURCES config.cpp
+  DEPS gdlam_proto gdlam_common)

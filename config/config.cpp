@@ -1,0 +1,249 @@
+#include "config/config.h"
+
+#include <google/protobuf/descriptor.h>   // Descriptor, FieldDescriptor
+#include <google/protobuf/io/tokenizer.h> // io::ErrorCollector
+#include <google/protobuf/text_format.h>  // TextFormat::Parser, ParseInfoTree
+
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include "common/error.h"     // GDLAM_CHECK, UserError
+#include "proto/options.pb.h" // pb::min, pb::max, pb::gt, pb::nonempty
+
+namespace gdlam::config {
+
+namespace gp = google::protobuf;
+
+namespace {
+
+// Where each field path ("model.num_groups") was last set: "configs/smoke.pbtxt:12" or "--set ...".
+using Origins = std::map<std::string, std::string>;
+
+class FirstError : public gp::io::ErrorCollector {
+ public:
+  void AddError(int line, gp::io::ColumnNumber column, const std::string& message) override {
+    if (message_.empty()) message_ = fmt::format("{}:{}: {}", line + 1, column + 1, message);
+  }
+  void AddWarning(int, gp::io::ColumnNumber, const std::string&) override {}
+  const std::string& message() const { return message_; }
+
+ private:
+  std::string message_;
+};
+
+std::string Join(const std::string& prefix, const std::string& name) {
+  return prefix.empty() ? name : prefix + "." + name;
+}
+
+// Records the line of every field present in the parsed text.
+void CollectOrigins(const gp::Message& msg, const gp::TextFormat::ParseInfoTree* tree, const std::string& file,
+                    const std::string& prefix, Origins* origins) {
+  const gp::Descriptor* d = msg.GetDescriptor();
+  const gp::Reflection* r = msg.GetReflection();
+  for (int i = 0; i < d->field_count(); ++i) {
+    const gp::FieldDescriptor* f = d->field(i);
+    if (f->is_repeated() || !r->HasField(msg, f)) continue;
+    const auto loc = tree->GetLocation(f, -1);
+    const std::string path = Join(prefix, f->name());
+    if (loc.line >= 0) (*origins)[path] = fmt::format("{}:{}", file, loc.line + 1);
+    if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE)
+      CollectOrigins(r->GetMessage(msg, f), tree->GetTreeForNested(f, -1), file, path, origins);
+  }
+}
+
+void ParseInto(const std::string& text, const std::string& name, int depth, pb::Config* cfg, Origins* origins);
+
+void LoadFileInto(const std::string& path, int depth, pb::Config* cfg, Origins* origins) {
+  GDLAM_CHECK(depth < 16, "{}: `base:` chain is deeper than 16 files (a cycle?)", path);
+  std::ifstream in(path);
+  GDLAM_CHECK(in.good(), "{}: cannot open config file", path);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  ParseInto(ss.str(), path, depth, cfg, origins);
+}
+
+void ParseInto(const std::string& text, const std::string& name, int depth, pb::Config* cfg, Origins* origins) {
+  pb::Config layer;
+  gp::TextFormat::Parser parser;
+  FirstError errors;
+  gp::TextFormat::ParseInfoTree tree;
+  parser.RecordErrorsTo(&errors);
+  parser.WriteLocationsTo(&tree);
+  if (!parser.ParseFromString(text, &layer)) throw UserError(fmt::format("{}:{}", name, errors.message()));
+  if (layer.has_base()) {
+    // A base path is relative to the file that names it.
+    auto base = std::filesystem::path(name).parent_path() / layer.base();
+    LoadFileInto(base.lexically_normal().string(), depth + 1, cfg, origins);
+  }
+  CollectOrigins(layer, &tree, name, "", origins);
+  cfg->MergeFrom(layer);
+  cfg->clear_base();
+}
+
+void ApplyOverride(const std::string& assignment, pb::Config* cfg, Origins* origins) {
+  const std::string where = "--set " + assignment;
+  const auto eq = assignment.find('=');
+  GDLAM_CHECK(eq != std::string::npos && eq > 0, "{}: expected FIELD=VALUE, e.g. model.num_groups=8", where);
+  const std::string path = assignment.substr(0, eq);
+  const std::string value = assignment.substr(eq + 1);
+  gp::Message* msg = cfg;
+  std::string done;
+  size_t start = 0;
+  while (true) {
+    const size_t dot = path.find('.', start);
+    const std::string part = path.substr(start, dot == std::string::npos ? std::string::npos : dot - start);
+    const gp::FieldDescriptor* f = msg->GetDescriptor()->FindFieldByName(part);
+    GDLAM_CHECK(f != nullptr, "{}: {} has no field '{}'", where,
+                done.empty() ? std::string("the config") : "'" + done + "'", part);
+    done = Join(done, part);
+    GDLAM_CHECK(!f->is_repeated(), "{}: '{}' is a list and cannot be set from the command line", where, done);
+    if (dot == std::string::npos) {
+      GDLAM_CHECK(f->cpp_type() != gp::FieldDescriptor::CPPTYPE_MESSAGE, "{}: '{}' is a section; set one of its fields",
+                  where, done);
+      GDLAM_CHECK(gp::TextFormat::ParseFieldValueFromString(value, f, msg), "{}: '{}' expects a {} value, got '{}'", where,
+                  done, f->type_name(), value);
+      (*origins)[done] = where;
+      return;
+    }
+    GDLAM_CHECK(f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE, "{}: '{}' is a {} field, not a section", where,
+                done, f->type_name());
+    msg = msg->GetReflection()->MutableMessage(msg, f);
+    start = dot + 1;
+  }
+}
+
+double NumericValue(const gp::Message& msg, const gp::FieldDescriptor* f) {
+  const gp::Reflection* r = msg.GetReflection();
+  switch (f->cpp_type()) {
+    case gp::FieldDescriptor::CPPTYPE_INT32: return r->GetInt32(msg, f);
+    case gp::FieldDescriptor::CPPTYPE_INT64: return static_cast<double>(r->GetInt64(msg, f));
+    case gp::FieldDescriptor::CPPTYPE_UINT32: return r->GetUInt32(msg, f);
+    case gp::FieldDescriptor::CPPTYPE_UINT64: return static_cast<double>(r->GetUInt64(msg, f));
+    case gp::FieldDescriptor::CPPTYPE_FLOAT: return r->GetFloat(msg, f);
+    case gp::FieldDescriptor::CPPTYPE_DOUBLE: return r->GetDouble(msg, f);
+    default: return 0;
+  }
+}
+
+std::string Origin(const Origins& origins, const std::string& path) {
+  auto it = origins.find(path);
+  return it == origins.end() ? std::string("(default)") : it->second;
+}
+
+// Checks the (min)/(max)/(gt)/(nonempty) options of every field, set or defaulted.
+void ValidateRanges(const gp::Message& msg, const std::string& prefix, const Origins& origins) {
+  const gp::Descriptor* d = msg.GetDescriptor();
+  const gp::Reflection* r = msg.GetReflection();
+  for (int i = 0; i < d->field_count(); ++i) {
+    const gp::FieldDescriptor* f = d->field(i);
+    const std::string path = Join(prefix, f->name());
+    if (f->is_repeated()) continue;
+    if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
+      ValidateRanges(r->GetMessage(msg, f), path, origins);
+      continue;
+    }
+    const gp::FieldOptions& o = f->options();
+    if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_STRING) {
+      GDLAM_CHECK(!o.GetExtension(pb::nonempty) || !r->GetString(msg, f).empty(), "{}: {} must not be empty",
+                  Origin(origins, path), path);
+      continue;
+    }
+    const double v = NumericValue(msg, f);
+    const std::string shown = fmt::format("{} = {}", path, v);
+    if (o.HasExtension(pb::min))
+      GDLAM_CHECK(v >= o.GetExtension(pb::min), "{}: {}, expected >= {}", Origin(origins, path), shown, o.GetExtension(pb::min));
+    if (o.HasExtension(pb::max))
+      GDLAM_CHECK(v <= o.GetExtension(pb::max), "{}: {}, expected <= {}", Origin(origins, path), shown, o.GetExtension(pb::max));
+    if (o.HasExtension(pb::gt))
+      GDLAM_CHECK(v > o.GetExtension(pb::gt), "{}: {}, expected > {}", Origin(origins, path), shown, o.GetExtension(pb::gt));
+  }
+}
+
+void CheckDivides(const Origins& origins, const std::string& width_path, int64_t width, const std::string& heads_path,
+                  int64_t heads) {
+  GDLAM_CHECK(width % heads == 0, "{}: {} = {} is not divisible by {} = {}", Origin(origins, heads_path), width_path,
+              width, heads_path, heads);
+}
+
+// Relations between fields that a per-field range cannot express.
+void ValidateRelations(const pb::Config& c, const Origins& o) {
+  const auto& m = c.model();
+  GDLAM_CHECK(m.static_group() < m.num_groups(), "{}: model.static_group = {}, expected -1 or below model.num_groups = {}",
+              Origin(o, "model.static_group"), m.static_group(), m.num_groups());
+  GDLAM_CHECK(m.grouped_encoder().logvar_min() < m.grouped_encoder().logvar_max(),
+              "{}: model.grouped_encoder.logvar_min = {} must be below logvar_max = {}",
+              Origin(o, "model.grouped_encoder.logvar_min"), m.grouped_encoder().logvar_min(),
+              m.grouped_encoder().logvar_max());
+  GDLAM_CHECK(c.data().image_size() % m.tokenizer().patch_size() == 0,
+              "{}: data.image_size = {} is not a multiple of model.tokenizer.patch_size = {}",
+              Origin(o, "data.image_size"), c.data().image_size(), m.tokenizer().patch_size());
+  CheckDivides(o, "model.tokenizer.hidden_size", m.tokenizer().hidden_size(), "model.tokenizer.num_heads",
+               m.tokenizer().num_heads());
+  CheckDivides(o, "model.tokenizer.hidden_size", m.tokenizer().hidden_size(), "model.delta_encoder.num_heads",
+               m.delta_encoder().num_heads());
+  CheckDivides(o, "model.grouped_encoder.width", m.grouped_encoder().width(), "model.grouped_encoder.num_heads",
+               m.grouped_encoder().num_heads());
+  CheckDivides(o, "model.predictor.width", m.predictor().width(), "model.predictor.num_heads", m.predictor().num_heads());
+  const auto& l = c.loss();
+  for (const auto* name : {"beta_kl", "lambda_mx", "lambda_gs", "lambda_ge", "lambda_orth"}) {
+    const auto* f = l.GetDescriptor()->FindFieldByName(name);
+    const auto& a = static_cast<const pb::Anneal&>(l.GetReflection()->GetMessage(l, f));
+    GDLAM_CHECK(a.end_step() == 0 || a.end_step() >= a.begin_step(), "{}: loss.{}.end_step = {} is before begin_step = {}",
+                Origin(o, fmt::format("loss.{}.end_step", name)), name, a.end_step(), a.begin_step());
+  }
+}
+
+pb::Config Finish(pb::Config cfg, const Origins& origins_in, const std::vector<std::string>& overrides) {
+  Origins origins = origins_in;
+  for (const auto& s : overrides) ApplyOverride(s, &cfg, &origins);
+  ValidateRanges(cfg, "", origins);
+  ValidateRelations(cfg, origins);
+  return cfg;
+}
+
+}  // namespace
+
+pb::Config Load(const std::string& path, const std::vector<std::string>& overrides) {
+  pb::Config cfg;
+  Origins origins;
+  LoadFileInto(path, 0, &cfg, &origins);
+  return Finish(std::move(cfg), origins, overrides);
+}
+
+pb::Config LoadFromString(const std::string& text, const std::string& name, const std::vector<std::string>& overrides) {
+  pb::Config cfg;
+  Origins origins;
+  ParseInto(text, name, 0, &cfg, &origins);
+  return Finish(std::move(cfg), origins, overrides);
+}
+
+namespace {
+// Sets every unset scalar to its default so the printed config shows what the run used.
+void FillDefaults(gp::Message* msg) {
+  const gp::Descriptor* d = msg->GetDescriptor();
+  const gp::Reflection* r = msg->GetReflection();
+  for (int i = 0; i < d->field_count(); ++i) {
+    const gp::FieldDescriptor* f = d->field(i);
+    if (f->is_repeated() || f->name() == "base") continue;
+    if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
+      FillDefaults(r->MutableMessage(msg, f));
+    } else if (!r->HasField(*msg, f)) {
+      std::string text;
+      gp::TextFormat::PrintFieldValueToString(*msg, f, -1, &text);
+      gp::TextFormat::ParseFieldValueFromString(text, f, msg);
+    }
+  }
+}
+}  // namespace
+
+std::string ToText(const pb::Config& cfg) {
+  pb::Config full = cfg;
+  FillDefaults(&full);
+  std::string out;
+  gp::TextFormat::PrintToString(full, &out);
+  return out;
+}
+
+}  // namespace gdlam::config

@@ -1,0 +1,176 @@
+#include "data/hdf5_util.h"
+
+#include <algorithm>
+#include <cstring>
+
+#include "common/error.h"  // GDLAM_CHECK
+
+namespace gdlam::data::h5 {
+
+void Quiet() {
+  thread_local bool done = false;
+  if (!done) {
+    H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+    done = true;
+  }
+}
+
+void Handle::Reset() {
+  if (id_ < 0) return;
+  switch (H5Iget_type(id_)) {
+    case H5I_FILE: H5Fclose(id_); break;
+    case H5I_GROUP: H5Gclose(id_); break;
+    case H5I_DATASET: H5Dclose(id_); break;
+    case H5I_DATASPACE: H5Sclose(id_); break;
+    case H5I_DATATYPE: H5Tclose(id_); break;
+    case H5I_ATTR: H5Aclose(id_); break;
+    case H5I_GENPROP_LST: H5Pclose(id_); break;
+    default: break;
+  }
+  id_ = -1;
+}
+
+namespace {
+Handle Check(hid_t id, const std::string& what) {
+  GDLAM_CHECK(id >= 0, "{}", what);
+  return Handle(id);
+}
+void CheckStatus(herr_t rc, const std::string& what) { GDLAM_CHECK(rc >= 0, "{}", what); }
+
+Handle OpenAttr(hid_t loc, const std::string& name, const std::string& where) {
+  GDLAM_CHECK(H5Aexists(loc, name.c_str()) > 0, "{}: missing attribute '{}'", where, name);
+  return Check(H5Aopen(loc, name.c_str(), H5P_DEFAULT), fmt::format("{}: cannot open attribute '{}'", where, name));
+}
+
+hssize_t AttrCount(hid_t attr) {
+  Handle space(H5Aget_space(attr));
+  return space.valid() ? H5Sget_simple_extent_npoints(space.get()) : -1;
+}
+
+void WriteAttrRaw(hid_t loc, const std::string& name, hid_t type, const std::vector<hsize_t>& dims, const void* data,
+                  const std::string& where) {
+  Handle space = Check(dims.empty() ? H5Screate(H5S_SCALAR) : H5Screate_simple(int(dims.size()), dims.data(), nullptr),
+                       where + ": cannot create dataspace");
+  Handle attr = Check(H5Acreate2(loc, name.c_str(), type, space.get(), H5P_DEFAULT, H5P_DEFAULT),
+                      fmt::format("{}: cannot create attribute '{}'", where, name));
+  CheckStatus(H5Awrite(attr.get(), type, data), fmt::format("{}: cannot write attribute '{}'", where, name));
+}
+}  // namespace
+
+void WriteDataset(hid_t loc, const std::string& name, hid_t type, const std::vector<hsize_t>& dims, const void* data,
+                  const std::vector<hsize_t>& chunk, int level, const std::string& where) {
+  Handle space = Check(H5Screate_simple(int(dims.size()), dims.data(), nullptr), where + ": cannot create dataspace");
+  Handle dcpl = Check(H5Pcreate(H5P_DATASET_CREATE), where + ": H5Pcreate failed");
+  if (!chunk.empty()) {
+    CheckStatus(H5Pset_chunk(dcpl.get(), int(chunk.size()), chunk.data()), where + ": cannot set chunking");
+    if (level > 0) CheckStatus(H5Pset_deflate(dcpl.get(), unsigned(level)), where + ": cannot set deflate");
+  }
+  Handle dset = Check(H5Dcreate2(loc, name.c_str(), type, space.get(), H5P_DEFAULT, dcpl.get(), H5P_DEFAULT),
+                      fmt::format("{}: cannot create dataset '{}'", where, name));
+  CheckStatus(H5Dwrite(dset.get(), type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data),
+              fmt::format("{}: cannot write dataset '{}' (disk full?)", where, name));
+}
+
+void WriteAttr(hid_t loc, const std::string& name, const std::string& value, const std::string& where) {
+  Handle type(H5Tcopy(H5T_C_S1));
+  H5Tset_size(type.get(), std::max<size_t>(1, value.size()));
+  H5Tset_strpad(type.get(), H5T_STR_NULLPAD);
+  std::string padded = value.empty() ? std::string(1, '\0') : value;
+  WriteAttrRaw(loc, name, type.get(), {}, padded.data(), where);
+}
+
+void WriteAttr(hid_t loc, const std::string& name, const std::vector<std::string>& values, const std::string& where) {
+  size_t width = 1;
+  for (const auto& v : values) width = std::max(width, v.size());
+  std::vector<char> buf(width * std::max<size_t>(1, values.size()), '\0');
+  for (size_t i = 0; i < values.size(); ++i) std::memcpy(buf.data() + i * width, values[i].data(), values[i].size());
+  Handle type(H5Tcopy(H5T_C_S1));
+  H5Tset_size(type.get(), width);
+  H5Tset_strpad(type.get(), H5T_STR_NULLPAD);
+  WriteAttrRaw(loc, name, type.get(), {hsize_t(values.size())}, buf.data(), where);
+}
+
+void WriteAttr(hid_t loc, const std::string& name, const std::vector<double>& values, const std::string& where) {
+  WriteAttrRaw(loc, name, H5T_NATIVE_DOUBLE, {hsize_t(values.size())}, values.data(), where);
+}
+
+void WriteAttr(hid_t loc, const std::string& name, int64_t value, const std::string& where) {
+  WriteAttrRaw(loc, name, H5T_NATIVE_INT64, {}, &value, where);
+}
+
+bool HasAttr(hid_t loc, const std::string& name) { return H5Aexists(loc, name.c_str()) > 0; }
+
+std::vector<std::string> ReadAttrStrings(hid_t loc, const std::string& name, const std::string& where) {
+  Handle attr = OpenAttr(loc, name, where);
+  Handle type(H5Aget_type(attr.get()));
+  GDLAM_CHECK(type.valid() && H5Tget_class(type.get()) == H5T_STRING && H5Tis_variable_str(type.get()) == 0,
+              "{}: attribute '{}' is not a fixed-length string", where, name);
+  const size_t width = H5Tget_size(type.get());
+  const hssize_t n = AttrCount(attr.get());
+  GDLAM_CHECK(n >= 0 && width > 0 && width < (1u << 20), "{}: attribute '{}' is damaged", where, name);
+  std::vector<char> buf(width * size_t(n) + 1, '\0');
+  Handle mem(H5Tcopy(H5T_C_S1));
+  H5Tset_size(mem.get(), width);
+  H5Tset_strpad(mem.get(), H5T_STR_NULLPAD);
+  CheckStatus(H5Aread(attr.get(), mem.get(), buf.data()), fmt::format("{}: cannot read attribute '{}'", where, name));
+  std::vector<std::string> out;
+  for (hssize_t i = 0; i < n; ++i) {
+    const char* s = buf.data() + size_t(i) * width;
+    out.emplace_back(s, strnlen(s, width));
+  }
+  return out;
+}
+
+std::string ReadAttrString(hid_t loc, const std::string& name, const std::string& where) {
+  auto v = ReadAttrStrings(loc, name, where);
+  GDLAM_CHECK(v.size() == 1, "{}: attribute '{}' should hold one string, holds {}", where, name, v.size());
+  return v[0];
+}
+
+std::vector<double> ReadAttrDoubles(hid_t loc, const std::string& name, const std::string& where) {
+  Handle attr = OpenAttr(loc, name, where);
+  Handle type(H5Aget_type(attr.get()));
+  GDLAM_CHECK(type.valid() && H5Tget_class(type.get()) == H5T_FLOAT, "{}: attribute '{}' is not floating point", where,
+              name);
+  const hssize_t n = AttrCount(attr.get());
+  GDLAM_CHECK(n >= 0 && n < (1 << 24), "{}: attribute '{}' is damaged", where, name);
+  std::vector<double> out(static_cast<size_t>(n));
+  CheckStatus(H5Aread(attr.get(), H5T_NATIVE_DOUBLE, out.data()), fmt::format("{}: cannot read attribute '{}'", where, name));
+  return out;
+}
+
+int64_t ReadAttrInt(hid_t loc, const std::string& name, const std::string& where) {
+  Handle attr = OpenAttr(loc, name, where);
+  Handle type(H5Aget_type(attr.get()));
+  GDLAM_CHECK(type.valid() && H5Tget_class(type.get()) == H5T_INTEGER && AttrCount(attr.get()) == 1,
+              "{}: attribute '{}' is not one integer", where, name);
+  int64_t v = 0;
+  CheckStatus(H5Aread(attr.get(), H5T_NATIVE_INT64, &v), fmt::format("{}: cannot read attribute '{}'", where, name));
+  return v;
+}
+
+std::vector<hsize_t> DatasetDims(hid_t dset, H5T_class_t expect_class, size_t expect_size, bool expect_unsigned,
+                                 const std::string& where) {
+  Handle type(H5Dget_type(dset));
+  GDLAM_CHECK(type.valid(), "{}: cannot read its datatype", where);
+  const bool ok_class = H5Tget_class(type.get()) == expect_class && H5Tget_size(type.get()) == expect_size;
+  const bool ok_sign = expect_class != H5T_INTEGER || (H5Tget_sign(type.get()) == H5T_SGN_NONE) == expect_unsigned;
+  GDLAM_CHECK(ok_class && ok_sign, "{}: expected {} of {} byte(s), found another dtype", where,
+              expect_class == H5T_FLOAT ? "float" : (expect_unsigned ? "unsigned integer" : "integer"), expect_size);
+  Handle space(H5Dget_space(dset));
+  const int rank = space.valid() ? H5Sget_simple_extent_ndims(space.get()) : -1;
+  GDLAM_CHECK(rank >= 0 && rank <= 8, "{}: damaged dataspace", where);
+  std::vector<hsize_t> dims(static_cast<size_t>(rank));
+  H5Sget_simple_extent_dims(space.get(), dims.data(), nullptr);
+  return dims;
+}
+
+std::vector<float> ReadFloats(hid_t dset, size_t count, const std::string& where) {
+  std::vector<float> out(count);
+  if (count > 0)
+    CheckStatus(H5Dread(dset, H5T_NATIVE_FLOAT, H5S_ALL, H5S_ALL, H5P_DEFAULT, out.data()),
+                where + ": cannot read (damaged file?)");
+  return out;
+}
+
+}  // namespace gdlam::data::h5

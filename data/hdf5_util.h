@@ -1,0 +1,57 @@
+// Small RAII and checking layer over the HDF5 C API for the episode store. Every failure is a
+// UserError naming the file and the object, never an HDF5 error-stack dump.
+#pragma once
+
+#include <hdf5.h>
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace gdlam::data::h5 {
+
+/// Turns off HDF5's automatic error printing for the calling thread (the stack is per thread).
+void Quiet();
+
+/// An owned hid_t closed with the matching H5*close.
+class Handle {
+ public:
+  Handle() = default;
+  explicit Handle(hid_t id) : id_(id) {}
+  ~Handle() { Reset(); }
+  Handle(Handle&& o) noexcept : id_(o.id_) { o.id_ = -1; }
+  Handle& operator=(Handle&& o) noexcept { if (this != &o) { Reset(); id_ = o.id_; o.id_ = -1; } return *this; }
+  Handle(const Handle&) = delete;
+  Handle& operator=(const Handle&) = delete;
+  hid_t get() const { return id_; }
+  bool valid() const { return id_ >= 0; }
+  void Reset();
+
+ private:
+  hid_t id_ = -1;
+};
+
+/// Writes a dataset of `type` with `dims`; chunk empty = contiguous; level > 0 adds deflate.
+void WriteDataset(hid_t loc, const std::string& name, hid_t type, const std::vector<hsize_t>& dims,
+                  const void* data, const std::vector<hsize_t>& chunk, int level, const std::string& where);
+
+void WriteAttr(hid_t loc, const std::string& name, const std::string& value, const std::string& where);
+void WriteAttr(hid_t loc, const std::string& name, const std::vector<std::string>& values, const std::string& where);
+void WriteAttr(hid_t loc, const std::string& name, const std::vector<double>& values, const std::string& where);
+void WriteAttr(hid_t loc, const std::string& name, int64_t value, const std::string& where);
+
+bool HasAttr(hid_t loc, const std::string& name);
+std::string ReadAttrString(hid_t loc, const std::string& name, const std::string& where);
+std::vector<std::string> ReadAttrStrings(hid_t loc, const std::string& name, const std::string& where);
+std::vector<double> ReadAttrDoubles(hid_t loc, const std::string& name, const std::string& where);
+int64_t ReadAttrInt(hid_t loc, const std::string& name, const std::string& where);
+
+/// Dims of a dataset; fails unless its element type is `expect_class` of `expect_size` bytes
+/// (and unsigned when `expect_unsigned`).
+std::vector<hsize_t> DatasetDims(hid_t dset, H5T_class_t expect_class, size_t expect_size, bool expect_unsigned,
+                                 const std::string& where);
+
+/// Reads a whole float32 dataset.
+std::vector<float> ReadFloats(hid_t dset, size_t count, const std::string& where);
+
+}  // namespace gdlam::data::h5

@@ -1,0 +1,163 @@
+#include "data/pair_loader.h"
+
+#include <algorithm>
+#include <condition_variable>
+#include <exception>
+#include <map>
+#include <mutex>
+#include <thread>
+
+#include "common/error.h"             // GDLAM_CHECK
+#include "data/net_action.h"          // NetRelativeAction, NetFactors
+#include "sharding/sample_order.h"    // WorkerBatch, StepPosition
+
+namespace gdlam::data {
+
+PairIndex::PairIndex(const EpisodeStore& store, int stride) : stride_(stride) {
+  GDLAM_ASSERT(stride > 0, "stride {}", stride);
+  const auto& eps = store.episodes();
+  for (size_t e = 0; e < eps.size(); ++e) {
+    if (eps[e].num_frames <= stride) continue;  // too short for one pair
+    start_.push_back(total_);
+    episode_.push_back(int(e));
+    total_ += uint64_t(eps[e].num_frames - stride);
+  }
+  GDLAM_CHECK(total_ > 0, "{}: no episode has more than data.stride = {} frames, so there are no pairs", store.path(), stride);
+}
+
+PairIndex::Pair PairIndex::At(uint64_t i) const {
+  GDLAM_ASSERT(i < total_, "pair {} of {}", i, total_);
+  const size_t k = size_t(std::upper_bound(start_.begin(), start_.end(), i) - start_.begin()) - 1;
+  return {episode_[k], int64_t(i - start_[k])};
+}
+
+void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
+                uint64_t step, Batch* out) {
+  const int B = opt.per_worker_batch, H = store.height(), W = store.width(), s = pairs.stride();
+  const int A = store.action_dim();
+  const int K = int(store.factor_names().size());
+  const size_t plane = size_t(H) * size_t(W);
+  const auto ids = sharding::WorkerBatch(pairs.size(), opt.state.seed, sharding::StepPosition(step, opt.world, B),
+                                         opt.world, opt.rank, B);
+  out->size = B;
+  out->height = H;
+  out->width = W;
+  out->step = step;
+  out->x_t.resize(size_t(B) * 3 * plane);
+  out->x_t1.resize(size_t(B) * 3 * plane);
+  out->net_action.resize(size_t(B) * size_t(A));
+  out->factors.resize(size_t(B) * size_t(K));
+  out->pair = ids;
+  out->episode.resize(size_t(B));
+  out->t.resize(size_t(B));
+
+  // uint8 -> float: x' = (x / 255 - mean_c) / std_c (ImageNet statistics, as DINOv2 expects).
+  float scale[3], shift[3];
+  const float mean[3] = {0.485f, 0.456f, 0.406f}, sd[3] = {0.229f, 0.224f, 0.225f};
+  for (int c = 0; c < 3; ++c) {
+    const bool imagenet = data.normalize() == pb::DataConfig::IMAGENET;
+    scale[c] = imagenet ? 1.0f / (255.0f * sd[c]) : 1.0f / 255.0f;
+    shift[c] = imagenet ? -mean[c] / sd[c] : 0.0f;
+  }
+  std::vector<uint8_t> frame(plane * 3);
+  const auto& stats = store.action_stats();
+  for (int b = 0; b < B; ++b) {
+    const auto p = pairs.At(ids[size_t(b)]);
+    out->episode[size_t(b)] = p.episode;
+    out->t[size_t(b)] = p.t;
+    for (int which = 0; which < 2; ++which) {
+      store.ReadFrame(p.episode, p.t + (which ? s : 0), frame.data());
+      float* dst = (which ? out->x_t1 : out->x_t).data() + size_t(b) * 3 * plane;
+      for (size_t i = 0; i < plane; ++i)
+        for (int c = 0; c < 3; ++c) dst[size_t(c) * plane + i] = float(frame[i * 3 + size_t(c)]) * scale[c] + shift[c];
+    }
+    // Appendix B over the s steps a_t .. a_{t+s-1} that lead from x_t to x_{t+s}.
+    if (A > 0)
+      NetRelativeAction(store.actions(p.episode).data() + size_t(p.t) * size_t(A), s, A, stats.mean, stats.std,
+                        data.action_eps(), out->net_action.data() + size_t(b) * size_t(A));
+    if (K > 0)
+      NetFactors(store.factors(p.episode).data() + size_t(p.t) * size_t(K), s, store.factor_reduce(),
+                 out->factors.data() + size_t(b) * size_t(K));
+  }
+}
+
+struct PairLoader::Impl {
+  const EpisodeStore& store;
+  pb::DataConfig data;
+  LoaderOptions options;
+  PairIndex pairs;
+  std::mutex mu;
+  std::condition_variable cv;
+  std::map<uint64_t, Batch> ready;     // [step]
+  std::exception_ptr error;
+  uint64_t next_claim = 0, next_out = 0;
+  bool stop = false;
+  std::vector<std::thread> threads;
+
+  Impl(const EpisodeStore& s, const pb::DataConfig& d, LoaderOptions o)
+      : store(s), data(d), options(o), pairs(s, d.stride()) {
+    next_claim = next_out = o.state.next_step;
+  }
+
+  void Run() {
+    while (true) {
+      uint64_t step;
+      {
+        std::unique_lock<std::mutex> lock(mu);
+        cv.wait(lock, [&] { return stop || next_claim < next_out + uint64_t(data.prefetch_batches()); });
+        if (stop) return;
+        step = next_claim++;
+      }
+      Batch b;
+      try {
+        BuildBatch(store, pairs, data, options, step, &b);
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(mu);
+        if (!error) error = std::current_exception();
+        cv.notify_all();
+        return;
+      }
+      std::lock_guard<std::mutex> lock(mu);
+      ready.emplace(step, std::move(b));
+      cv.notify_all();
+    }
+  }
+};
+
+PairLoader::PairLoader(const EpisodeStore& store, const pb::DataConfig& data, LoaderOptions options)
+    : impl_(new Impl(store, data, options)) {
+  GDLAM_ASSERT(options.world > 0 && options.rank >= 0 && options.rank < options.world && options.per_worker_batch > 0,
+               "loader options");
+  for (int i = 0; i < data.loader_threads(); ++i) impl_->threads.emplace_back([this] { impl_->Run(); });
+}
+
+PairLoader::~PairLoader() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->mu);
+    impl_->stop = true;
+  }
+  impl_->cv.notify_all();
+  for (auto& t : impl_->threads) t.join();
+}
+
+Batch PairLoader::Next() {
+  std::unique_lock<std::mutex> lock(impl_->mu);
+  const uint64_t want = impl_->next_out;
+  impl_->cv.wait(lock, [&] { return impl_->ready.count(want) > 0 || impl_->error; });
+  auto it = impl_->ready.find(want);
+  if (it == impl_->ready.end()) std::rethrow_exception(impl_->error);
+  Batch b = std::move(it->second);
+  impl_->ready.erase(it);
+  ++impl_->next_out;
+  impl_->cv.notify_all();
+  return b;
+}
+
+LoaderState PairLoader::state() const {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  return {impl_->options.state.seed, impl_->next_out};
+}
+
+const PairIndex& PairLoader::pairs() const { return impl_->pairs; }
+
+}  // namespace gdlam::data

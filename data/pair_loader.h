@@ -1,0 +1,80 @@
+// Pairs (x_t, x_{t+s}) over all episodes (DESIGN 6) and the prefetching loader that turns a
+// worker's share of the global sample order (sharding/) into float batches.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "data/episode_store.h"  // EpisodeStore
+#include "proto/config.pb.h"     // pb::DataConfig
+
+namespace gdlam::data {
+
+/// Every (episode, t) with t + stride inside the episode, numbered episode by episode.
+class PairIndex {
+ public:
+  PairIndex(const EpisodeStore& store, int stride);
+  uint64_t size() const { return total_; }
+  int stride() const { return stride_; }
+  struct Pair {
+    int episode;
+    int64_t t;
+  };
+  Pair At(uint64_t i) const;
+
+ private:
+  int stride_;
+  std::vector<uint64_t> start_;  // [episode] first pair index
+  std::vector<int> episode_;     // [episode with pairs] its store index
+  uint64_t total_ = 0;
+};
+
+/// One worker's batch. Images are planar and normalised: x_t, x_t1 [B, 3, H, W].
+struct Batch {
+  int size = 0, height = 0, width = 0;
+  uint64_t step = 0;               // training step this batch belongs to
+  std::vector<float> x_t, x_t1;    // [B, 3, H, W]
+  std::vector<float> net_action;   // [B, A] Appendix B net relative action (A = 0: no actions)
+  std::vector<float> factors;      // [B, K] pair factors (NetFactors)
+  std::vector<uint64_t> pair;      // [B] pair index
+  std::vector<int> episode;        // [B]
+  std::vector<int64_t> t;          // [B] first frame of the pair
+};
+
+/// Everything a loader needs to resume exactly: the next step (the global stream position is
+/// StepPosition(step, world, per_worker)) and the seed of the order.
+struct LoaderState {
+  uint64_t seed = 0;
+  uint64_t next_step = 0;
+};
+
+struct LoaderOptions {
+  int world = 1, rank = 0, per_worker_batch = 1;
+  LoaderState state;
+};
+
+/// Builds batches on `data.loader_threads()` threads, up to `data.prefetch_batches()` ahead.
+/// Batch k is a pure function of (store, config, seed, world, rank, k): thread timing never
+/// changes what a step sees.
+class PairLoader {
+ public:
+  PairLoader(const EpisodeStore& store, const pb::DataConfig& data, LoaderOptions options);
+  ~PairLoader();
+  /// The next step's batch (blocks until ready). A damaged frame is rethrown here as UserError.
+  Batch Next();
+  /// State to save: resuming from it yields the batch Next() would return now.
+  LoaderState state() const;
+  const PairIndex& pairs() const;
+
+  struct Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+/// Builds the batch of `step` on the calling thread (what the loader threads run).
+void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
+                uint64_t step, Batch* out);
+
+}  // namespace gdlam::data

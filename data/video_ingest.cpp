@@ -1,0 +1,355 @@
+#include "data/video_ingest.h"
+
+#include <opencv2/imgcodecs.hpp>  // cv::imread
+#include <opencv2/imgproc.hpp>    // cv::resize, cv::cvtColor
+#include <opencv2/videoio.hpp>    // cv::VideoCapture
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <cstring>
+#include <optional>
+#include <sstream>
+
+#include "common/error.h"         // GDLAM_CHECK, UserError
+#include "common/npy.h"           // ReadNpy
+#include "data/dataset_writer.h"  // DatasetWriter
+
+namespace gdlam::data {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+bool IsImage(const fs::path& p) {
+  std::string e = p.extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), ::tolower);
+  return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".bmp" || e == ".tif" || e == ".tiff" || e == ".webp";
+}
+
+bool IsVideo(const fs::path& p) {
+  std::string e = p.extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), ::tolower);
+  return e == ".mp4" || e == ".avi" || e == ".mkv" || e == ".mov" || e == ".webm" || e == ".m4v" || e == ".mpg" ||
+         e == ".mpeg";
+}
+
+std::vector<fs::path> ImagesIn(const fs::path& dir) {
+  std::vector<fs::path> out;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(dir, ec))
+    if (e.is_regular_file() && IsImage(e.path())) out.push_back(e.path());
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// One readable run of frames from a source; `first` is the source frame index of frames[0].
+struct Piece {
+  int64_t first = 0;
+  std::vector<cv::Mat> frames;  // RGB, size x size
+};
+
+struct Source {
+  std::string path;
+  bool is_folder = false;
+  std::string action_file;  // empty = none
+};
+
+std::optional<std::string> Sidecar(const Source& s) {
+  const fs::path p(s.path);
+  const std::vector<fs::path> candidates =
+      s.is_folder ? std::vector<fs::path>{p / "actions.csv", p / "actions.npy"}
+                  : std::vector<fs::path>{p.parent_path() / (p.stem().string() + ".actions.csv"),
+                                          p.parent_path() / (p.stem().string() + ".actions.npy")};
+  for (const auto& c : candidates)
+    if (fs::exists(c)) return c.string();
+  return std::nullopt;
+}
+
+std::vector<Source> ExpandInputs(const std::vector<std::string>& inputs, IngestReport* report, bool strict) {
+  std::vector<Source> out;
+  auto skip = [&](const std::string& msg) {
+    if (strict) throw UserError(msg);
+    report->warnings.push_back(msg);
+    ++report->sources_skipped;
+  };
+  for (const auto& in : inputs) {
+    std::error_code ec;
+    const fs::path p(in);
+    if (!fs::exists(p, ec)) {
+      skip(fmt::format("{}: no such file or directory", in));
+      continue;
+    }
+    if (fs::is_directory(p, ec)) {
+      if (!ImagesIn(p).empty()) {
+        out.push_back({p.string(), true, ""});
+        continue;
+      }
+      // A folder of videos and image folders, one level deep.
+      std::vector<fs::path> entries;
+      for (const auto& e : fs::directory_iterator(p, ec)) entries.push_back(e.path());
+      std::sort(entries.begin(), entries.end());
+      size_t before = out.size();
+      for (const auto& e : entries) {
+        if (fs::is_directory(e, ec) && !ImagesIn(e).empty()) out.push_back({e.string(), true, ""});
+        else if (fs::is_regular_file(e, ec) && IsVideo(e)) out.push_back({e.string(), false, ""});
+      }
+      if (out.size() == before) skip(fmt::format("{}: folder holds no images, videos or image folders", in));
+      continue;
+    }
+    out.push_back({p.string(), false, ""});
+  }
+  for (auto& s : out) s.action_file = Sidecar(s).value_or("");
+  return out;
+}
+
+// Decodes a video into pieces split at decode failures. Returns false when the file is not a
+// readable video at all.
+bool DecodeVideo(const std::string& path, int size, std::vector<Piece>* pieces, double* fps, int64_t* failed,
+                 std::vector<std::string>* notes) {
+  cv::VideoCapture cap;
+  try {
+    if (!cap.open(path, cv::CAP_FFMPEG)) return false;
+  } catch (const cv::Exception&) {
+    return false;
+  }
+  *fps = cap.get(cv::CAP_PROP_FPS);
+  const int64_t announced = int64_t(cap.get(cv::CAP_PROP_FRAME_COUNT));
+  int64_t index = 0, consecutive_fail = 0;
+  Piece cur;
+  cv::Mat frame;
+  auto close_piece = [&] {
+    if (!cur.frames.empty()) pieces->push_back(std::move(cur));
+    cur = Piece();
+  };
+  while (true) {
+    bool ok = false;
+    try {
+      ok = cap.read(frame) && !frame.empty();
+    } catch (const cv::Exception&) {
+      ok = false;
+    }
+    if (ok) {
+      if (consecutive_fail > 0) close_piece();  // a gap: split rather than stitch
+      if (cur.frames.empty()) cur.first = index;
+      cur.frames.push_back(LetterboxRgb(frame, size));
+      consecutive_fail = 0;
+      ++index;
+      continue;
+    }
+    // A failed read past the announced end (or with no count) is the end of the stream.
+    if (announced <= 0 || index >= announced - 1) break;
+    ++*failed;
+    ++index;
+    if (++consecutive_fail >= 32) {
+      // The decoder gave up: the rest of the file is missing or unreadable.
+      *failed += std::max<int64_t>(0, announced - index);
+      notes->push_back(fmt::format("{}: decoding stopped at frame {} of {} announced (file truncated or damaged)", path,
+                                   index - consecutive_fail, announced));
+      break;
+    }
+  }
+  close_piece();
+  if (pieces->empty()) return true;
+  int64_t decoded = 0;
+  for (const auto& p : *pieces) decoded += int64_t(p.frames.size());
+  if (announced > 0 && decoded < announced && notes->empty())
+    notes->push_back(fmt::format("{}: decoded {} of {} announced frames", path, decoded, announced));
+  return true;
+}
+
+void DecodeFolder(const std::string& dir, int size, std::vector<Piece>* pieces, int64_t* failed,
+                  std::vector<std::string>* notes) {
+  const auto images = ImagesIn(dir);
+  Piece cur;
+  for (size_t i = 0; i < images.size(); ++i) {
+    cv::Mat img;
+    try {
+      img = cv::imread(images[i].string(), cv::IMREAD_COLOR);
+    } catch (const cv::Exception&) {
+    }
+    if (img.empty()) {
+      ++*failed;
+      notes->push_back(fmt::format("{}: cannot decode image, episode split here", images[i].string()));
+      if (!cur.frames.empty()) pieces->push_back(std::move(cur));
+      cur = Piece();
+      continue;
+    }
+    if (cur.frames.empty()) cur.first = int64_t(i);
+    cur.frames.push_back(LetterboxRgb(img, size));
+  }
+  if (!cur.frames.empty()) pieces->push_back(std::move(cur));
+}
+
+}  // namespace
+
+cv::Mat LetterboxRgb(const cv::Mat& bgr, int size) {
+  cv::Mat src = bgr;
+  if (src.channels() == 1) cv::cvtColor(bgr, src, cv::COLOR_GRAY2BGR);
+  if (src.channels() == 4) cv::cvtColor(bgr, src, cv::COLOR_BGRA2BGR);
+  if (src.depth() != CV_8U) src.convertTo(src, CV_8U, src.depth() == CV_16U ? 1.0 / 257 : 1.0);
+  const double s = double(size) / std::max(src.cols, src.rows);
+  const int w = std::max(1, int(std::lround(src.cols * s))), h = std::max(1, int(std::lround(src.rows * s)));
+  cv::Mat resized;
+  cv::resize(src, resized, cv::Size(w, h), 0, 0, s < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
+  cv::Mat out(size, size, CV_8UC3, cv::Scalar(0, 0, 0));
+  resized.copyTo(out(cv::Rect((size - w) / 2, (size - h) / 2, w, h)));
+  cv::cvtColor(out, out, cv::COLOR_BGR2RGB);
+  return out;
+}
+
+std::vector<float> ReadActionFile(const std::string& path, int64_t* rows, int* cols) {
+  if (fs::path(path).extension() == ".npy") {
+    NpyArray a = ReadNpy(path);
+    GDLAM_CHECK(a.shape.size() == 2 && a.shape[1] > 0, "{}: expected a 2-D array [frames, action_dim]", path);
+    *rows = a.shape[0];
+    *cols = int(a.shape[1]);
+    return std::move(a.data);
+  }
+  std::ifstream in(path);
+  GDLAM_CHECK(in.good(), "{}: cannot open action file", path);
+  std::vector<float> out;
+  std::string line;
+  int64_t r = 0, line_no = 0;
+  *cols = -1;
+  while (std::getline(in, line)) {
+    ++line_no;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (line.find_first_not_of(" \t") == std::string::npos) continue;
+    std::vector<float> vals;
+    std::stringstream ss(line);
+    std::string cell;
+    bool numeric = true;
+    while (std::getline(ss, cell, ',')) {
+      try {
+        size_t used = 0;
+        const float v = std::stof(cell, &used);
+        if (cell.find_first_not_of(" \t", used) != std::string::npos) numeric = false;
+        vals.push_back(v);
+      } catch (const std::exception&) {
+        numeric = false;
+      }
+    }
+    if (!numeric) {
+      GDLAM_CHECK(r == 0 && line_no == 1, "{}:{}: not a row of numbers", path, line_no);
+      continue;  // header
+    }
+    if (*cols < 0) *cols = int(vals.size());
+    GDLAM_CHECK(int(vals.size()) == *cols, "{}:{}: {} columns, the first row has {}", path, line_no, vals.size(), *cols);
+    for (float v : vals) GDLAM_CHECK(std::isfinite(v), "{}:{}: non-finite value", path, line_no);
+    out.insert(out.end(), vals.begin(), vals.end());
+    ++r;
+  }
+  GDLAM_CHECK(r > 0, "{}: holds no action rows", path);
+  *rows = r;
+  return out;
+}
+
+IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& out_dir, const pb::Config& cfg,
+                    const IngestOptions& options) {
+  IngestReport report;
+  const int size = cfg.data().image_size(), stride = cfg.data().stride();
+  const auto sources = ExpandInputs(inputs, &report, options.strict);
+  DatasetWriter writer(out_dir, cfg.data().episodes_per_file(),
+                       WriterOptions{cfg.data().chunk_frames(), cfg.data().compression_level()});
+  int action_dim = -1;
+  std::string action_dim_from;
+  for (const auto& src : sources) {
+    ++report.sources;
+    std::vector<Piece> pieces;
+    std::vector<std::string> notes;
+    double fps = 0;
+    int64_t failed = 0;
+    auto skip = [&](const std::string& msg) {
+      if (options.strict) throw UserError(msg);
+      report.warnings.push_back(msg);
+      spdlog::warn("{}", msg);
+      ++report.sources_skipped;
+    };
+    if (src.is_folder) {
+      DecodeFolder(src.path, size, &pieces, &failed, &notes);
+    } else if (!DecodeVideo(src.path, size, &pieces, &fps, &failed, &notes)) {
+      skip(fmt::format("{}: cannot be opened as a video (empty, not a video, or an unsupported codec); skipped", src.path));
+      continue;
+    }
+    if (pieces.empty()) {
+      skip(fmt::format("{}: no frame could be decoded; skipped", src.path));
+      continue;
+    }
+    for (const auto& n : notes) {
+      if (options.strict) throw UserError(n);
+      report.warnings.push_back(n);
+      spdlog::warn("{}", n);
+    }
+    report.failed_frames += failed;
+
+    std::vector<float> actions;
+    int64_t rows = 0;
+    int cols = 0;
+    if (!src.action_file.empty()) {
+      try {
+        actions = ReadActionFile(src.action_file, &rows, &cols);
+        const int64_t last = pieces.back().first + int64_t(pieces.back().frames.size());
+        GDLAM_CHECK(rows >= last, "{}: {} action rows, but {} has at least {} frames (one row per frame expected)",
+                    src.action_file, rows, src.path, last);
+        GDLAM_CHECK(action_dim < 0 || cols == action_dim, "{}: {} action columns, but {} has {}", src.action_file, cols,
+                    action_dim_from, action_dim);
+      } catch (const UserError& e) {
+        skip(std::string(e.what()) + "; skipped");
+        continue;
+      }
+    }
+    const int adim = src.action_file.empty() ? 0 : cols;
+    if (action_dim < 0) {
+      action_dim = adim;
+      action_dim_from = src.action_file.empty() ? src.path : src.action_file;
+    } else if (adim != action_dim) {
+      skip(fmt::format("{}: {} actions but earlier sources have {} (mixing sources with and without action files)",
+                       src.path, adim ? "has" : "has no", action_dim ? "them" : "none"));
+      continue;
+    }
+
+    for (const auto& piece : pieces) {
+      const int64_t n = int64_t(piece.frames.size());
+      if (n <= stride) {
+        ++report.short_pieces;
+        const auto msg = fmt::format("{}: frames {}..{} ({} frames) are fewer than data.stride + 1 = {}; skipped", src.path,
+                                     piece.first, piece.first + n - 1, n, stride + 1);
+        report.warnings.push_back(msg);
+        spdlog::info("{}", msg);
+        continue;
+      }
+      for (int64_t off = 0; off < n; off += options.max_episode_frames) {
+        const int64_t len = std::min(options.max_episode_frames, n - off);
+        if (len <= stride) break;  // tail too short for a pair
+        Episode ep;
+        ep.num_frames = len;
+        ep.height = ep.width = size;
+        const size_t plane = size_t(size) * size_t(size) * 3;
+        ep.frames.resize(size_t(len) * plane);
+        for (int64_t i = 0; i < len; ++i)
+          std::memcpy(ep.frames.data() + size_t(i) * plane, piece.frames[size_t(off + i)].data, plane);
+        ep.action_dim = adim;
+        if (adim > 0) {
+          const int64_t first = piece.first + off;
+          ep.actions.assign(actions.begin() + first * adim, actions.begin() + (first + len) * adim);
+        }
+        ep.fps = fps > 0 && std::isfinite(fps) ? fps : cfg.data().default_fps();
+        ep.source = fmt::format("{} frames {}..{}", src.path, piece.first + off, piece.first + off + len - 1);
+        ep.split = "ingest";
+        writer.Add(ep);
+        ++report.episodes;
+        report.frames += len;
+      }
+    }
+  }
+  GDLAM_CHECK(report.episodes > 0, "{}: nothing to write: no input gave an episode with more than data.stride = {} frames",
+              out_dir, stride);
+  report.files = writer.Commit();
+  return report;
+}
+
+}  // namespace gdlam::data

@@ -1,0 +1,44 @@
+// Video ingest (issue 2): real videos (anything OpenCV's FFmpeg backend reads) and folders of
+// images become episodes of the store, letterboxed to the configured square resolution.
+//
+// Per-episode actions are optional sidecar files, one row per source frame:
+//   clip.mp4          -> clip.actions.csv or clip.actions.npy beside it
+//   frames_dir/       -> frames_dir/actions.csv or frames_dir/actions.npy
+// A source that cannot be read is reported by name and skipped (or fails the run when strict);
+// frames that fail to decode split the episode at the gap; pieces with no pair are skipped.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>   // cv::Mat
+
+#include "proto/config.pb.h"  // pb::Config
+
+namespace gdlam::data {
+
+struct IngestOptions {
+  bool strict = false;                 // fail the run on the first bad source
+  int64_t max_episode_frames = 2000;   // longer runs are cut into episodes of this length
+};
+
+struct IngestReport {
+  int sources = 0, sources_skipped = 0;
+  int64_t episodes = 0, frames = 0, failed_frames = 0, short_pieces = 0;
+  int files = 0;
+  std::vector<std::string> warnings;   // one line per problem, naming the source
+};
+
+/// Ingests `inputs` into the dataset directory `out_dir` (replaced as a whole on success).
+IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& out_dir, const pb::Config& cfg,
+                    const IngestOptions& options);
+
+/// Resizes a BGR image to fit a size x size square keeping its aspect ratio, pads with black,
+/// and returns it as RGB.
+cv::Mat LetterboxRgb(const cv::Mat& bgr, int size);
+
+/// Reads an action table (CSV with an optional header line, or .npy [T, A]); UserError on damage.
+std::vector<float> ReadActionFile(const std::string& path, int64_t* rows, int* cols);
+
+}  // namespace gdlam::data

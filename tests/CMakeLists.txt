@@ -1,0 +1,11 @@
+gdlam_test(test_config SOURCES test_config.cpp DEPS gdlam_config)
+target_compile_definitions(test_config PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+gdlam_test(test_npy SOURCES test_npy.cpp DEPS gdlam_common)
+gdlam_test(test_episode_store SOURCES test_episode_store.cpp DEPS gdlam_data)
+gdlam_test(test_synth_world SOURCES test_synth_world.cpp DEPS gdlam_data gdlam_config)
+gdlam_test(test_sharding SOURCES test_sharding.cpp DEPS gdlam_sharding)
+gdlam_test(test_pair_loader SOURCES test_pair_loader.cpp DEPS gdlam_data gdlam_config)
+gdlam_test(test_video_ingest SOURCES test_video_ingest.cpp DEPS gdlam_data gdlam_config)
+# The gdlam command end to end: errors are one line and a non-zero exit.
+add_test(NAME cli_errors COMMAND ${CMAKE_COMMAND} -DGDLAM=$<TARGET_FILE:gdlam> -DSRC=${PROJECT_SOURCE_DIR}
+         -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_work -P ${CMAKE_CURRENT_SOURCE_DIR}/cli_errors.cmake)
