@@ -2,6 +2,7 @@
 
 #include <google/protobuf/descriptor.h>   // Descriptor, FieldDescriptor
 #include <google/protobuf/io/tokenizer.h> // io::ErrorCollector
+#include <google/protobuf/stubs/strutil.h> // CEscape
 #include <google/protobuf/text_format.h>  // TextFormat::Parser, ParseInfoTree
 
 #include <filesystem>
@@ -102,8 +103,15 @@ void ApplyOverride(const std::string& assignment, pb::Config* cfg, Origins* orig
     if (dot == std::string::npos) {
       GDLAM_CHECK(f->cpp_type() != gp::FieldDescriptor::CPPTYPE_MESSAGE, "{}: '{}' is a section; set one of its fields",
                   where, done);
-      GDLAM_CHECK(gp::TextFormat::ParseFieldValueFromString(value, f, msg), "{}: '{}' expects a {} value, got '{}'", where,
-                  done, f->type_name(), value);
+      // Strings may be given bare on the command line: --set data.path=/tmp/x.
+      std::string text = value;
+      if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_STRING && (value.empty() || value.front() != '"'))
+        text = "\"" + gp::CEscape(value) + "\"";
+      gp::TextFormat::Parser parser;
+      FirstError errors;
+      parser.RecordErrorsTo(&errors);
+      GDLAM_CHECK(parser.ParseFieldValueFromString(text, f, msg), "{}: '{}' expects a {} value, got '{}'", where, done,
+                  f->type_name(), value);
       (*origins)[done] = where;
       return;
     }
@@ -232,7 +240,10 @@ void FillDefaults(gp::Message* msg) {
     } else if (!r->HasField(*msg, f)) {
       std::string text;
       gp::TextFormat::PrintFieldValueToString(*msg, f, -1, &text);
-      gp::TextFormat::ParseFieldValueFromString(text, f, msg);
+      gp::TextFormat::Parser parser;
+      FirstError errors;
+      parser.RecordErrorsTo(&errors);
+      GDLAM_ASSERT(parser.ParseFieldValueFromString(text, f, msg), "default of {} does not parse", f->full_name());
     }
   }
 }

@@ -115,8 +115,10 @@ void EpisodeFileWriter::Commit() {
   h5::WriteAttr(root, "gdlam_format", std::string(kFormat), where);
   h5::WriteAttr(root, "format_version", kVersion, where);
   h5::WriteAttr(root, "action_count", s_->action_count, where);
-  h5::WriteAttr(root, "action_sum", s_->action_sum, where);
-  h5::WriteAttr(root, "action_sumsq", s_->action_sumsq, where);
+  if (s_->action_count > 0) {  // HDF5 cannot hold an empty attribute: no actions, no moments
+    h5::WriteAttr(root, "action_sum", s_->action_sum, where);
+    h5::WriteAttr(root, "action_sumsq", s_->action_sumsq, where);
+  }
   s_->episodes.Reset();
   GDLAM_CHECK(H5Fclose(s_->fid.get()) >= 0, "{}: closing the HDF5 file failed (disk full?)", where);
   s_->fid = h5::Handle();  // already closed
@@ -293,8 +295,9 @@ void EpisodeStore::Impl::OpenFile(const std::string& file, std::vector<double>* 
     OpenEpisode(g.get(), file, std::string("episodes/") + name);
   }
   const int64_t count = h5::ReadAttrInt(root, "action_count", file);
-  const auto s = h5::ReadAttrDoubles(root, "action_sum", file);
-  const auto s2 = h5::ReadAttrDoubles(root, "action_sumsq", file);
+  GDLAM_CHECK(count >= 0, "{}: negative action_count", file);
+  const auto s = count > 0 ? h5::ReadAttrDoubles(root, "action_sum", file) : std::vector<double>();
+  const auto s2 = count > 0 ? h5::ReadAttrDoubles(root, "action_sumsq", file) : std::vector<double>();
   GDLAM_CHECK(s.size() == s2.size() && (count == 0 || int(s.size()) == action_dim),
               "{}: action statistics have {} columns, the actions {}", file, s.size(), action_dim);
   if (count > 0) {

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <cstdlib>
 #include <cstring>
 #include <optional>
 #include <sstream>
@@ -250,6 +251,9 @@ std::vector<float> ReadActionFile(const std::string& path, int64_t* rows, int* c
 
 IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& out_dir, const pb::Config& cfg,
                     const IngestOptions& options) {
+  // FFmpeg's own messages ("moov atom not found") would interleave with ours; we report every
+  // failure by file name instead. A user's setting of the variable wins.
+  ::setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
   IngestReport report;
   const int size = cfg.data().image_size(), stride = cfg.data().stride();
   const auto sources = ExpandInputs(inputs, &report, options.strict);

@@ -1,0 +1,48 @@
+# The gdlam command on bad input: one line "gdlam: error: ..." naming the file/field, exit 1.
+# Run by CTest: cmake -DGDLAM=... -DSRC=... -DWORK=... -P cli_errors.cmake
+file(REMOVE_RECURSE ${WORK})
+file(MAKE_DIRECTORY ${WORK})
+file(WRITE ${WORK}/typo.pbtxt "model {\n  num_grups: 4\n}\n")
+file(WRITE ${WORK}/range.pbtxt "data { stride: 0 }\n")
+file(WRITE ${WORK}/notes.txt "not a dataset\n")
+
+function(expect_error expect)
+  execute_process(COMMAND ${GDLAM} ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  if(rc EQUAL 0)
+    message(FATAL_ERROR "gdlam ${ARGN}: exit 0, expected an error")
+  endif()
+  string(FIND "${err}" "${expect}" at)
+  if(at EQUAL -1)
+    message(FATAL_ERROR "gdlam ${ARGN}: stderr lacks '${expect}':\n${err}")
+  endif()
+  # One error line (warnings about skipped inputs may precede it), no stack dump.
+  string(REGEX MATCHALL "gdlam: error:" errors "${err}")
+  list(LENGTH errors n)
+  string(FIND "${err}" "terminate called" crash)
+  if(NOT n EQUAL 1 OR NOT crash EQUAL -1)
+    message(FATAL_ERROR "gdlam ${ARGN}: expected one error line, got:\n${err}")
+  endif()
+endfunction()
+
+expect_error("typo.pbtxt:2:" synth --config ${WORK}/typo.pbtxt --out ${WORK}/s)
+expect_error("range.pbtxt:1: data.stride = 0" synth --config ${WORK}/range.pbtxt --out ${WORK}/s)
+expect_error("--set model.num_groups=0" synth --config ${SRC}/configs/smoke.pbtxt --set model.num_groups=0 --out ${WORK}/s)
+expect_error("missing.pbtxt: cannot open" synth --config ${WORK}/missing.pbtxt --out ${WORK}/s)
+expect_error("notes.txt: not an HDF5 file" inspect ${WORK}/notes.txt)
+expect_error("no such dataset" inspect ${WORK}/nothing)
+expect_error("nothing to write" ingest --out ${WORK}/mine ${WORK}/notes.txt)
+if(EXISTS ${WORK}/mine OR EXISTS ${WORK}/s)
+  message(FATAL_ERROR "a failed command left output behind")
+endif()
+
+# And the good path: synth (ID and OOD) then inspect.
+execute_process(COMMAND ${GDLAM} synth --config ${SRC}/configs/smoke.pbtxt --out ${WORK}/ok --set synth.num_episodes=2
+                RESULT_VARIABLE rc)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "gdlam synth failed")
+endif()
+execute_process(COMMAND ${GDLAM} inspect ${WORK}/ok RESULT_VARIABLE rc OUTPUT_VARIABLE out)
+string(FIND "${out}" "factors      15" at)
+if(NOT rc EQUAL 0 OR at EQUAL -1)
+  message(FATAL_ERROR "gdlam inspect output unexpected:\n${out}")
+endif()

@@ -1,0 +1,132 @@
+// Pairs, Appendix B's net relative action on hand-computed values, and the prefetching loader:
+// deterministic per step whatever the thread timing, exact resume from its state.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include "config/config.h"         // config::LoadFromString
+#include "data/dataset_writer.h"   // DatasetWriter
+#include "data/net_action.h"       // NetRelativeAction, NetFactors
+#include "data/pair_loader.h"      // PairIndex, PairLoader, BuildBatch
+#include "data/synth_world.h"      // WriteSynthDataset
+
+namespace gdlam::data {
+namespace {
+
+namespace fs = std::filesystem;
+
+TEST(NetAction, AppendixBHandComputed) {
+  // H = 2 rows of raw actions; mu, sigma as dataset statistics; eps = 0.
+  const float raw[14] = {1, 2, 3, 4, 5, 6, 1, /**/ 3, 2, 1, 0, -1, -2, 0};
+  const std::vector<double> mu = {1, 0, 0, 0, 0, 0, 0.5}, sigma = {2, 1, 1, 1, 1, 1, 0.5};
+  float out[7];
+  NetRelativeAction(raw, 2, 7, mu, sigma, 0.0, out);
+  // a_net[0] = 1 + 3 = 4, mu_hat = 2 * 1, sigma_hat = sqrt(2) * 2 -> 2 / 2.8284 = 0.70711
+  EXPECT_NEAR(out[0], 0.70710678, 1e-6);
+  EXPECT_NEAR(out[1], 4 / std::sqrt(2.0), 1e-6);  // (2 + 2 - 0) / sqrt(2)
+  EXPECT_NEAR(out[2], 4 / std::sqrt(2.0), 1e-6);
+  EXPECT_NEAR(out[3], 4 / std::sqrt(2.0), 1e-6);
+  EXPECT_NEAR(out[4], 4 / std::sqrt(2.0), 1e-6);
+  EXPECT_NEAR(out[5], 4 / std::sqrt(2.0), 1e-6);
+  EXPECT_NEAR(out[6], -1.0, 1e-6);  // terminal gripper 0: (0 - 0.5) / 0.5, not summed
+  // eps guards sigma = 0.
+  const std::vector<double> zero(7, 0.0);
+  NetRelativeAction(raw, 1, 7, zero, zero, 0.5, out);
+  EXPECT_NEAR(out[0], 2.0, 1e-6);  // 1 / (0 + 0.5)
+}
+
+TEST(NetAction, FactorsSumOrTakeLast) {
+  const float rows[6] = {1, 10, 2, 20, 3, 30};  // [H = 3, K = 2]
+  float out[2];
+  NetFactors(rows, 3, {"sum", "last"}, out);
+  EXPECT_EQ(out[0], 6);
+  EXPECT_EQ(out[1], 30);
+}
+
+class LoaderTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    cfg_ = config::LoadFromString(
+        "synth { num_episodes: 6 episode_length: 9 seed: 2 }\n"
+        "data { stride: 2 image_size: 16 episodes_per_file: 4 loader_threads: 3 prefetch_batches: 2 }\n"
+        "model { tokenizer { patch_size: 8 } }",
+        "loader.pbtxt");
+    dir_ = (fs::temp_directory_path() / "gdlam_loader").string();
+    WriteSynthDataset(cfg_, dir_, SynthSplit::kId);
+    store_ = EpisodeStore::Open(dir_);
+  }
+  pb::Config cfg_;
+  std::string dir_;
+  std::unique_ptr<EpisodeStore> store_;
+};
+
+TEST_F(LoaderTest, PairIndexCoversEveryEpisode) {
+  PairIndex pairs(*store_, 2);
+  EXPECT_EQ(pairs.size(), 6u * 7u);  // 9 frames, stride 2 -> 7 pairs each
+  EXPECT_EQ(pairs.At(0).episode, 0);
+  EXPECT_EQ(pairs.At(7).episode, 1);
+  EXPECT_EQ(pairs.At(7).t, 0);
+  EXPECT_EQ(pairs.At(41).t, 6);
+}
+
+TEST_F(LoaderTest, BatchesHoldTheRightFramesNormalised) {
+  LoaderOptions opt;
+  opt.per_worker_batch = 3;
+  opt.state.seed = 5;
+  PairIndex pairs(*store_, 2);
+  Batch b;
+  BuildBatch(*store_, pairs, cfg_.data(), opt, 0, &b);
+  ASSERT_EQ(b.size, 3);
+  const size_t plane = 16 * 16;
+  std::vector<uint8_t> frame(plane * 3);
+  for (int i = 0; i < 3; ++i) {
+    store_->ReadFrame(b.episode[size_t(i)], b.t[size_t(i)] + 2, frame.data());
+    // Pixel 5, green channel: (x / 255 - 0.456) / 0.224 (ImageNet normalisation).
+    const float want = (frame[5 * 3 + 1] / 255.0f - 0.456f) / 0.224f;
+    EXPECT_NEAR(b.x_t1[size_t(i) * 3 * plane + plane + 5], want, 1e-5);
+    const auto& acts = store_->actions(b.episode[size_t(i)]);
+    float net[7];
+    NetRelativeAction(acts.data() + size_t(b.t[size_t(i)]) * 7, 2, 7, store_->action_stats().mean,
+                      store_->action_stats().std, cfg_.data().action_eps(), net);
+    for (int a = 0; a < 7; ++a) EXPECT_EQ(b.net_action[size_t(i) * 7 + size_t(a)], net[a]);
+  }
+}
+
+TEST_F(LoaderTest, ThreadedLoaderIsDeterministicAndResumesExactly) {
+  LoaderOptions opt;
+  opt.world = 2;
+  opt.rank = 1;
+  opt.per_worker_batch = 4;
+  opt.state.seed = 11;
+  std::vector<Batch> straight;
+  {
+    PairLoader loader(*store_, cfg_.data(), opt);
+    for (int i = 0; i < 12; ++i) straight.push_back(loader.Next());
+  }
+  PairIndex pairs(*store_, 2);
+  for (uint64_t k = 0; k < 12; ++k) {
+    Batch ref;
+    BuildBatch(*store_, pairs, cfg_.data(), opt, k, &ref);
+    EXPECT_EQ(straight[k].x_t, ref.x_t) << "step " << k;
+    EXPECT_EQ(straight[k].pair, ref.pair) << "step " << k;
+  }
+  LoaderState saved;
+  {
+    PairLoader loader(*store_, cfg_.data(), opt);
+    for (int i = 0; i < 5; ++i) loader.Next();
+    saved = loader.state();
+  }
+  EXPECT_EQ(saved.next_step, 5u);
+  opt.state = saved;
+  PairLoader resumed(*store_, cfg_.data(), opt);
+  for (int i = 5; i < 12; ++i) {
+    const Batch b = resumed.Next();
+    EXPECT_EQ(b.step, uint64_t(i));
+    EXPECT_EQ(b.pair, straight[size_t(i)].pair);
+    EXPECT_EQ(b.x_t1, straight[size_t(i)].x_t1);
+  }
+}
+
+}  // namespace
+}  // namespace gdlam::data
