@@ -36,6 +36,12 @@ void AddSynth(CLI::App* app) {
   cmd->add_option("--out", *out, "dataset directory (default: data.path)");
   cmd->add_option("--split", *split, "id, or ood (new textures, colours and layout; same causes)")
       ->check(CLI::IsMember({"id", "ood"}));
+  auto video = std::make_shared<std::string>();
+  auto video_episodes = std::make_shared<int>(4);
+  cmd->add_option("--video", *video, "also write the first episodes as a video (+ .actions.csv sidecar)");
+  cmd->add_option("--video-episodes", *video_episodes, "episodes in that video")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   cmd->callback([=] {
     const pb::Config cfg = args->Load();
     const std::string dir = out->empty() ? cfg.data().path() : *out;
@@ -44,6 +50,10 @@ void AddSynth(CLI::App* app) {
     std::printf("synth: wrote %lld episodes, %lld frames (%dx%d, split %s) in %d file(s) to %s: %.0f frames/s\n",
                 (long long)sum.episodes, (long long)sum.frames, cfg.data().image_size(), cfg.data().image_size(),
                 split->c_str(), sum.files, dir.c_str(), sum.frames / std::max(sum.seconds, 1e-9));
+    if (!video->empty()) {
+      const int64_t n = data::WriteSynthVideo(cfg, *video, s, *video_episodes);
+      std::printf("synth: wrote %lld frames as the video %s (actions beside it)\n", (long long)n, video->c_str());
+    }
   });
 }
 

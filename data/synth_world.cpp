@@ -2,12 +2,16 @@
 
 #include <opencv2/core.hpp>     // cv::Mat
 #include <opencv2/imgproc.hpp>  // cv::fillConvexPoly, cv::warpAffine, cv::circle, cv::line
+#include <opencv2/videoio.hpp>  // cv::VideoWriter
 
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 
-#include "common/error.h"         // GDLAM_ASSERT
+#include "common/atomic_file.h"   // AtomicFile, WriteFileAtomic
+#include "common/error.h"         // GDLAM_ASSERT, GDLAM_CHECK
 #include "data/dataset_writer.h"  // DatasetWriter
 #include "data/rng.h"             // Rng
 
@@ -303,6 +307,39 @@ SynthSummary WriteSynthDataset(const pb::Config& cfg, const std::string& out_dir
   sum.files = writer.Commit();
   sum.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return sum;
+}
+
+int64_t WriteSynthVideo(const pb::Config& cfg, const std::string& path, SynthSplit split, int episodes) {
+  namespace fs = std::filesystem;
+  const int size = cfg.data().image_size();
+  const bool mp4 = fs::path(path).extension() == ".mp4";
+  AtomicFile video(path);
+  // The temporary name keeps the real extension last so FFmpeg picks the right container.
+  const std::string temp = video.temp_path() + fs::path(path).extension().string();
+  cv::VideoWriter writer(temp, cv::CAP_FFMPEG, mp4 ? cv::VideoWriter::fourcc('m', 'p', '4', 'v')
+                                                   : cv::VideoWriter::fourcc('M', 'J', 'P', 'G'),
+                         10, cv::Size(size, size));
+  GDLAM_CHECK(writer.isOpened(), "{}: cannot open a video writer (is the directory writable?)", path);
+  std::string csv = "ee_dx,ee_dy,ee_dz,ee_droll,ee_dpitch,ee_dyaw,gripper\n";
+  int64_t frames = 0;
+  cv::Mat bgr;
+  for (int e = 0; e < episodes; ++e) {
+    const Episode ep = GenerateSynthEpisode(cfg.synth(), size, split, e);
+    for (int64_t t = 0; t < ep.num_frames; ++t, ++frames) {
+      cv::Mat rgb(size, size, CV_8UC3, const_cast<uint8_t*>(ep.frames.data()) + size_t(t) * size_t(size * size * 3));
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      writer.write(bgr);
+      const float* a = ep.actions.data() + size_t(t) * kSynthActionDim;
+      csv += fmt::format("{},{},{},{},{},{},{}\n", a[0], a[1], a[2], a[3], a[4], a[5], a[6]);
+    }
+  }
+  writer.release();
+  std::error_code ec;
+  fs::rename(temp, video.temp_path(), ec);
+  GDLAM_CHECK(!ec, "{}: cannot finish the video: {}", path, ec.message());
+  video.Commit();
+  WriteFileAtomic((fs::path(path).parent_path() / (fs::path(path).stem().string() + ".actions.csv")).string(), csv);
+  return frames;
 }
 
 }  // namespace gdlam::data

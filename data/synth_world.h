@@ -41,4 +41,9 @@ struct SynthSummary {
 /// there as a whole, never leaving a mix or a partial file).
 SynthSummary WriteSynthDataset(const pb::Config& cfg, const std::string& out_dir, SynthSplit split);
 
+/// Writes the first `episodes` episodes back to back as a video (codec from the extension: mp4v
+/// for .mp4, MJPG otherwise) and their actions as the ingest sidecar `<stem>.actions.csv`, so
+/// the ingest path can be tried on a real file with known actions. Returns the frame count.
+int64_t WriteSynthVideo(const pb::Config& cfg, const std::string& path, SynthSplit split, int episodes);
+
 }  // namespace gdlam::data

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The main job on the built-in synthetic world: install, build, generate the ID and OOD
-# synthetic datasets, ingest a video this script writes, and summarise the datasets.
+# The main job on the built-in synthetic world. Today: install, build, generate the ID and OOD
+# synthetic datasets, write a video of the world and ingest it like real footage (with its
+# action sidecar), and summarise the three datasets. Training and evaluation join as they land.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
@@ -8,13 +9,12 @@ cd "$(dirname "$0")/.."
 gdlam=build/bin/gdlam
 config=configs/smoke.pbtxt
 
-echo "demo: generating the synthetic tabletop world (ID and OOD splits)"
-$gdlam synth --config $config --out data/synth
-$gdlam synth --config $config --out data/synth-ood --split ood
-
-echo "demo: writing a short video of the synthetic world and ingesting it"
+echo "demo: generating the synthetic tabletop world (ID split, plus a video of its first episodes)"
 mkdir -p data/demo-video
-build/bin/bench_data --write-video data/demo-video/tabletop.mp4 --config $config
+$gdlam synth --config $config --out data/synth --video data/demo-video/tabletop.mp4
+echo "demo: generating the out-of-distribution split (new textures, colours, layout; same causes)"
+$gdlam synth --config $config --out data/synth-ood --split ood
+echo "demo: ingesting the video as if it were real footage"
 $gdlam ingest --config $config --out data/mine data/demo-video/tabletop.mp4
 
 for d in data/synth data/synth-ood data/mine; do
