@@ -28,6 +28,7 @@ find_package(Threads REQUIRED)
 
 include(cmake/Gdlam.cmake)
 include(cmake/OpenCV.cmake)
+include(cmake/Torch.cmake)
 
 enable_testing()
 
