@@ -25,6 +25,7 @@ find_package(ZLIB REQUIRED)
 find_package(GTest REQUIRED)
 find_package(CLI11 QUIET)
 find_package(Threads REQUIRED)
+find_package(nlohmann_json REQUIRED)
 
 include(cmake/Gdlam.cmake)
 include(cmake/OpenCV.cmake)

@@ -8,12 +8,12 @@ function(gdlam_library name)
   add_library(gdlam::${name} ALIAS ${name})
 endfunction()
 
-# gdlam_test(name SOURCES ... DEPS ...): a GoogleTest binary registered with CTest.
+# gdlam_test(name SOURCES ... DEPS ... [PREFIX p.]): a GoogleTest binary registered with CTest.
 function(gdlam_test name)
-  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "" "PREFIX" "SOURCES;DEPS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_compile_options(${name} PRIVATE ${GDLAM_WARNINGS})
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main)
   include(GoogleTest)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+  gtest_discover_tests(${name} TEST_PREFIX "${ARG_PREFIX}" DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 endfunction()

@@ -9,3 +9,13 @@ gdlam_test(test_video_ingest SOURCES test_video_ingest.cpp DEPS gdlam_data gdlam
 # The gdlam command end to end: errors are one line and a non-zero exit.
 add_test(NAME cli_errors COMMAND ${CMAKE_COMMAND} -DGDLAM=$<TARGET_FILE:gdlam> -DSRC=${PROJECT_SOURCE_DIR}
          -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_work -P ${CMAKE_CURRENT_SOURCE_DIR}/cli_errors.cmake)
+gdlam_test(test_safetensors SOURCES test_safetensors.cpp DEPS gdlam_common)
+# The same tests with the parser itself built under AddressSanitizer: an out-of-bounds read on a
+# damaged header fails the test instead of passing by luck.
+gdlam_test(test_safetensors_asan
+  SOURCES test_safetensors.cpp ${PROJECT_SOURCE_DIR}/common/safetensors.cpp ${PROJECT_SOURCE_DIR}/common/atomic_file.cpp
+          ${PROJECT_SOURCE_DIR}/common/error.cpp
+  DEPS fmt::fmt nlohmann_json::nlohmann_json PREFIX asan.)
+target_include_directories(test_safetensors_asan PRIVATE ${PROJECT_SOURCE_DIR})
+target_compile_options(test_safetensors_asan PRIVATE -fsanitize=address -fno-omit-frame-pointer)
+target_link_options(test_safetensors_asan PRIVATE -fsanitize=address)
