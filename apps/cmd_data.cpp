@@ -46,6 +46,9 @@ void AddSynth(CLI::App* app) {
     const pb::Config cfg = args->Load();
     const std::string dir = out->empty() ? cfg.data().path() : *out;
     const auto s = *split == "ood" ? data::SynthSplit::kOod : data::SynthSplit::kId;
+    if (cfg.synth().episode_length() <= cfg.data().stride())
+      spdlog::warn("synth.episode_length = {} gives no pair at data.stride = {}: the dataset cannot be trained on",
+                   cfg.synth().episode_length(), cfg.data().stride());
     const auto sum = data::WriteSynthDataset(cfg, dir, s);
     std::printf("synth: wrote %lld episodes, %lld frames (%dx%d, split %s) in %d file(s) to %s: %.0f frames/s\n",
                 (long long)sum.episodes, (long long)sum.frames, cfg.data().image_size(), cfg.data().image_size(),

@@ -5,6 +5,7 @@
 #include <google/protobuf/stubs/strutil.h> // CEscape
 #include <google/protobuf/text_format.h>  // TextFormat::Parser, ParseInfoTree
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -58,10 +59,13 @@ void ParseInto(const std::string& text, const std::string& name, int depth, pb::
 
 void LoadFileInto(const std::string& path, int depth, pb::Config* cfg, Origins* origins) {
   GDLAM_CHECK(depth < 16, "{}: `base:` chain is deeper than 16 files (a cycle?)", path);
+  std::error_code ec;
+  GDLAM_CHECK(std::filesystem::is_regular_file(path, ec), "{}: cannot open config file (missing, or not a file)", path);
   std::ifstream in(path);
   GDLAM_CHECK(in.good(), "{}: cannot open config file", path);
   std::stringstream ss;
   ss << in.rdbuf();
+  GDLAM_CHECK(!in.bad(), "{}: read error", path);
   ParseInto(ss.str(), path, depth, cfg, origins);
 }
 
@@ -75,8 +79,11 @@ void ParseInto(const std::string& text, const std::string& name, int depth, pb::
   if (!parser.ParseFromString(text, &layer)) throw UserError(fmt::format("{}:{}", name, errors.message()));
   if (layer.has_base()) {
     // A base path is relative to the file that names it.
-    auto base = std::filesystem::path(name).parent_path() / layer.base();
-    LoadFileInto(base.lexically_normal().string(), depth + 1, cfg, origins);
+    auto base = (std::filesystem::path(name).parent_path() / layer.base()).lexically_normal().string();
+    std::error_code ec;
+    GDLAM_CHECK(std::filesystem::is_regular_file(base, ec), "{}:{}: base \"{}\": no such config file ({})", name,
+                tree.GetLocation(layer.GetDescriptor()->FindFieldByName("base"), -1).line + 1, layer.base(), base);
+    LoadFileInto(base, depth + 1, cfg, origins);
   }
   CollectOrigins(layer, &tree, name, "", origins);
   cfg->MergeFrom(layer);
@@ -110,8 +117,8 @@ void ApplyOverride(const std::string& assignment, pb::Config* cfg, Origins* orig
       gp::TextFormat::Parser parser;
       FirstError errors;
       parser.RecordErrorsTo(&errors);
-      GDLAM_CHECK(parser.ParseFieldValueFromString(text, f, msg), "{}: '{}' expects a {} value, got '{}'", where, done,
-                  f->type_name(), value);
+      GDLAM_CHECK(parser.ParseFieldValueFromString(text, f, msg) && errors.message().empty(),
+                  "{}: '{}' expects a {} value, got '{}'", where, done, f->type_name(), value);
       (*origins)[done] = where;
       return;
     }
@@ -159,6 +166,7 @@ void ValidateRanges(const gp::Message& msg, const std::string& prefix, const Ori
       continue;
     }
     const double v = NumericValue(msg, f);
+    GDLAM_CHECK(std::isfinite(v), "{}: {} = {}, expected a finite number", Origin(origins, path), path, v);
     const std::string shown = fmt::format("{} = {}", path, v);
     if (o.HasExtension(pb::min))
       GDLAM_CHECK(v >= o.GetExtension(pb::min), "{}: {}, expected >= {}", Origin(origins, path), shown, o.GetExtension(pb::min));

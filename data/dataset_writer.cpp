@@ -1,6 +1,9 @@
 #include "data/dataset_writer.h"
 
+#include <signal.h>
 #include <unistd.h>
+
+#include <cerrno>
 
 #include <filesystem>
 
@@ -10,6 +13,28 @@
 namespace gdlam::data {
 
 namespace fs = std::filesystem;
+
+namespace {
+// A writer killed by a signal runs no destructor: its `<out>.tmp-<pid>` / `<out>.old-<pid>`
+// folder stays. Remove those whose process is gone (kill(pid, 0) fails with ESRCH).
+void RemoveStale(const std::string& out_dir) {
+  const fs::path out(out_dir);
+  const fs::path parent = out.parent_path().empty() ? fs::path(".") : out.parent_path();
+  const std::string stem = out.filename().string();
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(parent, ec)) {
+    const std::string name = e.path().filename().string();
+    for (const char* tag : {".tmp-", ".old-"}) {
+      const std::string prefix = stem + tag;
+      if (name.compare(0, prefix.size(), prefix) != 0) continue;
+      const std::string pid_text = name.substr(prefix.size());
+      if (pid_text.empty() || pid_text.find_first_not_of("0123456789") != std::string::npos) continue;
+      const pid_t pid = pid_t(std::stol(pid_text));
+      if (::kill(pid, 0) != 0 && errno == ESRCH) fs::remove_all(e.path(), ec);
+    }
+  }
+}
+}  // namespace
 
 DatasetWriter::DatasetWriter(const std::string& out_dir, int episodes_per_file, WriterOptions options)
     : out_dir_(fs::path(out_dir).lexically_normal().string()), per_file_(episodes_per_file), options_(options) {
@@ -24,6 +49,7 @@ DatasetWriter::DatasetWriter(const std::string& out_dir, int episodes_per_file, 
   }
   const auto parent = fs::path(out_dir_).parent_path();
   if (!parent.empty()) fs::create_directories(parent, ec);
+  RemoveStale(out_dir_);
   staging_ = fmt::format("{}.tmp-{}", out_dir_, ::getpid());
   fs::remove_all(staging_, ec);
   GDLAM_CHECK(fs::create_directory(staging_, ec), "{}: cannot create staging directory: {}", staging_, ec.message());

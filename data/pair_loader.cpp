@@ -37,8 +37,9 @@ void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::Dat
   const int A = store.action_dim();
   const int K = int(store.factor_names().size());
   const size_t plane = size_t(H) * size_t(W);
-  const auto ids = sharding::WorkerBatch(pairs.size(), opt.state.seed, sharding::StepPosition(step, opt.world, B),
-                                         opt.world, opt.rank, B);
+  GDLAM_ASSERT(step >= opt.state.next_step, "step {} before the loader's start {}", step, opt.state.next_step);
+  const uint64_t position = opt.state.position + sharding::StepPosition(step - opt.state.next_step, opt.world, B);
+  const auto ids = sharding::WorkerBatch(pairs.size(), opt.state.seed, position, opt.world, opt.rank, B);
   out->size = B;
   out->height = H;
   out->width = W;
@@ -155,7 +156,10 @@ Batch PairLoader::Next() {
 
 LoaderState PairLoader::state() const {
   std::lock_guard<std::mutex> lock(impl_->mu);
-  return {impl_->options.state.seed, impl_->next_out};
+  const auto& start = impl_->options.state;
+  const auto& o = impl_->options;
+  return {start.seed, impl_->next_out,
+          start.position + sharding::StepPosition(impl_->next_out - start.next_step, o.world, o.per_worker_batch)};
 }
 
 const PairIndex& PairLoader::pairs() const { return impl_->pairs; }

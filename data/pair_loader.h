@@ -42,11 +42,13 @@ struct Batch {
   std::vector<int64_t> t;          // [B] first frame of the pair
 };
 
-/// Everything a loader needs to resume exactly: the next step (the global stream position is
-/// StepPosition(step, world, per_worker)) and the seed of the order.
+/// Everything a loader needs to resume exactly: the seed of the order, the next step, and the
+/// global stream position where that step's batch starts. The position is the one counter that
+/// matters: a run resumed with another worker count or batch continues the stream from it.
 struct LoaderState {
   uint64_t seed = 0;
   uint64_t next_step = 0;
+  uint64_t position = 0;
 };
 
 struct LoaderOptions {
@@ -73,7 +75,8 @@ class PairLoader {
   std::unique_ptr<Impl> impl_;
 };
 
-/// Builds the batch of `step` on the calling thread (what the loader threads run).
+/// Builds the batch of `step` (>= opt.state.next_step) on the calling thread (what the loader
+/// threads run): its global batch starts at position + (step - next_step) * world * per_worker.
 void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
                 uint64_t step, Batch* out);
 

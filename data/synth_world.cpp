@@ -313,9 +313,16 @@ int64_t WriteSynthVideo(const pb::Config& cfg, const std::string& path, SynthSpl
   namespace fs = std::filesystem;
   const int size = cfg.data().image_size();
   const bool mp4 = fs::path(path).extension() == ".mp4";
+  std::error_code ec;
+  if (!fs::path(path).parent_path().empty()) fs::create_directories(fs::path(path).parent_path(), ec);
   AtomicFile video(path);
-  // The temporary name keeps the real extension last so FFmpeg picks the right container.
+  // The temporary name keeps the real extension last so FFmpeg picks the right container; the
+  // guard removes it if anything below throws.
   const std::string temp = video.temp_path() + fs::path(path).extension().string();
+  struct RemoveOnExit {
+    std::string p;
+    ~RemoveOnExit() { std::remove(p.c_str()); }
+  } guard{temp};
   cv::VideoWriter writer(temp, cv::CAP_FFMPEG, mp4 ? cv::VideoWriter::fourcc('m', 'p', '4', 'v')
                                                    : cv::VideoWriter::fourcc('M', 'J', 'P', 'G'),
                          10, cv::Size(size, size));
@@ -334,11 +341,11 @@ int64_t WriteSynthVideo(const pb::Config& cfg, const std::string& path, SynthSpl
     }
   }
   writer.release();
-  std::error_code ec;
   fs::rename(temp, video.temp_path(), ec);
   GDLAM_CHECK(!ec, "{}: cannot finish the video: {}", path, ec.message());
-  video.Commit();
+  // Sidecar first: a committed video always has its actions beside it.
   WriteFileAtomic((fs::path(path).parent_path() / (fs::path(path).stem().string() + ".actions.csv")).string(), csv);
+  video.Commit();
   return frames;
 }
 

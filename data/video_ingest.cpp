@@ -75,6 +75,8 @@ std::vector<Source> ExpandInputs(const std::vector<std::string>& inputs, IngestR
   auto skip = [&](const std::string& msg) {
     if (strict) throw UserError(msg);
     report->warnings.push_back(msg);
+    spdlog::warn("{}", msg);
+    ++report->sources;
     ++report->sources_skipped;
   };
   for (const auto& in : inputs) {
@@ -134,6 +136,19 @@ bool DecodeVideo(const std::string& path, int size, std::vector<Piece>* pieces, 
       ok = false;
     }
     if (ok) {
+      // Containers with timestamps (mp4, mkv) reveal frames the demuxer dropped without an error:
+      // number each frame by its timestamp. AVI timestamps count packets, so a cut there shows
+      // only as fewer frames than announced (reported below).
+      const double msec = cap.get(cv::CAP_PROP_POS_MSEC);
+      if (*fps > 0 && msec > 0) {
+        const int64_t by_time = std::llround(msec * *fps / 1000.0);
+        if (by_time > index) {
+          *failed += by_time - index;
+          notes->push_back(fmt::format("{}: frames {}..{} are missing; episode split there", path, index, by_time - 1));
+          consecutive_fail = 1;  // forces the split below
+          index = by_time;
+        }
+      }
       if (consecutive_fail > 0) close_piece();  // a gap: split rather than stitch
       if (cur.frames.empty()) cur.first = index;
       cur.frames.push_back(LetterboxRgb(frame, size));
@@ -158,7 +173,8 @@ bool DecodeVideo(const std::string& path, int size, std::vector<Piece>* pieces, 
   int64_t decoded = 0;
   for (const auto& p : *pieces) decoded += int64_t(p.frames.size());
   if (announced > 0 && decoded < announced && notes->empty())
-    notes->push_back(fmt::format("{}: decoded {} of {} announced frames", path, decoded, announced));
+    notes->push_back(fmt::format("{}: decoded {} of {} announced frames; if frames are missing inside the file, an action "
+                                 "file for it may be out of step after them", path, decoded, announced));
   return true;
 }
 
@@ -259,11 +275,14 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
   const auto sources = ExpandInputs(inputs, &report, options.strict);
   DatasetWriter writer(out_dir, cfg.data().episodes_per_file(),
                        WriterOptions{cfg.data().chunk_frames(), cfg.data().compression_level()});
+  // Decided before decoding, so the outcome does not depend on the order of the inputs: the
+  // dataset has actions when any source has an action file.
+  const bool with_actions = std::any_of(sources.begin(), sources.end(), [](const Source& s) { return !s.action_file.empty(); });
   int action_dim = -1;
   std::string action_dim_from;
   for (const auto& src : sources) {
     ++report.sources;
-    std::vector<Piece> pieces;
+    std::vector<Piece> pieces;  // all of a source's frames: memory grows with the video (see README)
     std::vector<std::string> notes;
     double fps = 0;
     int64_t failed = 0;
@@ -273,6 +292,11 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
       spdlog::warn("{}", msg);
       ++report.sources_skipped;
     };
+    if (with_actions && src.action_file.empty()) {
+      skip(fmt::format("{}: has no action file while other inputs have one; skipped (ingest action-free videos into "
+                       "another dataset)", src.path));
+      continue;
+    }
     if (src.is_folder) {
       DecodeFolder(src.path, size, &pieces, &failed, &notes);
     } else if (!DecodeVideo(src.path, size, &pieces, &fps, &failed, &notes)) {
@@ -310,10 +334,6 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
     if (action_dim < 0) {
       action_dim = adim;
       action_dim_from = src.action_file.empty() ? src.path : src.action_file;
-    } else if (adim != action_dim) {
-      skip(fmt::format("{}: {} actions but earlier sources have {} (mixing sources with and without action files)",
-                       src.path, adim ? "has" : "has no", action_dim ? "them" : "none"));
-      continue;
     }
 
     for (const auto& piece : pieces) {
@@ -328,7 +348,10 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
       }
       for (int64_t off = 0; off < n; off += options.max_episode_frames) {
         const int64_t len = std::min(options.max_episode_frames, n - off);
-        if (len <= stride) break;  // tail too short for a pair
+        if (len <= stride) {  // tail after the last full cut: too short for a pair
+          ++report.short_pieces;
+          break;
+        }
         Episode ep;
         ep.num_frames = len;
         ep.height = ep.width = size;

@@ -10,6 +10,7 @@
 #include "data/net_action.h"       // NetRelativeAction, NetFactors
 #include "data/pair_loader.h"      // PairIndex, PairLoader, BuildBatch
 #include "data/synth_world.h"      // WriteSynthDataset
+#include "sharding/sample_order.h"  // SampleAt
 
 namespace gdlam::data {
 namespace {
@@ -118,6 +119,7 @@ TEST_F(LoaderTest, ThreadedLoaderIsDeterministicAndResumesExactly) {
     saved = loader.state();
   }
   EXPECT_EQ(saved.next_step, 5u);
+  EXPECT_EQ(saved.position, 5u * 2 * 4);
   opt.state = saved;
   PairLoader resumed(*store_, cfg_.data(), opt);
   for (int i = 5; i < 12; ++i) {
@@ -126,6 +128,43 @@ TEST_F(LoaderTest, ThreadedLoaderIsDeterministicAndResumesExactly) {
     EXPECT_EQ(b.pair, straight[size_t(i)].pair);
     EXPECT_EQ(b.x_t1, straight[size_t(i)].x_t1);
   }
+}
+
+TEST_F(LoaderTest, ResumeWithAnotherWorkerCountContinuesTheStream) {
+  // 3 steps on 2 workers x 4 pairs, then resume on 4 workers x 2 pairs: no pair skipped or repeated.
+  PairIndex pairs(*store_, 2);
+  LoaderOptions a;
+  a.world = 2;
+  a.per_worker_batch = 4;
+  a.state.seed = 4;
+  std::vector<uint64_t> got;
+  LoaderState saved;
+  {
+    std::vector<std::unique_ptr<PairLoader>> ranks;
+    for (int r = 0; r < 2; ++r) {
+      a.rank = r;
+      ranks.push_back(std::make_unique<PairLoader>(*store_, cfg_.data(), a));
+    }
+    for (int step = 0; step < 3; ++step)
+      for (auto& l : ranks) {
+        auto b = l->Next();
+        got.insert(got.end(), b.pair.begin(), b.pair.end());
+      }
+    saved = ranks[0]->state();
+  }
+  EXPECT_EQ(saved.position, 24u);
+  LoaderOptions b;
+  b.world = 4;
+  b.per_worker_batch = 2;
+  b.state = saved;
+  for (int step = 0; step < 4; ++step)
+    for (int r = 0; r < 4; ++r) {
+      b.rank = r;
+      Batch batch;
+      BuildBatch(*store_, pairs, cfg_.data(), b, saved.next_step + uint64_t(step), &batch);
+      got.insert(got.end(), batch.pair.begin(), batch.pair.end());
+    }
+  for (size_t p = 0; p < got.size(); ++p) ASSERT_EQ(got[p], sharding::SampleAt(pairs.size(), 4, p)) << "position " << p;
 }
 
 }  // namespace
