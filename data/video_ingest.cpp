@@ -10,6 +10,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <cstdlib>
 #include <cstring>
 #include <optional>
@@ -109,10 +110,29 @@ std::vector<Source> ExpandInputs(const std::vector<std::string>& inputs, IngestR
   return out;
 }
 
-// Decodes a video into pieces split at decode failures. Returns false when the file is not a
-// readable video at all.
-bool DecodeVideo(const std::string& path, int size, std::vector<Piece>* pieces, double* fps, int64_t* failed,
-                 std::vector<std::string>* notes) {
+// What a decoder hands on: a run of frames, closed at a gap, at the end, or when it reaches
+// the episode length limit (then the next run continues it without a gap).
+using Emit = std::function<void(Piece&&)>;
+
+// Appends a frame to `cur`, handing the run on when it is full.
+void Push(Piece* cur, int64_t index, cv::Mat rgb, int64_t max_frames, const Emit& emit) {
+  if (cur->frames.empty()) cur->first = index;
+  cur->frames.push_back(std::move(rgb));
+  if (int64_t(cur->frames.size()) >= max_frames) {
+    emit(std::move(*cur));
+    *cur = Piece();
+  }
+}
+
+void Flush(Piece* cur, const Emit& emit) {
+  if (!cur->frames.empty()) emit(std::move(*cur));
+  *cur = Piece();
+}
+
+// Decodes a video, handing on runs split at decode failures, so memory stays bounded by one
+// episode whatever the video's length. Returns false when the file is not a readable video.
+bool DecodeVideo(const std::string& path, int size, int64_t max_frames, const Emit& emit, double* fps, int64_t* decoded,
+                 int64_t* failed, std::vector<std::string>* notes) {
   cv::VideoCapture cap;
   try {
     if (!cap.open(path, cv::CAP_FFMPEG)) return false;
@@ -124,10 +144,6 @@ bool DecodeVideo(const std::string& path, int size, std::vector<Piece>* pieces, 
   int64_t index = 0, consecutive_fail = 0;
   Piece cur;
   cv::Mat frame;
-  auto close_piece = [&] {
-    if (!cur.frames.empty()) pieces->push_back(std::move(cur));
-    cur = Piece();
-  };
   while (true) {
     bool ok = false;
     try {
@@ -149,9 +165,9 @@ bool DecodeVideo(const std::string& path, int size, std::vector<Piece>* pieces, 
           index = by_time;
         }
       }
-      if (consecutive_fail > 0) close_piece();  // a gap: split rather than stitch
-      if (cur.frames.empty()) cur.first = index;
-      cur.frames.push_back(LetterboxRgb(frame, size));
+      if (consecutive_fail > 0) Flush(&cur, emit);  // a gap: split rather than stitch
+      Push(&cur, index, LetterboxRgb(frame, size), max_frames, emit);
+      ++*decoded;
       consecutive_fail = 0;
       ++index;
       continue;
@@ -168,18 +184,15 @@ bool DecodeVideo(const std::string& path, int size, std::vector<Piece>* pieces, 
       break;
     }
   }
-  close_piece();
-  if (pieces->empty()) return true;
-  int64_t decoded = 0;
-  for (const auto& p : *pieces) decoded += int64_t(p.frames.size());
-  if (announced > 0 && decoded < announced && notes->empty())
+  Flush(&cur, emit);
+  if (*decoded > 0 && announced > 0 && *decoded < announced && notes->empty())
     notes->push_back(fmt::format("{}: decoded {} of {} announced frames; if frames are missing inside the file, an action "
-                                 "file for it may be out of step after them", path, decoded, announced));
+                                 "file for it may be out of step after them", path, *decoded, announced));
   return true;
 }
 
-void DecodeFolder(const std::string& dir, int size, std::vector<Piece>* pieces, int64_t* failed,
-                  std::vector<std::string>* notes) {
+void DecodeFolder(const std::string& dir, int size, int64_t max_frames, const Emit& emit, int64_t* decoded,
+                  int64_t* failed, std::vector<std::string>* notes) {
   const auto images = ImagesIn(dir);
   Piece cur;
   for (size_t i = 0; i < images.size(); ++i) {
@@ -191,14 +204,26 @@ void DecodeFolder(const std::string& dir, int size, std::vector<Piece>* pieces, 
     if (img.empty()) {
       ++*failed;
       notes->push_back(fmt::format("{}: cannot decode image, episode split here", images[i].string()));
-      if (!cur.frames.empty()) pieces->push_back(std::move(cur));
-      cur = Piece();
+      Flush(&cur, emit);
       continue;
     }
-    if (cur.frames.empty()) cur.first = int64_t(i);
-    cur.frames.push_back(LetterboxRgb(img, size));
+    Push(&cur, int64_t(i), LetterboxRgb(img, size), max_frames, emit);
+    ++*decoded;
   }
-  if (!cur.frames.empty()) pieces->push_back(std::move(cur));
+  Flush(&cur, emit);
+}
+
+// Frames a source announces before decoding (video frame count, images in a folder); -1 unknown.
+int64_t AnnouncedFrames(const Source& src) {
+  if (src.is_folder) return int64_t(ImagesIn(src.path).size());
+  cv::VideoCapture cap;
+  try {
+    if (!cap.open(src.path, cv::CAP_FFMPEG)) return -1;
+  } catch (const cv::Exception&) {
+    return -1;
+  }
+  const double n = cap.get(cv::CAP_PROP_FRAME_COUNT);
+  return n > 0 ? int64_t(n) : -1;
 }
 
 }  // namespace
@@ -282,10 +307,9 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
   std::string action_dim_from;
   for (const auto& src : sources) {
     ++report.sources;
-    std::vector<Piece> pieces;  // all of a source's frames: memory grows with the video (see README)
     std::vector<std::string> notes;
     double fps = 0;
-    int64_t failed = 0;
+    int64_t decoded = 0, failed = 0;
     auto skip = [&](const std::string& msg) {
       if (options.strict) throw UserError(msg);
       report.warnings.push_back(msg);
@@ -297,32 +321,17 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
                        "another dataset)", src.path));
       continue;
     }
-    if (src.is_folder) {
-      DecodeFolder(src.path, size, &pieces, &failed, &notes);
-    } else if (!DecodeVideo(src.path, size, &pieces, &fps, &failed, &notes)) {
-      skip(fmt::format("{}: cannot be opened as a video (empty, not a video, or an unsupported codec); skipped", src.path));
-      continue;
-    }
-    if (pieces.empty()) {
-      skip(fmt::format("{}: no frame could be decoded; skipped", src.path));
-      continue;
-    }
-    for (const auto& n : notes) {
-      if (options.strict) throw UserError(n);
-      report.warnings.push_back(n);
-      spdlog::warn("{}", n);
-    }
-    report.failed_frames += failed;
-
+    // Actions are read and checked before any frame is decoded.
     std::vector<float> actions;
     int64_t rows = 0;
     int cols = 0;
     if (!src.action_file.empty()) {
       try {
         actions = ReadActionFile(src.action_file, &rows, &cols);
-        const int64_t last = pieces.back().first + int64_t(pieces.back().frames.size());
-        GDLAM_CHECK(rows >= last, "{}: {} action rows, but {} has at least {} frames (one row per frame expected)",
-                    src.action_file, rows, src.path, last);
+        const int64_t announced = AnnouncedFrames(src);
+        GDLAM_CHECK(announced < 0 || rows >= announced,
+                    "{}: {} action rows, but {} announces {} frames (one row per frame expected)", src.action_file, rows,
+                    src.path, announced);
         GDLAM_CHECK(action_dim < 0 || cols == action_dim, "{}: {} action columns, but {} has {}", src.action_file, cols,
                     action_dim_from, action_dim);
       } catch (const UserError& e) {
@@ -331,46 +340,65 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
       }
     }
     const int adim = src.action_file.empty() ? 0 : cols;
-    if (action_dim < 0) {
-      action_dim = adim;
-      action_dim_from = src.action_file.empty() ? src.path : src.action_file;
-    }
+    const int64_t episodes_before = report.episodes;
 
-    for (const auto& piece : pieces) {
+    // Each run the decoder hands on becomes one episode, written at once.
+    bool actions_ran_out = false;
+    const Emit write = [&](Piece&& piece) {
       const int64_t n = int64_t(piece.frames.size());
+      if (actions_ran_out) return;
+      if (adim > 0 && piece.first + n > rows) {
+        actions_ran_out = true;
+        const auto msg = fmt::format("{}: {} action rows, but {} has more frames; frames from {} on are dropped",
+                                     src.action_file, rows, src.path, std::max(piece.first, rows));
+        if (options.strict) throw UserError(msg);
+        report.warnings.push_back(msg);
+        spdlog::warn("{}", msg);
+        return;
+      }
       if (n <= stride) {
         ++report.short_pieces;
         const auto msg = fmt::format("{}: frames {}..{} ({} frames) are fewer than data.stride + 1 = {}; skipped", src.path,
                                      piece.first, piece.first + n - 1, n, stride + 1);
         report.warnings.push_back(msg);
         spdlog::info("{}", msg);
-        continue;
+        return;
       }
-      for (int64_t off = 0; off < n; off += options.max_episode_frames) {
-        const int64_t len = std::min(options.max_episode_frames, n - off);
-        if (len <= stride) {  // tail after the last full cut: too short for a pair
-          ++report.short_pieces;
-          break;
-        }
-        Episode ep;
-        ep.num_frames = len;
-        ep.height = ep.width = size;
-        const size_t plane = size_t(size) * size_t(size) * 3;
-        ep.frames.resize(size_t(len) * plane);
-        for (int64_t i = 0; i < len; ++i)
-          std::memcpy(ep.frames.data() + size_t(i) * plane, piece.frames[size_t(off + i)].data, plane);
-        ep.action_dim = adim;
-        if (adim > 0) {
-          const int64_t first = piece.first + off;
-          ep.actions.assign(actions.begin() + first * adim, actions.begin() + (first + len) * adim);
-        }
-        ep.fps = fps > 0 && std::isfinite(fps) ? fps : cfg.data().default_fps();
-        ep.source = fmt::format("{} frames {}..{}", src.path, piece.first + off, piece.first + off + len - 1);
-        ep.split = "ingest";
-        writer.Add(ep);
-        ++report.episodes;
-        report.frames += len;
-      }
+      Episode ep;
+      ep.num_frames = n;
+      ep.height = ep.width = size;
+      const size_t plane = size_t(size) * size_t(size) * 3;
+      ep.frames.resize(size_t(n) * plane);
+      for (int64_t i = 0; i < n; ++i) std::memcpy(ep.frames.data() + size_t(i) * plane, piece.frames[size_t(i)].data, plane);
+      piece.frames.clear();
+      ep.action_dim = adim;
+      if (adim > 0) ep.actions.assign(actions.begin() + piece.first * adim, actions.begin() + (piece.first + n) * adim);
+      ep.fps = fps > 0 && std::isfinite(fps) ? fps : cfg.data().default_fps();
+      ep.source = fmt::format("{} frames {}..{}", src.path, piece.first, piece.first + n - 1);
+      ep.split = "ingest";
+      writer.Add(ep);
+      ++report.episodes;
+      report.frames += n;
+    };
+    if (src.is_folder) {
+      DecodeFolder(src.path, size, options.max_episode_frames, write, &decoded, &failed, &notes);
+    } else if (!DecodeVideo(src.path, size, options.max_episode_frames, write, &fps, &decoded, &failed, &notes)) {
+      skip(fmt::format("{}: cannot be opened as a video (empty, not a video, or an unsupported codec); skipped", src.path));
+      continue;
+    }
+    for (const auto& n : notes) {
+      if (options.strict) throw UserError(n);
+      report.warnings.push_back(n);
+      spdlog::warn("{}", n);
+    }
+    report.failed_frames += failed;
+    if (decoded == 0) {
+      skip(fmt::format("{}: no frame could be decoded; skipped", src.path));
+      continue;
+    }
+    if (report.episodes > episodes_before && action_dim < 0) {
+      action_dim = adim;
+      action_dim_from = src.action_file.empty() ? src.path : src.action_file;
     }
   }
   GDLAM_CHECK(report.episodes > 0, "{}: nothing to write: no input gave an episode with more than data.stride = {} frames",

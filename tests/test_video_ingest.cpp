@@ -157,5 +157,22 @@ TEST_F(IngestTest, ActionSidecarsCsvAndNpy) {
   EXPECT_NE(all.find("c.actions.csv"), std::string::npos) << all;
 }
 
+TEST_F(IngestTest, LongVideosAreCutIntoEpisodesWithAlignedActions) {
+  const auto v = WriteVideo("long.avi", 25);
+  {
+    std::ofstream csv(root_ / "long.actions.csv");
+    for (int t = 0; t < 25; ++t) csv << t << ",0,0,0,0,0,1\n";
+  }
+  IngestOptions opt;
+  opt.max_episode_frames = 10;
+  const auto r = Ingest({v}, Out(), cfg_, opt);
+  EXPECT_EQ(r.episodes, 3);  // 10 + 10 + 5, written as they are decoded
+  auto store = EpisodeStore::Open(Out());
+  ASSERT_EQ(store->episodes().size(), 3u);
+  EXPECT_EQ(store->episodes()[2].num_frames, 5);
+  EXPECT_EQ(store->actions(1)[0], 10.0f);  // row of source frame 10
+  EXPECT_EQ(store->actions(2)[4 * 7], 24.0f);
+}
+
 }  // namespace
 }  // namespace gdlam::data
