@@ -19,3 +19,8 @@ gdlam_test(test_safetensors_asan
 target_include_directories(test_safetensors_asan PRIVATE ${PROJECT_SOURCE_DIR})
 target_compile_options(test_safetensors_asan PRIVATE -fsanitize=address -fno-omit-frame-pointer)
 target_link_options(test_safetensors_asan PRIVATE -fsanitize=address)
+gdlam_test(test_model SOURCES test_model.cpp DEPS gdlam_model gdlam_config)
+gdlam_use_torch(test_model)
+target_compile_definitions(test_model PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+gdlam_test(test_tokenizer SOURCES test_tokenizer.cpp DEPS gdlam_model)
+gdlam_use_torch(test_tokenizer)

@@ -1,0 +1,127 @@
+#include "model/gdlam_model.h"
+
+#include <spdlog/spdlog.h>
+
+#include "common/error.h"  // GDLAM_CHECK
+
+namespace gdlam::model {
+
+torch::Tensor ToSignedUnit(const torch::Tensor& x, bool imagenet) {
+  if (!imagenet) return 2 * x - 1;
+  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({1, 3, 1, 1});
+  const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}).view({1, 3, 1, 1});
+  return 2 * (x * sd + mean) - 1;
+}
+
+GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights_arg) : cfg_(cfg) {
+  const auto& m = cfg.model();
+  const std::string weights = weights_arg.empty() ? m.tokenizer().weights() : weights_arg;
+  arch_ = ResolveTokenizerArch(m.tokenizer(), cfg.data().image_size(), weights);
+  const int64_t D = arch_.hidden, d = m.latent_dim(), N = m.num_groups(), G = arch_.grid(), T = m.tokens_per_group();
+  GDLAM_CHECK(D % m.delta_encoder().num_heads() == 0, "model.delta_encoder.num_heads = {} does not divide the tokenizer width {}",
+              m.delta_encoder().num_heads(), D);
+  tokenizer = register_module("tokenizer", Tokenizer(arch_));
+  if (!weights.empty()) {
+    GDLAM_CHECK(arch_.kind == pb::TokenizerConfig::DINOV2, "{}: weights given but model.tokenizer.kind is PATCH", weights);
+    tokenizer->LoadSafetensors(weights);
+  } else if (arch_.kind == pb::TokenizerConfig::DINOV2) {
+    spdlog::info("tokenizer: no weights given (--weights or model.tokenizer.weights): random DINOv2-shaped weights");
+  }
+  delta_encoder = register_module(
+      "delta_encoder", DeltaEncoder(DeltaEncoderOptions(D, d, G)
+                                        .depth(m.delta_encoder().depth())
+                                        .heads(m.delta_encoder().num_heads())
+                                        .mlp_ratio(m.delta_encoder().mlp_ratio())
+                                        .layer_scale_init(m.delta_encoder().layer_scale_init())));
+  const auto& ge = m.grouped_encoder();
+  grouped_encoder = register_module("grouped_encoder", GroupedEncoder(GroupedEncoderOptions(d, N, G)
+                                                                          .tokens_per_group(T)
+                                                                          .width(ge.width())
+                                                                          .depth(ge.depth())
+                                                                          .heads(ge.num_heads())
+                                                                          .mlp_ratio(ge.mlp_ratio())
+                                                                          .logvar_min(ge.logvar_min())
+                                                                          .logvar_max(ge.logvar_max())
+                                                                          .shared_bottleneck(m.ablation().shared_bottleneck())));
+  const auto& p = m.predictor();
+  predictor = register_module("predictor", GroupedPredictor(GroupedPredictorOptions(d, N, G)
+                                                                .tokens_per_group(T)
+                                                                .width(p.width())
+                                                                .depth(p.depth())
+                                                                .heads(p.num_heads())
+                                                                .mlp_ratio(p.mlp_ratio())
+                                                                .gate(SpatialGateOptions(N, d, G)
+                                                                          .gate_grid(p.gate_grid())
+                                                                          .hidden(p.gate_hidden())
+                                                                          .init_bias(p.gate_init_bias())
+                                                                          .nonzero_init(m.ablation().nonzero_gate_init())
+                                                                          .uniform(m.ablation().uniform_gate()))));
+  pixel_decoder = register_module("pixel_decoder", PixelDecoder(d, m.pixel_decoder().width(), G, arch_.patch));
+  if (!m.pixel_decoder().lpips_weights().empty()) {
+    lpips = register_module("lpips", Lpips());
+    lpips->LoadSafetensors(m.pixel_decoder().lpips_weights());
+  } else {
+    spdlog::info("LPIPS off: no model.pixel_decoder.lpips_weights given; the pixel loss is MSE only");
+  }
+  if (m.ablation().uniform_gate()) spdlog::info("ablation: uniform gate (every gate is 1)");
+  if (m.ablation().shared_bottleneck()) spdlog::info("ablation: shared bottleneck (one head, split post hoc)");
+  if (m.ablation().nonzero_gate_init()) spdlog::info("ablation: non-zero gate init");
+}
+
+torch::Tensor GdlamModelImpl::Tokenize(const torch::Tensor& x) { return tokenizer(x); }
+
+std::pair<DeltaEncoding, DeltaEncoding> GdlamModelImpl::EncodeFrames(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+  const int64_t B = x_t.size(0);
+  auto u = tokenizer(torch::cat({x_t, x_t1}, 0));  // both frames in one batch
+  auto e = delta_encoder(u);
+  return {{e.z.narrow(0, 0, B), e.c.narrow(0, 0, B)}, {e.z.narrow(0, B, B), e.c.narrow(0, B, B)}};
+}
+
+GroupLatents GdlamModelImpl::Encode(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+  auto [e_t, e_t1] = EncodeFrames(x_t, x_t1);
+  return grouped_encoder(e_t.c, e_t1.c);
+}
+
+Prediction GdlamModelImpl::Predict(const torch::Tensor& c_t, const torch::Tensor& a) { return predictor(c_t, a); }
+
+torch::Tensor GdlamModelImpl::Gates(const torch::Tensor& a) { return predictor->gate(a); }
+
+torch::Tensor GdlamModelImpl::Decode(const torch::Tensor& c) { return pixel_decoder(c); }
+
+StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tensor& x_t1, const LossWeights& w,
+                                    double anti_leak_p) {
+  // x_t, x_t1: [B, 3, H, W]
+  StepOutputs out;
+  const int64_t B = x_t.size(0);
+  auto [e_t, e_t1] = EncodeFrames(x_t, x_t1);
+  out.c_t = e_t.c;
+  out.c_t1 = e_t1.c;
+  out.latents = grouped_encoder(e_t.c, e_t1.c);  // the action is always inferred from (z_t, z_{t+1})
+  const auto target = e_t1.c.detach();           // sg[z_{t+1}]
+  // Anti-leak (DESIGN 5): with probability p the predictor is fed sg[z_{t+1}] instead of z_t.
+  out.anti_leak = torch::rand({B}) < anti_leak_p;
+  auto input = torch::where(out.anti_leak.view({B, 1, 1}), target, e_t.c);
+  out.prediction = predictor(input, out.latents.a);
+
+  auto& L = out.loss;
+  L.latent_mse = LossLatentMse(out.prediction.z, target);
+  L.latent_cos = LossLatentCos(out.prediction.z, target);
+  L.anchor = (pixel_decoder(e_t.c) - x_t).pow(2).mean();  // current frame from its own tokens
+  auto x_hat = pixel_decoder(out.prediction.z);           // decoded future frame
+  L.pixel_mse = (x_hat - x_t1).pow(2).mean();
+  const bool imagenet = cfg_.data().normalize() == pb::DataConfig::IMAGENET;
+  L.pixel_lpips = has_lpips() ? lpips(ToSignedUnit(x_hat, imagenet), ToSignedUnit(x_t1, imagenet)).mean()
+                              : torch::zeros({});
+  L.rec = w.pixel_mse * L.pixel_mse + w.pixel_lpips * L.pixel_lpips + w.anchor * L.anchor + w.latent_mse * L.latent_mse +
+          w.latent_cos * L.latent_cos;
+  L.kl_per_group = LossKlPerGroup(out.latents.mu, out.latents.logvar);
+  L.kl = L.kl_per_group.sum();
+  L.mx = LossMx(out.latents.a);
+  L.gs = LossGs(out.latents.a);
+  L.ge = LossGe(out.prediction.gates);
+  L.orth = LossOrth(out.latents.a, cfg_.model().static_group());
+  L.total = L.rec + w.beta_kl * L.kl + w.lambda_mx * L.mx + w.lambda_gs * L.gs + w.lambda_ge * L.ge + w.lambda_orth * L.orth;
+  return out;
+}
+
+}  // namespace gdlam::model

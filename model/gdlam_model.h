@@ -1,0 +1,69 @@
+// The whole GDLAM model (section "Method", DESIGN 5): frozen tokenizer -> delta encoder and
+// compressor -> grouped action encoder -> gated grouped predictor, plus the auxiliary pixel
+// decoder, and the objective of section "Disentanglement Objectives". The interfaces later work
+// needs are batched: Tokenize, Encode (pair -> group latents), Predict, Gates, Decode.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <string>
+
+#include "model/delta_encoder.h"      // DeltaEncoder, DeltaEncoding
+#include "model/grouped_encoder.h"    // GroupedEncoder, GroupLatents
+#include "model/grouped_predictor.h"  // GroupedPredictor, Prediction
+#include "model/losses.h"             // LossWeights, LossTerms
+#include "model/lpips.h"              // Lpips
+#include "model/pixel_decoder.h"      // PixelDecoder
+#include "model/tokenizer.h"          // Tokenizer, TokenizerArch
+#include "proto/config.pb.h"          // pb::Config
+
+namespace gdlam::model {
+
+/// Everything one training forward produces.
+struct StepOutputs {
+  LossTerms loss;
+  GroupLatents latents;   // a, mu, logvar [B, N, tau, d]
+  Prediction prediction;  // z [B, P, d], gates [B, N, P]
+  torch::Tensor c_t, c_t1;            // [B, P, d] compressed tokens of both frames
+  torch::Tensor anti_leak;            // [B] bool: samples whose predictor input was sg[c_t1]
+};
+
+class GdlamModelImpl : public torch::nn::Module {
+ public:
+  /// Builds the model of `cfg`; `weights` (or model.tokenizer.weights) loads the tokenizer.
+  explicit GdlamModelImpl(const pb::Config& cfg, const std::string& weights = "");
+
+  /// x: [B, 3, H, W] normalised pixels -> u: [B, P, D] (frozen, no grad).
+  torch::Tensor Tokenize(const torch::Tensor& x);
+  /// Both frames through the delta encoder and compressor in one batched call.
+  std::pair<DeltaEncoding, DeltaEncoding> EncodeFrames(const torch::Tensor& x_t, const torch::Tensor& x_t1);
+  /// The pair's group latents (eval mode: a = renorm(mu)).
+  GroupLatents Encode(const torch::Tensor& x_t, const torch::Tensor& x_t1);
+  /// c_t: [B, P, d] tokens, a: [B, N, tau, d] -> predicted future tokens and gates.
+  Prediction Predict(const torch::Tensor& c_t, const torch::Tensor& a);
+  /// Gate maps [B, N, P] of group latents a.
+  torch::Tensor Gates(const torch::Tensor& a);
+  /// Tokens [B, P, d] -> pixels [B, 3, H, W].
+  torch::Tensor Decode(const torch::Tensor& c);
+  /// One training forward with every loss term; anti_leak_p from the step's plan.
+  StepOutputs Forward(const torch::Tensor& x_t, const torch::Tensor& x_t1, const LossWeights& w, double anti_leak_p);
+
+  const TokenizerArch& arch() const { return arch_; }
+  int64_t grid() const { return arch_.grid(); }
+  bool has_lpips() const { return !lpips.is_empty(); }
+
+  TokenizerArch arch_;
+  pb::Config cfg_;
+  Tokenizer tokenizer{nullptr};
+  DeltaEncoder delta_encoder{nullptr};
+  GroupedEncoder grouped_encoder{nullptr};
+  GroupedPredictor predictor{nullptr};
+  PixelDecoder pixel_decoder{nullptr};
+  Lpips lpips{nullptr};
+};
+TORCH_MODULE(GdlamModel);
+
+/// Pixels in the loader's normalisation -> [-1, 1] (what LPIPS expects).
+torch::Tensor ToSignedUnit(const torch::Tensor& x, bool imagenet);
+
+}  // namespace gdlam::model

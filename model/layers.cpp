@@ -1,0 +1,60 @@
+#include "model/layers.h"
+
+#include <cmath>
+
+namespace gdlam::model {
+
+torch::Tensor MultiHeadAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v) {
+  // [B, L, H, dh] -> [B, H, L, dh]
+  const auto qh = q.transpose(1, 2), kh = k.transpose(1, 2), vh = v.transpose(1, 2);
+  const double scale = 1.0 / std::sqrt(double(q.size(-1)));
+  auto w = torch::softmax(torch::matmul(qh, kh.transpose(-2, -1)) * scale, -1);
+  auto o = torch::matmul(w, vh);  // [B, H, Lq, dh]
+  return o.transpose(1, 2).reshape({q.size(0), q.size(1), q.size(2) * q.size(3)});
+}
+
+AttentionImpl::AttentionImpl(const AttentionOptions& o) : options(o) {
+  const int64_t kv = o.kv_dim() > 0 ? o.kv_dim() : o.dim();
+  query = register_module("query", torch::nn::Linear(o.dim(), o.dim()));
+  key = register_module("key", torch::nn::Linear(kv, o.dim()));
+  value = register_module("value", torch::nn::Linear(kv, o.dim()));
+  out = register_module("out", torch::nn::Linear(o.dim(), o.dim()));
+}
+
+torch::Tensor AttentionImpl::forward(const torch::Tensor& x, const torch::Tensor& kv) {
+  // x: [B, Lq, dim], kv: [B, Lk, kv_dim]
+  const int64_t B = x.size(0), H = options.heads(), dh = options.dim() / H;
+  auto q = query(x).view({B, x.size(1), H, dh});
+  auto k = key(kv).view({B, kv.size(1), H, dh});
+  auto v = value(kv).view({B, kv.size(1), H, dh});
+  return out(MultiHeadAttention(q, k, v));
+}
+
+MlpImpl::MlpImpl(int64_t dim, int64_t hidden) {
+  fc1 = register_module("fc1", torch::nn::Linear(dim, hidden));
+  fc2 = register_module("fc2", torch::nn::Linear(hidden, dim));
+}
+
+torch::Tensor MlpImpl::forward(const torch::Tensor& x) { return fc2(torch::gelu(fc1(x))); }
+
+torch::Tensor Sinusoidal2d(int64_t grid_h, int64_t grid_w, int64_t dim) {
+  const int64_t quarter = std::max<int64_t>(1, dim / 4);
+  auto omega = torch::arange(quarter, torch::kFloat) / double(quarter);
+  omega = 1.0 / torch::pow(10000.0, omega);  // [quarter]
+  auto ys = torch::arange(grid_h, torch::kFloat), xs = torch::arange(grid_w, torch::kFloat);
+  auto grid = torch::meshgrid({ys, xs}, "ij");
+  auto y = grid[0].reshape({-1, 1}) * omega.reshape({1, -1});  // [P, quarter]
+  auto x = grid[1].reshape({-1, 1}) * omega.reshape({1, -1});
+  auto emb = torch::cat({torch::sin(y), torch::cos(y), torch::sin(x), torch::cos(x)}, 1);  // [P, 4*quarter]
+  if (emb.size(1) < dim) emb = torch::cat({emb, torch::zeros({emb.size(0), dim - emb.size(1)})}, 1);
+  return emb.narrow(1, 0, dim).contiguous();
+}
+
+int64_t CountParameters(const torch::nn::Module& m, bool trainable_only) {
+  int64_t n = 0;
+  for (const auto& p : m.parameters())
+    if (!trainable_only || p.requires_grad()) n += p.numel();
+  return n;
+}
+
+}  // namespace gdlam::model

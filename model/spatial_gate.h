@@ -1,0 +1,36 @@
+// The spatial gate of section "Spatially Gated Routing Predictor" (Fig. overview (e)): per group,
+// pool a_g, map it through Linear-GELU-Linear-GELU-Linear to a gate_grid x gate_grid mask,
+// sigmoid, bilinear upsampling to the token grid: Gate^(g) in [0, 1]^P.
+// DESIGN 5: "zero-initialised final layer, so every gate starts closed" cannot hold literally
+// (sigmoid(0) = 0.5): the last layer has zero weights and bias gate_init_bias (-4, gate ~0.018).
+#pragma once
+
+#include <torch/torch.h>
+
+namespace gdlam::model {
+
+struct SpatialGateOptions {
+  SpatialGateOptions(int64_t groups, int64_t latent_dim, int64_t grid) : groups_(groups), latent_dim_(latent_dim), grid_(grid) {}
+  TORCH_ARG(int64_t, groups);
+  TORCH_ARG(int64_t, latent_dim);
+  TORCH_ARG(int64_t, grid);              // token grid side
+  TORCH_ARG(int64_t, gate_grid) = 14;    // the paper's 14 x 14 mask
+  TORCH_ARG(int64_t, hidden) = 256;
+  TORCH_ARG(double, init_bias) = -4;
+  TORCH_ARG(bool, nonzero_init) = false;  // ablation: random final layer, bias 0
+  TORCH_ARG(bool, uniform) = false;       // ablation: every gate is exactly 1
+};
+
+class SpatialGateImpl : public torch::nn::Module {
+ public:
+  explicit SpatialGateImpl(const SpatialGateOptions& o);
+  /// a: [B, N, tau, d] group latents -> gates [B, N, P].
+  torch::Tensor forward(const torch::Tensor& a);
+
+  SpatialGateOptions options;
+  // Per-group MLP weights, batched over groups: [N, in, out] and [N, out].
+  torch::Tensor w1, b1, w2, b2, w3, b3;
+};
+TORCH_MODULE(SpatialGate);
+
+}  // namespace gdlam::model

@@ -1,0 +1,207 @@
+// The GDLAM model (issue 3): identity at initialisation, each loss on hand-computed values,
+// group isolation, the batched group attention against a loop, shapes for N in {1, 2, 4, 8}
+// and both tokenizer kinds, and gradient flow on the smoke config.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "config/config.h"       // config::Load, config::LoadFromString
+#include "model/gdlam_model.h"   // GdlamModel
+#include "model/losses.h"        // Loss*
+
+namespace gdlam::model {
+namespace {
+
+const std::string kSrc = GDLAM_SOURCE_DIR;
+
+pb::Config Smoke(const std::vector<std::string>& overrides = {}) {
+  return config::Load(kSrc + "/configs/smoke.pbtxt", overrides);
+}
+
+torch::Tensor Images(int64_t B, int64_t size, int seed) {
+  torch::manual_seed(seed);
+  return torch::randn({B, 3, size, size});
+}
+
+double Scalar(const torch::Tensor& t) { return t.item<double>(); }
+
+TEST(Model, DeltaEncoderStartsAsLayerNormOfTheFrozenTokens) {
+  torch::manual_seed(0);
+  DeltaEncoder enc(DeltaEncoderOptions(64, 32, 8).depth(2).heads(2));
+  auto u = torch::randn({2, 64, 64});
+  auto z = enc->Fuse(u);
+  auto ln = torch::layer_norm(u, {64});
+  EXPECT_TRUE(torch::equal(z, ln)) << "max diff " << (z - ln).abs().max().item<float>();
+  auto c = enc->Compress(z);
+  EXPECT_EQ(c.sizes(), (std::vector<int64_t>{2, 64, 32}));
+  EXPECT_LT((c.norm(2, -1) - 1).abs().max().item<float>(), 1e-5);  // on the unit sphere
+}
+
+TEST(Model, PredictorStartsAsTheIdentityWithClosedGates) {
+  torch::manual_seed(1);
+  GroupedPredictor pred(GroupedPredictorOptions(32, 4, 8).width(64).depth(2).heads(2).gate(SpatialGateOptions(4, 32, 8).hidden(16)));
+  auto z = torch::nn::functional::normalize(torch::randn({3, 64, 32}), torch::nn::functional::NormalizeFuncOptions().dim(-1));
+  auto a = torch::nn::functional::normalize(torch::randn({3, 4, 1, 32}), torch::nn::functional::NormalizeFuncOptions().dim(-1));
+  auto out = pred(z, a);
+  auto renorm = torch::nn::functional::normalize(z, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
+  EXPECT_TRUE(torch::equal(out.z, renorm));
+  EXPECT_LT(out.gates.max().item<float>(), 0.05);  // sigmoid(-4) = 0.018
+  EXPECT_EQ(out.gates.sizes(), (std::vector<int64_t>{3, 4, 64}));
+}
+
+TEST(Losses, KlOfKnownGaussians) {
+  // mu = (1, 0), logvar = (0, ln 2): 0.5 [(1 + 1 - 1 - 0) + (0 + 2 - 1 - ln 2)] = 1 - 0.5 ln 2
+  auto mu = torch::tensor({1.0f, 0.0f}).view({1, 1, 1, 2});
+  auto lv = torch::tensor({0.0f, float(std::log(2.0))}).view({1, 1, 1, 2});
+  EXPECT_NEAR(Scalar(LossKlPerGroup(mu, lv)[0]), 1 - 0.5 * std::log(2.0), 1e-6);
+  EXPECT_NEAR(Scalar(LossKlPerGroup(torch::zeros({4, 3, 1, 5}), torch::zeros({4, 3, 1, 5})).sum()), 0.0, 1e-7);
+}
+
+TEST(Losses, MutualExclusivityIsMeanSquaredCosine) {
+  // (1,0), (0,1), (1,1): cos^2 = 0, 1/2, 1/2 -> 2/(3*2) * 1 = 1/3
+  auto a = torch::tensor({1.0f, 0.0f, 0.0f, 1.0f, 1.0f, 1.0f}).view({1, 3, 1, 2});
+  EXPECT_NEAR(Scalar(LossMx(a)), 1.0 / 3.0, 1e-6);
+  EXPECT_EQ(Scalar(LossMx(torch::ones({2, 1, 1, 4}))), 0.0);  // N = 1
+}
+
+TEST(Losses, GroupAndGateSparsityAreL1Means) {
+  auto a = torch::tensor({1.0f, -2.0f, 0.5f, 0.5f}).view({1, 2, 1, 2});  // ||.||_1 = 3 and 1
+  EXPECT_NEAR(Scalar(LossGs(a)), 2.0, 1e-6);
+  auto g = torch::tensor({0.2f, 0.4f, 0.6f, 1.0f}).view({1, 2, 2});  // 2.2 / (N P = 4)
+  EXPECT_NEAR(Scalar(LossGe(g)), 0.55, 1e-6);
+}
+
+TEST(Losses, OrthogonalityIsSquaredInnerProductWithTheStaticGroup) {
+  auto a = torch::tensor({1.0f, 0.0f, 0.5f, 0.5f, -2.0f, 1.0f}).view({1, 3, 1, 2});
+  EXPECT_NEAR(Scalar(LossOrth(a, 0)), 0.25 + 4.0, 1e-6);   // <a0,a1>^2 + <a0,a2>^2
+  EXPECT_NEAR(Scalar(LossOrth(a, 1)), 0.25 + 0.25, 1e-6);  // <a1,a0>^2 + <a1,a2>^2 = 0.25 + (-0.5)^2
+  EXPECT_EQ(Scalar(LossOrth(a, -1)), 0.0);                 // no static group
+}
+
+TEST(Losses, LatentMseAndCosine) {
+  auto pred = torch::tensor({1.0f, 0.0f, 1.0f, 0.0f}).view({1, 2, 2});
+  auto target = torch::tensor({0.0f, 1.0f, 1.0f, 0.0f}).view({1, 2, 2});
+  EXPECT_NEAR(Scalar(LossLatentMse(pred, target)), 0.5, 1e-6);  // (1 + 1 + 0 + 0) / 4
+  EXPECT_NEAR(Scalar(LossLatentCos(pred, target)), 0.5, 1e-6);  // (1 - 0 + 1 - 1) / 2
+  auto p = pred.clone().requires_grad_(true), t = target.clone().requires_grad_(true);
+  LossLatentMse(p, t).backward();
+  EXPECT_FALSE(t.grad().defined() && t.grad().abs().sum().item<float>() > 0);  // target is stop-gradient
+}
+
+TEST(Model, BatchedGroupCrossAttentionMatchesALoopOverGroups) {
+  torch::manual_seed(3);
+  const int64_t B = 2, P = 16, W = 32, N = 4, T = 2, d = 8, H = 4, dh = W / H;
+  GroupCrossAttention ca(W, H, N, d, T);
+  auto x = torch::randn({B, P, W}), a = torch::randn({B, N, T, d});
+  auto fast = ca(x, a);
+  double worst = 0;
+  for (int64_t g = 0; g < N; ++g) {
+    auto q = ca->query(x).view({B, P, H, dh});
+    auto k = (torch::matmul(a.select(1, g), ca->wk[g]) + ca->bk[g]).view({B, T, H, dh});
+    auto v = (torch::matmul(a.select(1, g), ca->wv[g]) + ca->bv[g]).view({B, T, H, dh});
+    auto ref = ca->out(MultiHeadAttention(q, k, v));
+    worst = std::max(worst, (fast.select(1, g) - ref).abs().max().item<double>());
+  }
+  std::printf("batched vs per-group loop: largest difference %.3g\n", worst);
+  EXPECT_LT(worst, 1e-5);
+  // tau = 1: attention over one key is the identity on its value, at every token.
+  GroupCrossAttention one(W, H, N, d, 1);
+  auto a1 = torch::randn({B, N, 1, d});
+  auto got = one(x, a1);
+  for (int64_t g = 0; g < N; ++g) {
+    auto ref = one->out(torch::matmul(a1.select(1, g).select(1, 0), one->wv[g]) + one->bv[g]);  // [B, W]
+    EXPECT_LT((got.select(1, g) - ref.unsqueeze(1)).abs().max().item<float>(), 1e-5);
+  }
+}
+
+TEST(Model, GroupIsolationReachesOnlyTheGroupsOwnHead) {
+  for (bool shared : {false, true}) {
+    SCOPED_TRACE(shared ? "shared bottleneck" : "isolated heads");
+    torch::manual_seed(4);
+    GdlamModel m(Smoke({shared ? "model.ablation.shared_bottleneck=true" : "model.ablation.shared_bottleneck=false"}));
+    m->train();
+    auto lat = m->Encode(Images(2, 64, 1), Images(2, 64, 2));
+    lat.a.select(1, 2).sum().backward();  // depends only on group 2's latent
+    if (shared) {
+      EXPECT_GT(m->grouped_encoder->shared_head->weight.grad().abs().sum().item<float>(), 0);
+    } else {
+      const auto g = m->grouped_encoder->head_weight.grad();
+      for (int64_t k = 0; k < 4; ++k) {
+        const float s = g[k].abs().sum().item<float>();
+        if (k == 2) {
+          EXPECT_GT(s, 0) << "group 2's own head got no gradient";
+        } else {
+          EXPECT_EQ(s, 0) << "group " << k << "'s head got gradient from group 2's latent";
+        }
+      }
+    }
+  }
+}
+
+TEST(Model, UniformGateAblationGivesOnes) {
+  GdlamModel m(Smoke({"model.ablation.uniform_gate=true"}));
+  auto a = torch::randn({2, 4, 1, 32});
+  EXPECT_TRUE(torch::equal(m->Gates(a), torch::ones({2, 4, 64})));
+  GdlamModel nz(Smoke({"model.ablation.nonzero_gate_init=true"}));
+  EXPECT_GT(nz->predictor->gate->w3.abs().sum().item<float>(), 0);
+}
+
+TEST(Model, ShapesForEveryGroupCountAndBothTokenizers) {
+  for (const char* kind : {"DINOV2", "PATCH"})
+    for (int N : {1, 2, 4, 8}) {
+      SCOPED_TRACE(std::string(kind) + " N=" + std::to_string(N));
+      GdlamModel m(Smoke({std::string("model.tokenizer.kind=") + kind, "model.num_groups=" + std::to_string(N)}));
+      m->train();
+      LossWeights w;
+      w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+      auto out = m->Forward(Images(2, 64, N), Images(2, 64, N + 1), w, 0.5);
+      EXPECT_EQ(out.latents.a.sizes(), (std::vector<int64_t>{2, N, 1, 32}));
+      EXPECT_EQ(out.latents.mu.dtype(), torch::kFloat);
+      EXPECT_EQ(out.prediction.z.sizes(), (std::vector<int64_t>{2, 64, 32}));
+      EXPECT_EQ(out.prediction.gates.sizes(), (std::vector<int64_t>{2, N, 64}));
+      EXPECT_EQ(out.loss.kl_per_group.sizes(), (std::vector<int64_t>{N}));
+      EXPECT_EQ(m->Decode(out.c_t).sizes(), (std::vector<int64_t>{2, 3, 64, 64}));
+      EXPECT_EQ(m->Tokenize(Images(1, 64, 0)).sizes(), (std::vector<int64_t>{1, 64, 64}));
+      EXPECT_TRUE(std::isfinite(out.loss.total.item<float>()));
+      if (N == 1) {
+        EXPECT_EQ(out.loss.mx.item<float>(), 0.0f);
+      }
+    }
+}
+
+TEST(Model, TrainingStepLowersTheLossAndReachesEveryParameter) {
+  torch::manual_seed(5);
+  GdlamModel m(Smoke());
+  m->train();
+  LossWeights w;
+  w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+  auto x_t = Images(4, 64, 10), x_t1 = Images(4, 64, 11);
+  std::vector<torch::Tensor> params;
+  for (auto& p : m->parameters())
+    if (p.requires_grad()) params.push_back(p);
+  torch::optim::AdamW opt(params, torch::optim::AdamWOptions(1e-3).weight_decay(1e-2));
+  float first = 0, last = 0;
+  std::map<std::string, bool> reached;
+  for (int step = 0; step < 6; ++step) {
+    torch::manual_seed(100);  // same noise each step: a fixed batch, a fixed objective
+    opt.zero_grad();
+    auto out = m->Forward(x_t, x_t1, w, 0.0);
+    out.loss.total.backward();
+    for (auto& item : m->named_parameters())
+      if (item.value().requires_grad() && item.value().grad().defined() && item.value().grad().abs().sum().item<float>() > 0)
+        reached[item.key()] = true;
+    if (step == 0) first = out.loss.total.item<float>();
+    last = out.loss.total.item<float>();
+    opt.step();
+  }
+  EXPECT_LT(last, first);
+  std::vector<std::string> never;
+  for (auto& item : m->named_parameters())
+    if (item.value().requires_grad() && !reached.count(item.key())) never.push_back(item.key());
+  for (const auto& n : never) std::printf("never reached: %s\n", n.c_str());
+  EXPECT_TRUE(never.empty()) << never.size() << " parameters never got a gradient, e.g. " << (never.empty() ? "" : never[0]);
+  for (auto& item : m->tokenizer->named_parameters()) EXPECT_FALSE(item.value().requires_grad()) << item.key();
+}
+
+}  // namespace
+}  // namespace gdlam::model
