@@ -23,5 +23,7 @@ struct ConfigArgs {
 void AddSynth(CLI::App* app);
 void AddIngest(CLI::App* app);
 void AddInspect(CLI::App* app);
+void AddTokenize(CLI::App* app);
+void AddModelInfo(CLI::App* app);
 
 }  // namespace gdlam::apps

@@ -4,7 +4,9 @@
 #include <cstdio>
 #include <exception>
 
-#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect
+#include <c10/util/Exception.h>  // c10::Error
+
+#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo
 #include "common/error.h"   // UserError
 #include "common/log.h"     // InitLogging
 
@@ -17,6 +19,8 @@ int main(int argc, char** argv) {
   gdlam::apps::AddSynth(&app);
   gdlam::apps::AddIngest(&app);
   gdlam::apps::AddInspect(&app);
+  gdlam::apps::AddTokenize(&app);
+  gdlam::apps::AddModelInfo(&app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -24,6 +28,10 @@ int main(int argc, char** argv) {
   } catch (const gdlam::UserError& e) {
     std::fprintf(stderr, "gdlam: error: %s\n", e.what());
     return 1;
+  } catch (const c10::Error& e) {
+    // A LibTorch failure is a bug of ours, not a user mistake: one line, without its backtrace.
+    std::fprintf(stderr, "gdlam: internal error in LibTorch (please report it): %s\n", e.what_without_backtrace());
+    return 2;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "gdlam: unexpected error (please report it): %s\n", e.what());
     return 2;

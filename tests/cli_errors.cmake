@@ -31,7 +31,9 @@ expect_error("missing.pbtxt: cannot open" synth --config ${WORK}/missing.pbtxt -
 expect_error("notes.txt: not an HDF5 file" inspect ${WORK}/notes.txt)
 expect_error("no such dataset" inspect ${WORK}/nothing)
 expect_error("nothing to write" ingest --out ${WORK}/mine ${WORK}/notes.txt)
-if(EXISTS ${WORK}/mine OR EXISTS ${WORK}/s)
+expect_error("notes.txt: cannot read as an image" tokenize --config ${SRC}/configs/smoke.pbtxt --image ${WORK}/notes.txt --out ${WORK}/t.npy)
+expect_error("notes.txt: header length" tokenize --config ${SRC}/configs/smoke.pbtxt --weights ${WORK}/notes.txt --image ${WORK}/notes.txt --out ${WORK}/t.npy)
+if(EXISTS ${WORK}/mine OR EXISTS ${WORK}/s OR EXISTS ${WORK}/t.npy)
   message(FATAL_ERROR "a failed command left output behind")
 endif()
 
@@ -45,4 +47,25 @@ execute_process(COMMAND ${GDLAM} inspect ${WORK}/ok RESULT_VARIABLE rc OUTPUT_VA
 string(FIND "${out}" "factors      15" at)
 if(NOT rc EQUAL 0 OR at EQUAL -1)
   message(FATAL_ERROR "gdlam inspect output unexpected:\n${out}")
+endif()
+
+# tokenize writes [P, D] tokens; model-info prints the compute table and agrees with the observer.
+execute_process(COMMAND ${GDLAM} synth --config ${SRC}/configs/smoke.pbtxt --out ${WORK}/v --set synth.num_episodes=1
+                --video ${WORK}/v.avi --video-episodes 1 RESULT_VARIABLE rc)
+execute_process(COMMAND ${GDLAM} ingest --config ${SRC}/configs/smoke.pbtxt --out ${WORK}/vi ${WORK}/v.avi RESULT_VARIABLE rc2)
+if(NOT rc EQUAL 0 OR NOT rc2 EQUAL 0)
+  message(FATAL_ERROR "synth --video / ingest of it failed")
+endif()
+file(WRITE ${WORK}/img.pgm "P2\n2 2\n255\n0 64\n128 255\n")
+execute_process(COMMAND ${GDLAM} tokenize --config ${SRC}/configs/smoke.pbtxt --image ${WORK}/img.pgm --out ${WORK}/tok.npy
+                RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+string(FIND "${out}" "64 patch tokens of width 64" at)
+if(NOT rc EQUAL 0 OR at EQUAL -1 OR NOT EXISTS ${WORK}/tok.npy)
+  message(FATAL_ERROR "gdlam tokenize failed:\n${out}\n${err}")
+endif()
+execute_process(COMMAND ${GDLAM} model-info --config ${SRC}/configs/smoke.pbtxt --runs 1
+                RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+string(FIND "${out}" "(ratio 1.0000)" at)
+if(NOT rc EQUAL 0 OR at EQUAL -1)
+  message(FATAL_ERROR "gdlam model-info: analytic and counted FLOPs differ or it failed:\n${out}\n${err}")
 endif()

@@ -1,0 +1,113 @@
+#include "model/profile.h"
+
+#include <ATen/record_function.h>  // at::addThreadLocalCallback, RecordFunctionCallback
+#include <c10/core/CPUAllocator.h> // c10::GetCPUAllocator, c10::SetCPUAllocator
+
+#include <atomic>
+#include <cstring>
+
+namespace gdlam::model {
+
+namespace {
+
+thread_local double t_flops = 0;
+thread_local std::map<std::string, double>* t_by_op = nullptr;
+
+int64_t Numel(c10::IntArrayRef s) {
+  int64_t n = 1;
+  for (auto d : s) n *= d;
+  return n;
+}
+
+std::unique_ptr<at::ObserverContext> OnStart(const at::RecordFunction& fn) {
+  const std::string name = fn.name();
+  auto in = fn.inputs();
+  auto tensor = [&](size_t i) -> c10::IntArrayRef {
+    return i < in.size() && in[i].isTensor() ? in[i].toTensor().sizes() : c10::IntArrayRef();
+  };
+  double f = 0;
+  if (name == "aten::mm") {
+    auto a = tensor(0), b = tensor(1);
+    if (a.size() == 2 && b.size() == 2) f = 2.0 * double(a[0]) * double(a[1]) * double(b[1]);
+  } else if (name == "aten::addmm") {
+    auto a = tensor(1), b = tensor(2);
+    if (a.size() == 2 && b.size() == 2) f = 2.0 * double(a[0]) * double(a[1]) * double(b[1]);
+  } else if (name == "aten::bmm" || name == "aten::baddbmm") {
+    const size_t o = name == "aten::bmm" ? 0 : 1;
+    auto a = tensor(o), b = tensor(o + 1);
+    if (a.size() == 3 && b.size() == 3) f = 2.0 * double(a[0]) * double(a[1]) * double(a[2]) * double(b[2]);
+  } else if (name == "aten::convolution") {
+    // convolution(input, weight, bias, stride, padding, dilation, transposed, output_padding, groups)
+    auto x = tensor(0), w = tensor(1);
+    if (x.size() == 4 && w.size() == 4 && in.size() >= 9) {
+      auto stride = in[3].toIntVector(), pad = in[4].toIntVector(), dil = in[5].toIntVector();
+      int64_t out = x[0] * w[0];
+      for (int k = 0; k < 2; ++k) out *= (x[2 + k] + 2 * pad[k] - dil[k] * (w[2 + k] - 1) - 1) / stride[k] + 1;
+      f = 2.0 * double(out) * double(Numel(w.slice(1)));
+    }
+  }
+  if (f > 0) {
+    t_flops += f;
+    if (t_by_op) (*t_by_op)[name] += f;
+  }
+  return nullptr;
+}
+
+// Live-byte counting allocator. The size sits in a 64-byte header so the data pointer doubles as
+// the context (what raw_allocate users of the CPU allocator require) and alignment is kept.
+std::atomic<int64_t> g_current{0}, g_peak{0};
+c10::Allocator* g_base = nullptr;
+constexpr size_t kHeader = 64;
+
+void CountingDelete(void* data) {
+  if (!data) return;
+  char* raw = static_cast<char*>(data) - kHeader;
+  int64_t n;
+  std::memcpy(&n, raw, sizeof(n));
+  g_current -= n;
+  g_base->raw_deallocate(raw);
+}
+
+struct CountingAllocator final : c10::Allocator {
+  c10::DataPtr allocate(size_t n) const override {
+    char* raw = static_cast<char*>(g_base->raw_allocate(n + kHeader));
+    const int64_t size = int64_t(n);
+    std::memcpy(raw, &size, sizeof(size));
+    const int64_t now = (g_current += size);
+    int64_t peak = g_peak.load();
+    while (now > peak && !g_peak.compare_exchange_weak(peak, now)) {
+    }
+    void* data = raw + kHeader;
+    return {data, data, &CountingDelete, c10::Device(c10::DeviceType::CPU)};
+  }
+  c10::DeleterFnPtr raw_deleter() const override { return &CountingDelete; }
+};
+
+}  // namespace
+
+FlopCounter::FlopCounter() {
+  t_flops = 0;
+  t_by_op = new std::map<std::string, double>();
+  handle_ = at::addThreadLocalCallback(at::RecordFunctionCallback(&OnStart).needsInputs(true).scopes({at::RecordScope::FUNCTION}));
+}
+
+FlopCounter::~FlopCounter() {
+  at::removeCallback(handle_);
+  delete t_by_op;
+  t_by_op = nullptr;
+}
+
+double FlopCounter::flops() const { return t_flops; }
+std::map<std::string, double> FlopCounter::by_op() const { return t_by_op ? *t_by_op : std::map<std::string, double>(); }
+
+void MemoryCounter::Install() {
+  static CountingAllocator alloc;
+  if (g_base) return;
+  g_base = c10::GetCPUAllocator();
+  c10::SetCPUAllocator(&alloc, /*priority=*/100);
+}
+int64_t MemoryCounter::current() { return g_current.load(); }
+int64_t MemoryCounter::peak() { return g_peak.load(); }
+void MemoryCounter::ResetPeak() { g_peak = g_current.load(); }
+
+}  // namespace gdlam::model
