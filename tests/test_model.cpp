@@ -5,9 +5,13 @@
 
 #include <cmath>
 
+#include "common/error.h"        // UserError
 #include "config/config.h"       // config::Load, config::LoadFromString
 #include "model/gdlam_model.h"   // GdlamModel
 #include "model/losses.h"        // Loss*
+#include "common/safetensors.h"  // WriteSafetensors
+
+#include <filesystem>
 
 namespace gdlam::model {
 namespace {
@@ -201,6 +205,46 @@ TEST(Model, TrainingStepLowersTheLossAndReachesEveryParameter) {
   for (const auto& n : never) std::printf("never reached: %s\n", n.c_str());
   EXPECT_TRUE(never.empty()) << never.size() << " parameters never got a gradient, e.g. " << (never.empty() ? "" : never[0]);
   for (auto& item : m->tokenizer->named_parameters()) EXPECT_FALSE(item.value().requires_grad()) << item.key();
+}
+
+TEST(Model, AntiLeakFeedsTheFutureTokensWithProbabilityP) {
+  GdlamModel m(Smoke());
+  m->train();
+  LossWeights w;
+  auto x_t = Images(6, 64, 20), x_t1 = Images(6, 64, 21);
+  auto all = m->Forward(x_t, x_t1, w, 1.0);
+  EXPECT_TRUE(all.anti_leak.all().item<bool>());
+  // At initialisation the predictor is the identity, so fed sg[c_t1] it predicts c_t1 exactly.
+  EXPECT_LT(all.loss.latent_mse.item<float>(), 1e-10);
+  auto none = m->Forward(x_t, x_t1, w, 0.0);
+  EXPECT_FALSE(none.anti_leak.any().item<bool>());
+  EXPECT_GT(none.loss.latent_mse.item<float>(), 1e-6);
+}
+
+TEST(Model, LpipsLoadsUserWeightsAndJoinsThePixelLoss) {
+  const auto dir = std::filesystem::temp_directory_path() / "gdlam_lpips";
+  std::filesystem::create_directories(dir);
+  torch::manual_seed(7);
+  Lpips reference;
+  std::map<std::string, TensorToWrite> w;
+  for (const auto& item : reference->named_parameters()) {
+    auto c = item.value().abs().contiguous();  // LPIPS's learned weights are non-negative
+    w[item.key()] = {c.sizes().vec(), std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel())};
+  }
+  const std::string path = (dir / "lpips_vgg.safetensors").string();
+  WriteSafetensors(path, w);
+  Lpips lp;
+  lp->LoadSafetensors(path);
+  auto x = torch::rand({2, 3, 32, 32}) * 2 - 1, y = torch::rand({2, 3, 32, 32}) * 2 - 1;
+  EXPECT_NEAR(lp(x, x).abs().max().item<float>(), 0.0f, 1e-6);
+  EXPECT_GT(lp(x, y).min().item<float>(), 0.0f);
+  GdlamModel m(Smoke({"model.pixel_decoder.lpips_weights=" + path}));
+  ASSERT_TRUE(m->has_lpips());
+  auto out = m->Forward(Images(2, 64, 1), Images(2, 64, 2), LossWeights(), 0.0);
+  EXPECT_GT(out.loss.pixel_lpips.item<float>(), 0.0f);
+  w.erase("lin0.model.1.weight");
+  WriteSafetensors(path, w);
+  EXPECT_THROW(lp->LoadSafetensors(path), UserError);
 }
 
 }  // namespace
