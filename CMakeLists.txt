@@ -17,6 +17,8 @@ endif()
 
 # Warnings on for our code; third-party headers come in as SYSTEM includes.
 set(GDLAM_WARNINGS -Wall -Wextra -Wno-unused-parameter)
+# We call the MPI C API only; its deprecated C++ bindings would need libmpi_cxx.
+add_compile_definitions(OMPI_SKIP_MPICXX=1 MPICH_SKIP_MPICXX=1)
 
 find_package(Protobuf REQUIRED)
 find_package(HDF5 REQUIRED COMPONENTS C)
@@ -39,6 +41,9 @@ add_subdirectory(config)
 add_subdirectory(sharding)
 add_subdirectory(data)
 add_subdirectory(model)
+add_subdirectory(checkpoints)
+add_subdirectory(worker)
+add_subdirectory(coordinator)
 add_subdirectory(apps)
 add_subdirectory(tests)
 add_subdirectory(bench)

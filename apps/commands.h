@@ -25,5 +25,7 @@ void AddIngest(CLI::App* app);
 void AddInspect(CLI::App* app);
 void AddTokenize(CLI::App* app);
 void AddModelInfo(CLI::App* app);
+/// `train` sets *exit_code (its ranks may exit non-zero without a UserError on rank 0).
+void AddTrain(CLI::App* app, const std::string* level, int* exit_code);
 
 }  // namespace gdlam::apps

@@ -13,6 +13,7 @@
 int main(int argc, char** argv) {
   CLI::App app{"gdlam: train, evaluate and export GDLAM latent action models"};
   app.require_subcommand(1);
+  app.fallthrough();  // --log-level also after the subcommand
   std::string level = "info";
   app.add_option("--log-level", level, "trace, debug, info, warn, error or off")->capture_default_str();
   app.parse_complete_callback([&] { gdlam::InitLogging(level); });
@@ -21,6 +22,8 @@ int main(int argc, char** argv) {
   gdlam::apps::AddInspect(&app);
   gdlam::apps::AddTokenize(&app);
   gdlam::apps::AddModelInfo(&app);
+  int exit_code = 0;
+  gdlam::apps::AddTrain(&app, &level, &exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -36,5 +39,5 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "gdlam: unexpected error (please report it): %s\n", e.what());
     return 2;
   }
-  return 0;
+  return exit_code;
 }

@@ -49,6 +49,8 @@ void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::Dat
   out->net_action.resize(size_t(B) * size_t(A));
   out->factors.resize(size_t(B) * size_t(K));
   out->pair = ids;
+  out->position.resize(size_t(B));
+  for (int b = 0; b < B; ++b) out->position[size_t(b)] = position + uint64_t(opt.rank) * uint64_t(B) + uint64_t(b);
   out->episode.resize(size_t(B));
   out->t.resize(size_t(B));
 

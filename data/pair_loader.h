@@ -38,6 +38,7 @@ struct Batch {
   std::vector<float> net_action;   // [B, A] Appendix B net relative action (A = 0: no actions)
   std::vector<float> factors;      // [B, K] pair factors (NetFactors)
   std::vector<uint64_t> pair;      // [B] pair index
+  std::vector<uint64_t> position;  // [B] global sample-stream position (keys per-sample noise)
   std::vector<int> episode;        // [B]
   std::vector<int64_t> t;          // [B] first frame of the pair
 };

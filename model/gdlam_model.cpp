@@ -89,17 +89,17 @@ torch::Tensor GdlamModelImpl::Gates(const torch::Tensor& a) { return predictor->
 torch::Tensor GdlamModelImpl::Decode(const torch::Tensor& c) { return pixel_decoder(c); }
 
 StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tensor& x_t1, const LossWeights& w,
-                                    double anti_leak_p) {
+                                    double anti_leak_p, const StepNoise& noise) {
   // x_t, x_t1: [B, 3, H, W]
   StepOutputs out;
   const int64_t B = x_t.size(0);
   auto [e_t, e_t1] = EncodeFrames(x_t, x_t1);
   out.c_t = e_t.c;
   out.c_t1 = e_t1.c;
-  out.latents = grouped_encoder(e_t.c, e_t1.c);  // the action is always inferred from (z_t, z_{t+1})
+  out.latents = grouped_encoder(e_t.c, e_t1.c, noise.eps);  // the action is always inferred from (z_t, z_{t+1})
   const auto target = e_t1.c.detach();           // sg[z_{t+1}]
   // Anti-leak (DESIGN 5): with probability p the predictor is fed sg[z_{t+1}] instead of z_t.
-  out.anti_leak = torch::rand({B}) < anti_leak_p;
+  out.anti_leak = (noise.anti_leak.defined() ? noise.anti_leak : torch::rand({B})) < anti_leak_p;
   auto input = torch::where(out.anti_leak.view({B, 1, 1}), target, e_t.c);
   out.prediction = predictor(input, out.latents.a);
 

@@ -28,6 +28,14 @@ struct StepOutputs {
   torch::Tensor anti_leak;            // [B] bool: samples whose predictor input was sg[c_t1]
 };
 
+/// The randomness of one step, drawn per sample by the caller so that a sample's noise does not
+/// depend on which worker or micro-batch it lands in (data-parallel runs then match a single
+/// process). Undefined tensors: drawn from LibTorch's global generator.
+struct StepNoise {
+  torch::Tensor eps;        // [B, N, tau, d] standard normal, the reparameterisation noise
+  torch::Tensor anti_leak;  // [B] uniform in [0, 1): sample b is anti-leaked when below p
+};
+
 class GdlamModelImpl : public torch::nn::Module {
  public:
   /// Builds the model of `cfg`; `weights` (or model.tokenizer.weights) loads the tokenizer.
@@ -46,7 +54,8 @@ class GdlamModelImpl : public torch::nn::Module {
   /// Tokens [B, P, d] -> pixels [B, 3, H, W].
   torch::Tensor Decode(const torch::Tensor& c);
   /// One training forward with every loss term; anti_leak_p from the step's plan.
-  StepOutputs Forward(const torch::Tensor& x_t, const torch::Tensor& x_t1, const LossWeights& w, double anti_leak_p);
+  StepOutputs Forward(const torch::Tensor& x_t, const torch::Tensor& x_t1, const LossWeights& w, double anti_leak_p,
+                      const StepNoise& noise = {});
 
   const TokenizerArch& arch() const { return arch_; }
   int64_t grid() const { return arch_.grid(); }

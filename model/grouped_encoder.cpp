@@ -54,7 +54,7 @@ torch::Tensor GroupedEncoderImpl::Trunk(const torch::Tensor& c_t, const torch::T
   return out_norm(q);
 }
 
-GroupLatents GroupedEncoderImpl::forward(const torch::Tensor& c_t, const torch::Tensor& c_t1) {
+GroupLatents GroupedEncoderImpl::forward(const torch::Tensor& c_t, const torch::Tensor& c_t1, const torch::Tensor& eps) {
   const int64_t B = c_t.size(0), N = options.groups(), T = options.tokens_per_group(), d = options.latent_dim();
   auto q = Trunk(c_t, c_t1);  // [B, N*tau, W]
   torch::Tensor stats;        // [B, N, tau, 2d]
@@ -69,7 +69,8 @@ GroupLatents GroupedEncoderImpl::forward(const torch::Tensor& c_t, const torch::
   auto logvar = torch::clamp(parts[1].to(torch::kFloat), options.logvar_min(), options.logvar_max());  // clamp delta_g
   torch::Tensor a;
   if (is_training()) {
-    a = mu + torch::exp(0.5 * logvar) * torch::randn_like(mu);  // reparameterised in fp32 (Appendix D)
+    const auto noise = eps.defined() ? eps.to(torch::kFloat) : torch::randn_like(mu);
+    a = mu + torch::exp(0.5 * logvar) * noise;  // reparameterised in fp32 (Appendix D)
   } else {
     a = mu;
   }

@@ -47,9 +47,10 @@ struct GroupLatents {
 class GroupedEncoderImpl : public torch::nn::Module {
  public:
   explicit GroupedEncoderImpl(const GroupedEncoderOptions& o);
-  /// c_t, c_t1: [B, P, d] compressed tokens of both frames. Samples in training mode; in eval
-  /// mode a = renorm(mu).
-  GroupLatents forward(const torch::Tensor& c_t, const torch::Tensor& c_t1);
+  /// c_t, c_t1: [B, P, d] compressed tokens of both frames. Samples in training mode (with the
+  /// given standard-normal `eps` [B, N, tau, d], or fresh noise when undefined); in eval mode
+  /// a = renorm(mu).
+  GroupLatents forward(const torch::Tensor& c_t, const torch::Tensor& c_t1, const torch::Tensor& eps = {});
   /// The trunk's output queries [B, N*tau, width] (before the variational heads).
   torch::Tensor Trunk(const torch::Tensor& c_t, const torch::Tensor& c_t1);
 

@@ -1,0 +1,18 @@
+// The coordinator (world rank 0, DESIGN 2): plans every step (schedules, checkpoint, stop), sends
+// the plan, collects the workers' reports without spinning, logs, commits checkpoints, keeps the
+// last K, watches for silent workers and handles SIGTERM / SIGINT / SIGUSR1. The loop reads like
+// marian's: plan, send, collect, log, maybe checkpoint.
+#pragma once
+
+#include "worker/protocol.h"  // TrainArgs
+
+namespace gdlam::coordinator {
+
+/// Returns the process exit code (0: finished or stopped by TERM/INT with a checkpoint).
+int RunCoordinator(const worker::TrainArgs& args);
+
+/// Checks a run directory against the config: a run dir written by another config is refused
+/// unless `force`. Creates the directory and records the config when it is new.
+void PrepareRunDir(const worker::TrainArgs& args);
+
+}  // namespace gdlam::coordinator

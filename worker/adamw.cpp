@@ -1,0 +1,32 @@
+#include "worker/adamw.h"
+
+#include <cmath>
+
+namespace gdlam::worker {
+
+AdamW::AdamW(std::vector<std::pair<std::string, torch::Tensor>> params, double beta1, double beta2, double eps,
+             double weight_decay)
+    : params_(std::move(params)), beta1_(beta1), beta2_(beta2), eps_(eps), wd_(weight_decay) {
+  for (const auto& [name, p] : params_) {
+    m_.push_back(torch::zeros_like(p));
+    v_.push_back(torch::zeros_like(p));
+  }
+}
+
+void AdamW::Step(double lr) {
+  torch::NoGradGuard no_grad;
+  ++t_;
+  const double bc1 = 1 - std::pow(beta1_, double(t_)), bc2 = 1 - std::pow(beta2_, double(t_));
+  for (size_t i = 0; i < params_.size(); ++i) {
+    auto& p = params_[i].second;
+    if (!p.grad().defined()) continue;
+    const auto& g = p.grad();
+    p.mul_(1 - lr * wd_);
+    m_[i].mul_(beta1_).add_(g, 1 - beta1_);
+    v_[i].mul_(beta2_).addcmul_(g, g, 1 - beta2_);
+    auto denom = (v_[i] / bc2).sqrt_().add_(eps_);
+    p.addcdiv_(m_[i], denom, -lr / bc1);
+  }
+}
+
+}  // namespace gdlam::worker

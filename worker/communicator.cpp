@@ -1,0 +1,84 @@
+#include "worker/communicator.h"
+
+#include <mpi.h>
+
+#include <vector>
+
+#include "worker/mpi_check.h"  // MPI_CHECK
+
+namespace gdlam::worker {
+
+namespace {
+
+class LocalCommunicator final : public Communicator {
+ public:
+  int rank() const override { return 0; }
+  int size() const override { return 1; }
+  void Broadcast(float*, size_t, int) override {}
+  void AllreduceSum(float*, size_t) override {}
+  double AllreduceMax(double v) override { return v; }
+  double AllreduceMin(double v) override { return v; }
+  int StartAllreduceSum(float*, size_t) override { return 0; }
+  bool Test(int) override { return true; }
+  void Wait(int) override {}
+};
+
+class MpiCommunicator final : public Communicator {
+ public:
+  explicit MpiCommunicator(MPI_Comm comm) : comm_(comm) {
+    MPI_CHECK(MPI_Comm_rank(comm_, &rank_));
+    MPI_CHECK(MPI_Comm_size(comm_, &size_));
+  }
+  int rank() const override { return rank_; }
+  int size() const override { return size_; }
+  void Broadcast(float* data, size_t n, int root) override {
+    for (size_t off = 0; off < n; off += kChunk)
+      MPI_CHECK(MPI_Bcast(data + off, int(std::min(kChunk, n - off)), MPI_FLOAT, root, comm_));
+  }
+  void AllreduceSum(float* data, size_t n) override {
+    for (size_t off = 0; off < n; off += kChunk)
+      MPI_CHECK(MPI_Allreduce(MPI_IN_PLACE, data + off, int(std::min(kChunk, n - off)), MPI_FLOAT, MPI_SUM, comm_));
+  }
+  double AllreduceMax(double v) override {
+    MPI_CHECK(MPI_Allreduce(MPI_IN_PLACE, &v, 1, MPI_DOUBLE, MPI_MAX, comm_));
+    return v;
+  }
+  double AllreduceMin(double v) override {
+    MPI_CHECK(MPI_Allreduce(MPI_IN_PLACE, &v, 1, MPI_DOUBLE, MPI_MIN, comm_));
+    return v;
+  }
+  int StartAllreduceSum(float* data, size_t n) override {
+    GDLAM_ASSERT(n <= size_t(INT32_MAX), "bucket of {} floats is too large for one MPI call", n);
+    requests_.push_back(MPI_REQUEST_NULL);
+    MPI_CHECK(MPI_Iallreduce(MPI_IN_PLACE, data, int(n), MPI_FLOAT, MPI_SUM, comm_, &requests_.back()));
+    return int(requests_.size()) - 1;
+  }
+  bool Test(int handle) override {
+    int done = 0;
+    MPI_CHECK(MPI_Test(&requests_.at(size_t(handle)), &done, MPI_STATUS_IGNORE));
+    return done != 0;
+  }
+  void Wait(int handle) override {
+    MPI_CHECK(MPI_Wait(&requests_.at(size_t(handle)), MPI_STATUS_IGNORE));
+    // Every handle of a step has been waited on once the last one is: recycle the slots.
+    bool all_done = true;
+    for (auto r : requests_) all_done = all_done && r == MPI_REQUEST_NULL;
+    if (all_done) requests_.clear();
+  }
+
+ private:
+  static constexpr size_t kChunk = size_t(1) << 28;  // MPI counts are int
+  MPI_Comm comm_;
+  int rank_ = 0, size_ = 1;
+  std::vector<MPI_Request> requests_;  // [handle]
+};
+
+}  // namespace
+
+std::unique_ptr<Communicator> MakeLocalCommunicator() { return std::make_unique<LocalCommunicator>(); }
+
+std::unique_ptr<Communicator> MakeMpiCommunicator(void* mpi_comm) {
+  return std::make_unique<MpiCommunicator>(*static_cast<MPI_Comm*>(mpi_comm));
+}
+
+}  // namespace gdlam::worker

@@ -1,0 +1,34 @@
+// Communication between the data-parallel workers, behind a small interface (STYLE "worker/",
+// marian's split) so the training step can run in-process in tests (LocalCommunicator, W = 1)
+// and over Open MPI in runs. MPI itself stays out of this header.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+
+namespace gdlam::worker {
+
+class Communicator {
+ public:
+  virtual ~Communicator() = default;
+  virtual int rank() const = 0;  // worker index 0..W-1
+  virtual int size() const = 0;  // W
+  virtual void Broadcast(float* data, size_t n, int root) = 0;
+  virtual void AllreduceSum(float* data, size_t n) = 0;
+  virtual double AllreduceMax(double v) = 0;
+  virtual double AllreduceMin(double v) = 0;
+  /// Starts a non-blocking in-place sum; returns a handle for Test / Wait.
+  virtual int StartAllreduceSum(float* data, size_t n) = 0;
+  /// Drives progress; true once the operation has completed.
+  virtual bool Test(int handle) = 0;
+  virtual void Wait(int handle) = 0;
+};
+
+/// The single-worker stand-in: every collective is the identity.
+std::unique_ptr<Communicator> MakeLocalCommunicator();
+
+/// Over an MPI communicator (MPI_Comm passed as its integer/pointer handle value).
+std::unique_ptr<Communicator> MakeMpiCommunicator(void* mpi_comm);
+
+}  // namespace gdlam::worker

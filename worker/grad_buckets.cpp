@@ -1,0 +1,104 @@
+#include "worker/grad_buckets.h"
+
+#include <chrono>
+
+#include "common/error.h"  // GDLAM_ASSERT
+
+namespace gdlam::worker {
+
+namespace {
+double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+}  // namespace
+
+GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm)
+    : params_(std::move(params)), comm_(comm) {
+  prescale_ = 1.0f / float(comm_->size());
+  const size_t cap = std::max<size_t>(1, size_t(bucket_mb * 1024 * 1024 / sizeof(float)));
+  slots_.resize(params_.size());
+  seen_.assign(params_.size(), false);
+  for (int i = int(params_.size()) - 1; i >= 0; --i) {  // reverse: the order backward yields them
+    const size_t n = size_t(params_[size_t(i)].numel());
+    if (buckets_.empty() || (buckets_.back().data.size() + n > cap && !buckets_.back().params.empty()))
+      buckets_.emplace_back();
+    auto& b = buckets_.back();
+    slots_[size_t(i)] = {int(buckets_.size()) - 1, b.data.size()};
+    b.params.push_back(i);
+    b.data.resize(b.data.size() + n);
+  }
+  for (size_t i = 0; i < params_.size(); ++i)
+    params_[i].register_hook([this, i](torch::Tensor g) {
+      OnGrad(int(i), g);
+      return g;
+    });
+}
+
+void GradBuckets::BeginBackward(bool communicate) {
+  armed_ = communicate;
+  next_start_ = 0;
+  first_start_ = 0;
+  std::fill(seen_.begin(), seen_.end(), false);
+  for (auto& b : buckets_) b.ready = 0, b.handle = -1, b.started = b.done = false;
+}
+
+void GradBuckets::OnGrad(int i, const torch::Tensor& grad) {
+  if (!armed_) return;
+  auto& p = params_[size_t(i)];
+  const auto& slot = slots_[size_t(i)];
+  auto& b = buckets_[size_t(slot.bucket)];
+  GDLAM_ASSERT(!seen_[size_t(i)], "gradient of parameter {} arrived twice in one backward", i);
+  seen_[size_t(i)] = true;
+  // The hook sees this backward's gradient before it is accumulated: add earlier micro-batches.
+  torch::NoGradGuard no_grad;
+  auto dst = torch::from_blob(b.data.data() + slot.offset, p.sizes(), torch::kFloat);
+  if (p.grad().defined()) torch::add_out(dst, p.grad(), grad).mul_(prescale_);
+  else torch::mul_out(dst, grad, prescale_);
+  if (++b.ready == int(b.params.size())) StartInOrder();
+  Progress();
+}
+
+void GradBuckets::StartInOrder() {
+  while (next_start_ < int(buckets_.size()) && buckets_[size_t(next_start_)].ready == int(buckets_[size_t(next_start_)].params.size())) {
+    auto& b = buckets_[size_t(next_start_)];
+    if (first_start_ == 0) first_start_ = Now();
+    b.handle = comm_->StartAllreduceSum(b.data.data(), b.data.size());
+    b.started = true;
+    ++next_start_;
+  }
+}
+
+void GradBuckets::Progress() {
+  for (auto& b : buckets_)
+    if (b.started && !b.done) b.done = comm_->Test(b.handle);
+}
+
+double GradBuckets::FinishBackward() {
+  GDLAM_ASSERT(armed_, "FinishBackward without a communicating backward");
+  const double t0 = Now();
+  // Parameters that got no gradient in this step contribute zeros (the same set on every worker).
+  for (size_t i = 0; i < params_.size(); ++i) {
+    if (seen_[i]) continue;
+    auto& b = buckets_[size_t(slots_[i].bucket)];
+    torch::NoGradGuard no_grad;
+    auto dst = torch::from_blob(b.data.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
+    if (params_[i].grad().defined()) torch::mul_out(dst, params_[i].grad(), prescale_);
+    else dst.zero_();
+    seen_[i] = true;
+    ++b.ready;
+  }
+  StartInOrder();
+  for (auto& b : buckets_)
+    if (!b.done) comm_->Wait(b.handle), b.done = true;
+  const double t1 = Now();
+  comm_total_s_ = first_start_ > 0 ? t1 - first_start_ : 0;
+  torch::NoGradGuard no_grad;
+  for (size_t i = 0; i < params_.size(); ++i) {
+    auto& b = buckets_[size_t(slots_[i].bucket)];
+    auto src = torch::from_blob(b.data.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
+    if (!params_[i].grad().defined()) params_[i].mutable_grad() = torch::zeros_like(params_[i]);
+    params_[i].mutable_grad().copy_(src);
+  }
+  armed_ = false;
+  return t1 - t0;
+}
+
+}  // namespace gdlam::worker

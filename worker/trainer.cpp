@@ -1,0 +1,189 @@
+#include "worker/trainer.h"
+
+#include <ATen/CPUGeneratorImpl.h>  // at::make_generator<at::CPUGeneratorImpl>
+
+#include <chrono>
+#include <cmath>
+
+#include "checkpoints/checkpoint.h"  // WriteTensors, ReadTensors, LoadInto
+#include "common/crc32c.h"           // Crc32c
+#include "common/error.h"            // GDLAM_CHECK
+#include "data/rng.h"                // SplitMix64
+
+namespace gdlam::worker {
+
+namespace {
+using Clock = std::chrono::steady_clock;
+double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+}  // namespace
+
+uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors) {
+  uint32_t crc = 0;
+  for (const auto& t : tensors) {
+    auto c = t.detach().contiguous();
+    crc = Crc32c(c.data_ptr(), size_t(c.numel()) * c.element_size(), crc);
+  }
+  return crc;
+}
+
+Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::EpisodeStore& store,
+                 data::LoaderState start)
+    : cfg_(cfg), comm_(comm) {
+  const int W = comm->size();
+  const int per_worker = cfg.train().batch_size() / W;
+  torch::manual_seed(int64_t(cfg.train().seed()));  // identical initial model on every worker
+  model_ = model::GdlamModel(cfg, weights);
+  model_->train();
+  std::vector<torch::Tensor> params, frozen;
+  for (auto& item : model_->named_parameters()) {
+    if (item.value().requires_grad()) {
+      trainable_.emplace_back(item.key(), item.value());
+      params.push_back(item.value());
+    } else {
+      frozen.push_back(item.value());
+    }
+  }
+  tokenizer_crc_ = TensorsCrc(frozen);
+  const auto& t = cfg.train();
+  adamw_ = std::make_unique<AdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay());
+  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm);
+  data::LoaderOptions lo;
+  lo.world = W;
+  lo.rank = comm->rank();
+  lo.per_worker_batch = per_worker;
+  lo.state = start;
+  loader_ = std::make_unique<data::PairLoader>(store, cfg.data(), lo);
+}
+
+void Trainer::SyncParameters() {
+  // Same architecture everywhere? Compare parameter counts first: a broadcast into a different
+  // model would be meaningless.
+  double numel = 0;
+  for (const auto& [n, p] : trainable_) numel += double(p.numel());
+  const double lo = comm_->AllreduceMin(numel), hi = comm_->AllreduceMax(numel);
+  GDLAM_CHECK(lo == hi, "workers built different models ({} vs {} trainable parameters): they must share one config",
+              lo, hi);
+  torch::NoGradGuard no_grad;
+  for (auto& [n, p] : trainable_) comm_->Broadcast(p.data_ptr<float>(), size_t(p.numel()), 0);
+  std::vector<torch::Tensor> all;
+  for (auto& [n, p] : trainable_) all.push_back(p);
+  const double crc = double(TensorsCrc(all)), tok = double(tokenizer_crc_);
+  GDLAM_CHECK(comm_->AllreduceMin(crc) == comm_->AllreduceMax(crc), "workers hold different parameters after the broadcast");
+  GDLAM_CHECK(comm_->AllreduceMin(tok) == comm_->AllreduceMax(tok),
+              "workers loaded different tokenizer weights (is model.tokenizer.weights the same file on every node?)");
+}
+
+model::StepNoise Trainer::Noise(const data::Batch& b) const {
+  // Each sample's noise is keyed by (seed, its global stream position): it does not depend on
+  // which worker or micro-batch it lands in, so W workers x b equal one worker x W b.
+  const auto& m = cfg_.model();
+  const int64_t N = m.num_groups(), T = m.tokens_per_group(), d = m.latent_dim();
+  std::vector<torch::Tensor> eps, u;
+  for (int i = 0; i < b.size; ++i) {
+    auto gen = at::make_generator<at::CPUGeneratorImpl>(data::SplitMix64(cfg_.train().seed() ^ data::SplitMix64(b.position[size_t(i)])));
+    eps.push_back(at::randn({N, T, d}, gen, torch::TensorOptions().dtype(torch::kFloat)));
+    u.push_back(at::rand({1}, gen, torch::TensorOptions().dtype(torch::kFloat)));
+  }
+  return {torch::stack(eps), torch::cat(u)};
+}
+
+pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
+  pb::StepReport r;
+  r.set_rank(comm_->rank());
+  r.set_step(plan.step());
+  auto t0 = Clock::now();
+  const data::Batch batch = loader_->Next();
+  GDLAM_ASSERT(int64_t(batch.step) == plan.step(), "loader at step {}, plan at {}", batch.step, plan.step());
+  r.set_data_s(Since(t0));
+  const int64_t B = batch.size, S = batch.height, accum = cfg_.train().grad_accum(), micro = B / accum;
+  auto x_t = torch::from_blob(const_cast<float*>(batch.x_t.data()), {B, 3, S, S}, torch::kFloat);
+  auto x_t1 = torch::from_blob(const_cast<float*>(batch.x_t1.data()), {B, 3, S, S}, torch::kFloat);
+  const auto noise = Noise(batch);
+  model::LossWeights w;
+  const auto& l = cfg_.loss();
+  w.pixel_mse = l.pixel_mse(), w.pixel_lpips = l.pixel_lpips(), w.anchor = l.anchor(), w.latent_mse = l.latent_mse(),
+  w.latent_cos = l.latent_cos();
+  w.beta_kl = plan.beta_kl(), w.lambda_mx = plan.lambda_mx(), w.lambda_gs = plan.lambda_gs(),
+  w.lambda_ge = plan.lambda_ge(), w.lambda_orth = plan.lambda_orth();
+
+  for (auto& [n, p] : trainable_) p.mutable_grad().reset();
+  double fwd = 0, bwd = 0;
+  std::map<std::string, double> sums;
+  std::vector<double> kl_groups(size_t(cfg_.model().num_groups()), 0.0);
+  for (int64_t k = 0; k < accum; ++k) {
+    auto t = Clock::now();
+    const auto sl = [&](const torch::Tensor& x) { return x.narrow(0, k * micro, micro); };
+    auto out = model_->Forward(sl(x_t), sl(x_t1), w, plan.anti_leak_p(), {sl(noise.eps), sl(noise.anti_leak)});
+    fwd += Since(t);
+    const auto& L = out.loss;
+    for (const auto& [name, v] : std::vector<std::pair<const char*, torch::Tensor>>{
+             {"total", L.total}, {"rec", L.rec}, {"pixel_mse", L.pixel_mse}, {"pixel_lpips", L.pixel_lpips},
+             {"anchor", L.anchor}, {"latent_mse", L.latent_mse}, {"latent_cos", L.latent_cos}, {"kl", L.kl},
+             {"mx", L.mx}, {"gs", L.gs}, {"ge", L.ge}, {"orth", L.orth}})
+      sums[name] += v.item<double>() / double(accum);
+    for (size_t g = 0; g < kl_groups.size(); ++g) kl_groups[g] += L.kl_per_group[int64_t(g)].item<double>() / double(accum);
+    t = Clock::now();
+    buckets_->BeginBackward(k == accum - 1);  // gradient accumulation: communicate on the last
+    (L.total / double(accum)).backward();
+    bwd += Since(t);
+  }
+  t0 = Clock::now();
+  const double exposed = buckets_->FinishBackward();
+  r.set_comm_exposed_s(exposed);
+  r.set_comm_total_s(buckets_->comm_total_s());
+  r.set_forward_s(fwd);
+  r.set_backward_s(bwd);
+
+  t0 = Clock::now();
+  double sq = 0;
+  for (auto& [n, p] : trainable_) sq += p.grad().pow(2).sum().item<double>();
+  const double norm = std::sqrt(sq);
+  r.set_grad_norm(norm);
+  // Skip together: one small allreduce decides for every worker (gradients are identical after
+  // the allreduce, losses are not).
+  const bool bad_here = !std::isfinite(sums["total"]) || !std::isfinite(norm);
+  const bool skip = comm_->AllreduceMax(bad_here ? 1.0 : 0.0) > 0;
+  r.set_skipped(skip);
+  if (!skip) {
+    const double clip = cfg_.train().grad_clip();
+    if (clip > 0 && norm > clip) {
+      torch::NoGradGuard g;
+      for (auto& [n, p] : trainable_) p.mutable_grad().mul_(clip / (norm + 1e-6));
+    }
+    adamw_->Step(plan.lr());
+  }
+  r.set_optimizer_s(Since(t0));
+  r.set_pairs(B);
+  r.set_total(sums["total"]), r.set_rec(sums["rec"]), r.set_pixel_mse(sums["pixel_mse"]),
+      r.set_pixel_lpips(sums["pixel_lpips"]), r.set_anchor(sums["anchor"]), r.set_latent_mse(sums["latent_mse"]),
+      r.set_latent_cos(sums["latent_cos"]), r.set_kl(sums["kl"]), r.set_mx(sums["mx"]), r.set_gs(sums["gs"]),
+      r.set_ge(sums["ge"]), r.set_orth(sums["orth"]);
+  for (double v : kl_groups) r.add_kl_per_group(v);
+  return r;
+}
+
+void Trainer::Save(const std::string& dir) const {
+  checkpoints::WriteTensors(dir + "/model.h5", trainable_);
+  checkpoints::NamedTensors opt;
+  for (size_t i = 0; i < trainable_.size(); ++i) {
+    opt.emplace_back("exp_avg:" + trainable_[i].first, adamw_->exp_avg()[i]);
+    opt.emplace_back("exp_avg_sq:" + trainable_[i].first, adamw_->exp_avg_sq()[i]);
+  }
+  checkpoints::WriteTensors(dir + "/optimizer.h5", opt, {{"adamw_step", adamw_->step_count()}});
+}
+
+void Trainer::Load(const std::string& dir) {
+  checkpoints::LoadInto(checkpoints::ReadTensors(dir + "/model.h5"), trainable_, dir + "/model.h5");
+  std::map<std::string, int64_t> attrs = {{"adamw_step", 0}};
+  const auto opt = checkpoints::ReadTensors(dir + "/optimizer.h5", &attrs);
+  checkpoints::NamedTensors m, v;
+  for (size_t i = 0; i < trainable_.size(); ++i) {
+    m.emplace_back("exp_avg:" + trainable_[i].first, adamw_->exp_avg()[i]);
+    v.emplace_back("exp_avg_sq:" + trainable_[i].first, adamw_->exp_avg_sq()[i]);
+  }
+  checkpoints::LoadInto(opt, m, dir + "/optimizer.h5");
+  checkpoints::LoadInto(opt, v, dir + "/optimizer.h5");
+  adamw_->set_step_count(attrs["adamw_step"]);
+}
+
+}  // namespace gdlam::worker

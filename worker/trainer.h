@@ -1,0 +1,54 @@
+// One data-parallel training step (DESIGN 2, STYLE "worker/"): read this worker's shard of the
+// global sample order, forward/backward over micro-batches (communicating on the last only),
+// bucketed allreduce overlapped with backward, a joint decision to skip non-finite steps,
+// global-norm clipping and AdamW. Also the worker's part of checkpoints (model and optimizer).
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include "data/episode_store.h"   // EpisodeStore
+#include "data/pair_loader.h"     // PairLoader, LoaderState
+#include "model/gdlam_model.h"    // GdlamModel
+#include "proto/config.pb.h"      // pb::Config
+#include "proto/messages.pb.h"    // pb::StepPlan, pb::StepReport
+#include "worker/adamw.h"         // AdamW
+#include "worker/communicator.h"  // Communicator
+#include "worker/grad_buckets.h"  // GradBuckets
+
+namespace gdlam::worker {
+
+class Trainer {
+ public:
+  /// Builds the model (same seed on every worker), the loader at `start`, the optimizer and the
+  /// gradient buckets.
+  Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::EpisodeStore& store,
+          data::LoaderState start);
+  /// Worker 0's parameters to everyone, then a checksum check that all workers hold the same.
+  void SyncParameters();
+  pb::StepReport Step(const pb::StepPlan& plan);
+  /// model.h5 (trainable parameters) and optimizer.h5 (moments and step count) into `dir`.
+  void Save(const std::string& dir) const;
+  void Load(const std::string& dir);
+  /// CRC-32C of the frozen tokenizer's weights (checkpoints do not store them; they check them).
+  uint32_t tokenizer_crc() const { return tokenizer_crc_; }
+  model::GdlamModel& model() { return model_; }
+  const std::vector<std::pair<std::string, torch::Tensor>>& trainable() const { return trainable_; }
+  AdamW& optimizer() { return *adamw_; }
+
+ private:
+  model::StepNoise Noise(const data::Batch& b) const;
+  pb::Config cfg_;
+  Communicator* comm_;
+  model::GdlamModel model_{nullptr};
+  std::vector<std::pair<std::string, torch::Tensor>> trainable_;  // [param]
+  std::unique_ptr<AdamW> adamw_;
+  std::unique_ptr<GradBuckets> buckets_;
+  std::unique_ptr<data::PairLoader> loader_;
+  uint32_t tokenizer_crc_ = 0;
+};
+
+/// CRC-32C over the bytes of a list of tensors, in order.
+uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors);
+
+}  // namespace gdlam::worker

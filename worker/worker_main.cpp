@@ -1,0 +1,101 @@
+#include "worker/worker_main.h"
+
+#include <mpi.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <spdlog/spdlog.h>
+
+#include <cstdlib>
+
+#include "common/error.h"          // UserError
+#include "data/episode_store.h"    // EpisodeStore
+#include "proto/messages.pb.h"     // pb::StepPlan, pb::StepReport, pb::StartInfo
+#include "worker/communicator.h"   // MakeMpiCommunicator
+#include "worker/mpi_check.h"      // MPI_CHECK
+#include "worker/trainer.h"        // Trainer
+
+namespace gdlam::worker {
+
+namespace {
+// Test-only switch (issue 4, watchdog test): GDLAM_TEST_STALL=<worker>:<step> makes that worker
+// go silent at that step.
+bool StallHere(int rank, int64_t step) {
+  const char* s = std::getenv("GDLAM_TEST_STALL");
+  if (!s) return false;
+  int r = -1;
+  long long st = -1;
+  return std::sscanf(s, "%d:%lld", &r, &st) == 2 && r == rank && st == step;
+}
+}  // namespace
+
+int RunWorker(const TrainArgs& args, void* worker_comm) {
+  // The coordinator decides about signals; a worker keeps computing until its plan says stop.
+  ::signal(SIGINT, SIG_IGN);
+  ::signal(SIGTERM, SIG_IGN);
+  ::signal(SIGUSR1, SIG_IGN);
+  auto comm = MakeMpiCommunicator(worker_comm);
+  const int W = comm->size(), rank = comm->rank();
+  const auto& cfg = args.cfg;
+  const int threads = cfg.train().intra_op_threads() > 0
+                          ? cfg.train().intra_op_threads()
+                          : std::max(1, int(::sysconf(_SC_NPROCESSORS_ONLN)) / W);
+  torch::set_num_threads(threads);
+
+  pb::StartInfo start;
+  BroadcastProto(&start);
+  if (start.has_error()) return 1;  // the coordinator reports it
+
+  pb::StepReport failure;
+  std::unique_ptr<data::EpisodeStore> store;
+  std::unique_ptr<Trainer> trainer;
+  try {
+    store = data::EpisodeStore::Open(cfg.data().path());
+    trainer = std::make_unique<Trainer>(cfg, args.weights, comm.get(), *store,
+                                        data::LoaderState{cfg.train().seed(), uint64_t(start.start_step()), start.position()});
+    if (!start.checkpoint_dir().empty()) trainer->Load(start.checkpoint_dir());
+  } catch (const std::exception& e) {
+    failure.set_error(e.what());
+  }
+  // Every worker reaches the parameter sync, or none does.
+  const bool ok_everywhere = comm->AllreduceMax(failure.has_error() ? 1.0 : 0.0) == 0;
+  if (ok_everywhere) {
+    try {
+      trainer->SyncParameters();
+    } catch (const std::exception& e) {
+      failure.set_error(e.what());
+    }
+  }
+  pb::StepReport hello;  // first message: setup status and the tokenizer fingerprint
+  hello.set_rank(rank);
+  hello.set_step(-1);
+  if (failure.has_error()) hello.set_error(failure.error());
+  else if (!ok_everywhere) hello.set_error("another worker failed to start");
+  hello.set_tokenizer_crc32c(trainer ? trainer->tokenizer_crc() : 0);
+  SendProto(hello, 0, kTagReport);
+  if (hello.has_error()) return 1;
+
+  while (true) {
+    pb::StepPlan plan;
+    RecvProto(&plan, 0, kTagPlan, 100);
+    if (plan.stop()) break;
+    pb::StepReport report;
+    try {
+      report = trainer->Step(plan);
+      if (!plan.checkpoint_dir().empty()) {
+        if (rank == 0) trainer->Save(plan.checkpoint_dir());  // parameters are identical on every worker
+        report.set_checkpoint_written(true);
+      }
+    } catch (const std::exception& e) {
+      report.set_rank(rank);
+      report.set_step(plan.step());
+      report.set_error(e.what());
+    }
+    while (StallHere(rank, plan.step())) ::pause();
+    SendProto(report, 0, kTagReport);
+    if (report.has_error()) return 1;
+  }
+  return 0;
+}
+
+}  // namespace gdlam::worker

@@ -1,0 +1,12 @@
+// A worker process (world ranks 1..W): join the workers' communicator, build the trainer at the
+// coordinator's start point, then take plans and answer with reports until told to stop.
+#pragma once
+
+#include "worker/protocol.h"  // TrainArgs
+
+namespace gdlam::worker {
+
+/// Returns the process exit code.
+int RunWorker(const TrainArgs& args, void* worker_comm);
+
+}  // namespace gdlam::worker
