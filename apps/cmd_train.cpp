@@ -5,6 +5,9 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
+
+#include <unistd.h>
 
 #include "apps/commands.h"
 #include "common/error.h"             // UserError, GDLAM_CHECK
@@ -48,6 +51,11 @@ int Train(worker::TrainArgs args, const ConfigArgs& cfg_args, const std::string&
     MPI_Finalize();
     return 1;
   }
+  {  // every rank's pid, so an operator (or a test) can signal a given rank
+    std::error_code ec;
+    std::filesystem::create_directories(args.run_dir, ec);
+    std::ofstream(std::filesystem::path(args.run_dir) / fmt::format("rank-{}.pid", args.world_rank)) << ::getpid() << "\n";
+  }
   MPI_Comm workers;
   MPI_Comm_split(MPI_COMM_WORLD, args.world_rank == 0 ? MPI_UNDEFINED : 1, args.world_rank, &workers);
   int code = 0;
@@ -73,6 +81,8 @@ void AddTrain(CLI::App* app, const std::string* level, int* exit_code) {
   cmd->add_option("--resume", args->resume, "'auto' (newest good checkpoint of --run-dir) or a checkpoint directory");
   cmd->add_option("--weights", args->weights, "tokenizer model.safetensors (overrides model.tokenizer.weights)");
   cmd->add_flag("--force", args->force, "continue a run directory written by another config");
+  cmd->add_option("--stop-at-step", args->stop_at_step, "checkpoint after this many steps and exit 0 (resume later)")
+      ->check(CLI::PositiveNumber);
   cmd->callback([=] {
     args->config_path = cfg_args->path;
     *exit_code = Train(*args, *cfg_args, *level);

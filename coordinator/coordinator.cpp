@@ -203,7 +203,6 @@ int RunCoordinator(const worker::TrainArgs& args) {
   }
 
   InstallSignals();
-  { std::ofstream(fs::path(args.run_dir) / "coordinator.pid") << ::getpid() << "\n"; }
   MetricsLog log(args.run_dir);
   spdlog::info("training {} steps from step {} on {} worker(s) x {} pairs; logs: {}, {}", cfg.train().steps(),
                start.start_step(), W, per_worker, log.jsonl_path(), log.events_path());
@@ -216,7 +215,8 @@ int RunCoordinator(const worker::TrainArgs& args) {
     // 1. Plan.
     pb::StepPlan plan = PlanStep(cfg, step);
     const bool last = step == steps - 1;
-    const bool stop_now = g_stop_signal.load() != 0;
+    const bool stop_at = args.stop_at_step > 0 && step + 1 == args.stop_at_step;
+    const bool stop_now = g_stop_signal.load() != 0 || stop_at;
     // While a run of non-finite steps is one short of the limit, every step writes its state, so
     // that stopping on the next one leaves a checkpoint of the last good parameters.
     const bool at_limit = nonfinite_in_row >= cfg.train().max_nonfinite_in_row();
@@ -283,6 +283,10 @@ int RunCoordinator(const worker::TrainArgs& args) {
     }
     if (g_stop_signal.load() != 0 && ckpt) {
       spdlog::info("signal {}: stopped after step {} with a checkpoint", g_stop_signal.load(), step + 1);
+      break;
+    }
+    if (stop_at) {
+      spdlog::info("--stop-at-step {}: stopped with a checkpoint; continue with --resume auto", step + 1);
       break;
     }
   }

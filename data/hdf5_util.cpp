@@ -61,6 +61,7 @@ void WriteDataset(hid_t loc, const std::string& name, hid_t type, const std::vec
                   const std::vector<hsize_t>& chunk, int level, const std::string& where) {
   Handle space = Check(H5Screate_simple(int(dims.size()), dims.data(), nullptr), where + ": cannot create dataspace");
   Handle dcpl = Check(H5Pcreate(H5P_DATASET_CREATE), where + ": H5Pcreate failed");
+  H5Pset_obj_track_times(dcpl.get(), 0);  // no timestamps: the same content gives the same bytes
   if (!chunk.empty()) {
     CheckStatus(H5Pset_chunk(dcpl.get(), int(chunk.size()), chunk.data()), where + ": cannot set chunking");
     if (level > 0) CheckStatus(H5Pset_deflate(dcpl.get(), unsigned(level)), where + ": cannot set deflate");

@@ -18,8 +18,7 @@ GroupCrossAttentionImpl::GroupCrossAttentionImpl(int64_t width, int64_t h, int64
   out = register_module("out", torch::nn::Linear(width, width));
   if (tokens > 1) {
     query = register_module("query", torch::nn::Linear(width, width));
-    wk = register_parameter("wk", Uniform({groups, latent_dim, width}, latent_dim));
-    bk = register_parameter("bk", Uniform({groups, width}, latent_dim));
+    wk = register_parameter("wk", Uniform({groups, latent_dim, width}, latent_dim));  // no key bias (layers.cpp)
   }
   wv = register_parameter("wv", Uniform({groups, latent_dim, width}, latent_dim));
   bv = register_parameter("bv", Uniform({groups, width}, latent_dim));
@@ -33,7 +32,7 @@ torch::Tensor GroupCrossAttentionImpl::forward(const torch::Tensor& x, const tor
     return out(v).unsqueeze(2).expand({B, N, P, W});
   }
   auto q = query(x).view({B, P, heads, dh}).permute({0, 2, 1, 3}).unsqueeze(1);  // [B, 1, H, P, dh]
-  auto k = (torch::einsum("bntd,ndw->bntw", {a, wk}) + bk.view({1, N, 1, W})).reshape({B, N, T, heads, dh}).permute({0, 1, 3, 2, 4});
+  auto k = torch::einsum("bntd,ndw->bntw", {a, wk}).reshape({B, N, T, heads, dh}).permute({0, 1, 3, 2, 4});
   auto v = (torch::einsum("bntd,ndw->bntw", {a, wv}) + bv.view({1, N, 1, W})).reshape({B, N, T, heads, dh}).permute({0, 1, 3, 2, 4});
   // One batched attention over the N groups: the stream's queries meet only group g's keys.
   auto w = torch::softmax(torch::matmul(q, k.transpose(-2, -1)) / std::sqrt(double(dh)), -1);  // [B, N, H, P, tau]

@@ -38,7 +38,7 @@ class GroupCrossAttentionImpl : public torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& a);
   int64_t heads, tokens;
   torch::nn::Linear query{nullptr}, out{nullptr};
-  torch::Tensor wk, bk, wv, bv;  // dedicated per-group key/value projections [N, d, W], [N, W]
+  torch::Tensor wk, wv, bv;  // dedicated per-group key/value projections [N, d, W] (+ value bias [N, W])
 };
 TORCH_MODULE(GroupCrossAttention);
 

@@ -16,7 +16,9 @@ torch::Tensor MultiHeadAttention(const torch::Tensor& q, const torch::Tensor& k,
 AttentionImpl::AttentionImpl(const AttentionOptions& o) : options(o) {
   const int64_t kv = o.kv_dim() > 0 ? o.kv_dim() : o.dim();
   query = register_module("query", torch::nn::Linear(o.dim(), o.dim()));
-  key = register_module("key", torch::nn::Linear(kv, o.dim()));
+  // No key bias: softmax is invariant to it (it shifts every score of a query equally), so its
+  // true gradient is zero and Adam would turn rounding noise into updates.
+  key = register_module("key", torch::nn::Linear(torch::nn::LinearOptions(kv, o.dim()).bias(false)));
   value = register_module("value", torch::nn::Linear(kv, o.dim()));
   out = register_module("out", torch::nn::Linear(o.dim(), o.dim()));
 }

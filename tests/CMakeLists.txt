@@ -24,3 +24,16 @@ gdlam_use_torch(test_model)
 target_compile_definitions(test_model PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gdlam_test(test_tokenizer SOURCES test_tokenizer.cpp DEPS gdlam_model)
 gdlam_use_torch(test_tokenizer)
+
+# MPI integration tests of gdlam train (tests/train_tests.sh), run one at a time: several share
+# the two cores and some measure how fast a signal or the watchdog acts.
+add_executable(train_check train_check.cpp)
+target_compile_options(train_check PRIVATE ${GDLAM_WARNINGS})
+target_link_libraries(train_check PRIVATE gdlam_coordinator gdlam_checkpoints)
+gdlam_use_torch(train_check)
+foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch)
+  add_test(NAME train_${case}
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:train_check>
+                   ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/train_${case})
+  set_tests_properties(train_${case} PROPERTIES RUN_SERIAL TRUE TIMEOUT 600)
+endforeach()

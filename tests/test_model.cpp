@@ -101,7 +101,7 @@ TEST(Model, BatchedGroupCrossAttentionMatchesALoopOverGroups) {
   double worst = 0;
   for (int64_t g = 0; g < N; ++g) {
     auto q = ca->query(x).view({B, P, H, dh});
-    auto k = (torch::matmul(a.select(1, g), ca->wk[g]) + ca->bk[g]).view({B, T, H, dh});
+    auto k = torch::matmul(a.select(1, g), ca->wk[g]).view({B, T, H, dh});
     auto v = (torch::matmul(a.select(1, g), ca->wv[g]) + ca->bv[g]).view({B, T, H, dh});
     auto ref = ca->out(MultiHeadAttention(q, k, v));
     worst = std::max(worst, (fast.select(1, g) - ref).abs().max().item<double>());
@@ -205,6 +205,42 @@ TEST(Model, TrainingStepLowersTheLossAndReachesEveryParameter) {
   for (const auto& n : never) std::printf("never reached: %s\n", n.c_str());
   EXPECT_TRUE(never.empty()) << never.size() << " parameters never got a gradient, e.g. " << (never.empty() ? "" : never[0]);
   for (auto& item : m->tokenizer->named_parameters()) EXPECT_FALSE(item.value().requires_grad()) << item.key();
+}
+
+TEST(Model, TwoHalfBatchesGiveTheGradientOfTheWholeBatch) {
+  // What gradient accumulation and data parallelism rely on: the model is per-sample, so the
+  // mean of two half-batch gradients equals the full-batch gradient.
+  torch::manual_seed(8);
+  GdlamModel m(Smoke());
+  m->train();
+  LossWeights w;
+  w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+  auto x_t = Images(4, 64, 30), x_t1 = Images(4, 64, 31);
+  StepNoise noise{torch::randn({4, 4, 1, 32}), torch::rand({4})};
+  // Own zeroed .grad buffers, as the trainer keeps them (worker/trainer.cpp: an undefined .grad
+  // lets LibTorch adopt one incoming buffer for two parameters).
+  for (auto& p : m->parameters())
+    if (p.requires_grad()) p.mutable_grad() = torch::zeros_like(p);
+  m->Forward(x_t, x_t1, w, 0.5, noise).loss.total.backward();
+  std::map<std::string, torch::Tensor> full;
+  for (auto& item : m->named_parameters())
+    if (item.value().grad().defined()) full[item.key()] = item.value().grad().clone(), item.value().mutable_grad().zero_();
+  for (int h = 0; h < 2; ++h) {
+    auto sl = [&](const torch::Tensor& t) { return t.narrow(0, 2 * h, 2); };
+    (m->Forward(sl(x_t), sl(x_t1), w, 0.5, {sl(noise.eps), sl(noise.anti_leak)}).loss.total / 2).backward();
+  }
+  // Relative to the largest gradient entry of the model: single tensors can be near-cancellations
+  // of several loss terms, where float rounding is all that is left.
+  double scale = 0, worst = 0;
+  std::string where;
+  for (auto& [name, g] : full) scale = std::max(scale, g.abs().max().item<double>());
+  for (auto& [name, g] : full) {
+    const double d = (m->named_parameters()[name].grad() - g).abs().max().item<double>();
+    if (d > worst) worst = d, where = name;
+  }
+  std::printf("half batches vs whole batch: largest gradient difference %.3g (%s), largest gradient %.3g\n", worst,
+              where.c_str(), scale);
+  EXPECT_LT(worst, 1e-5 * scale) << where;
 }
 
 TEST(Model, AntiLeakFeedsTheFutureTokensWithProbabilityP) {

@@ -18,6 +18,7 @@ struct TrainArgs {
   pb::Config cfg;
   std::string config_path, run_dir, resume, weights;
   bool force = false;
+  int64_t stop_at_step = 0;  // > 0: checkpoint after this many steps and exit 0 (preemptible slots)
   int world_size = 0, world_rank = 0;
 };
 

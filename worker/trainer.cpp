@@ -106,7 +106,13 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   w.beta_kl = plan.beta_kl(), w.lambda_mx = plan.lambda_mx(), w.lambda_gs = plan.lambda_gs(),
   w.lambda_ge = plan.lambda_ge(), w.lambda_orth = plan.lambda_orth();
 
-  for (auto& [n, p] : trainable_) p.mutable_grad().reset();
+  // Zero in place, never reset to undefined: from an undefined .grad LibTorch's AccumulateGrad
+  // may adopt the incoming gradient buffer itself, and one buffer reaching two parameters (the
+  // gradient of a sum) then aliases both .grads, so the next micro-batch is added twice.
+  for (auto& [n, p] : trainable_) {
+    if (p.grad().defined()) p.mutable_grad().zero_();
+    else p.mutable_grad() = torch::zeros_like(p);
+  }
   double fwd = 0, bwd = 0;
   std::map<std::string, double> sums;
   std::vector<double> kl_groups(size_t(cfg_.model().num_groups()), 0.0);

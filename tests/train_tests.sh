@@ -1,0 +1,101 @@
+#!/usr/bin/env bash
+# MPI integration tests of `gdlam train` (issue 4), one case per CTest test:
+#   train_tests.sh CASE GDLAM TRAIN_CHECK SOURCE_DIR WORK_DIR
+set -euo pipefail
+self=$(readlink -f "$0")
+case=$1 gdlam=$2 check=$3 src=$4 work=$5
+rm -rf "$work" && mkdir -p "$work"
+cd "$work"
+flags=(--oversubscribe --bind-to none)
+[ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)
+[ -n "${GDLAM_TEST_STALL:-}" ] && flags+=(-x GDLAM_TEST_STALL)
+mpi() { local np=$1; shift; mpirun "${flags[@]}" -np "$np" "$gdlam" train "$@"; }
+fail() { echo "FAIL: $*" >&2; exit 1; }
+"$gdlam" synth --config "$src/configs/smoke.pbtxt" --out data --log-level warn >/dev/null
+cfgargs=(--config "$src/configs/smoke.pbtxt" --set data.path="$work/data")
+base=("${cfgargs[@]}" --log-level warn)
+lines() { [ -f "$1/metrics.jsonl" ] && wc -l < "$1/metrics.jsonl" || echo 0; }
+
+case $case in
+equivalence)  # W=2 x b = W=1 x 2b = W=1 x (2 micro-batches of b), after 5 steps
+  s=(--set train.steps=5 --set train.batch_size=4 --set train.checkpoint_every=5)
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir w2
+  mpi 2 "${base[@]}" "${s[@]}" --run-dir w1
+  mpi 2 "${base[@]}" "${s[@]}" --set train.grad_accum=2 --run-dir acc
+  "$check" compare w2/step-000000005 w1/step-000000005 1e-5
+  "$check" compare acc/step-000000005 w1/step-000000005 1e-5
+  ;;
+smoke)  # 1 + 2 ranks, 40 steps: the loss falls; metrics.jsonl and TensorBoard events parse
+  mpi 3 "${base[@]}" --run-dir run
+  "$check" metrics run 40
+  "$check" events run 40
+  "$check" verify run
+  ;;
+resume)  # 30 steps straight vs 15, stop, resume, 15: byte-identical parameters and moments
+  s=(--set train.steps=30 --set train.checkpoint_every=15)
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir straight
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir split --stop-at-step 15
+  [ -d split/step-000000015 ] && [ ! -d split/step-000000030 ] || fail "--stop-at-step 15 did not stop at 15"
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir split --resume auto
+  "$check" compare straight/step-000000030 split/step-000000030 0
+  ;;
+crash)  # SIGKILL a worker mid-run: non-zero exit, no half-written checkpoint, exact continuation
+  s=(--set train.steps=30 --set train.checkpoint_every=5)
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir straight
+  at=$(( 8 + RANDOM % 12 ))
+  ( mpi 3 "${base[@]}" "${s[@]}" --run-dir crash ) & job=$!
+  while [ "$(lines crash)" -lt $at ] && kill -0 $job 2>/dev/null; do sleep 0.05; done
+  kill -9 "$(cat crash/rank-2.pid)"
+  if wait $job; then fail "the job exited 0 after a worker was killed"; fi
+  echo "killed worker 2 after $(lines crash) steps (target $at)"
+  "$check" verify crash
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir crash --resume auto
+  "$check" compare straight/step-000000030 crash/step-000000030 0
+  ;;
+flip)  # one flipped byte in the newest checkpoint: detected, the previous one is used
+  s=(--set train.steps=10 --set train.checkpoint_every=5)
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir good
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir bad
+  f=bad/step-000000010/model.h5
+  off=$(( $(stat -c %s $f) / 2 ))
+  printf "$(printf '\\x%02x' $(( ( $(od -An -tu1 -j $off -N1 $f) ^ 1 ) )))" | dd of=$f bs=1 seek=$off conv=notrunc status=none
+  out=$(mpi 3 "${cfgargs[@]}" "${s[@]}" --run-dir bad --resume auto 2>&1)
+  echo "$out" | grep -q "damaged checkpoint skipped: .*step-000000010.*model.h5" || fail "damage not reported: $out"
+  echo "$out" | grep -q "resuming from bad/step-000000005" || fail "did not resume from the previous checkpoint: $out"
+  "$check" compare good/step-000000010 bad/step-000000010 0
+  ;;
+sigterm)  # SIGTERM to the coordinator: a checkpoint within one step, exit 0
+  ( mpi 3 "${base[@]}" --set train.steps=100000 --set train.checkpoint_every=100000 --run-dir run ) & job=$!
+  while [ "$(lines run)" -lt 3 ]; do kill -0 $job 2>/dev/null || fail "run ended early"; sleep 0.05; done
+  n=$(lines run)
+  kill -TERM "$(cat run/rank-0.pid)"
+  wait $job || fail "exit code $? after SIGTERM, expected 0"
+  step=$(sed 's/step-0*//' run/latest)
+  echo "SIGTERM after $n steps: checkpoint at step $step"
+  [ "$step" -ge "$n" ] && [ "$step" -le $(( n + 2 )) ] || fail "checkpoint at $step, signal at $n"
+  "$check" verify run
+  ;;
+watchdog)  # a stalled worker is named and the job ends non-zero within the timeout
+  start=$(date +%s)
+  if GDLAM_TEST_STALL=1:3 "$self" _stalled "$gdlam" "$check" "$src" "$work/stall" > log 2>&1; then fail "exit 0: $(cat log)"; fi
+  took=$(( $(date +%s) - start ))
+  grep -q "watchdog: worker 1 (rank 2) silent" log || fail "stalled worker not named: $(cat log)"
+  [ $took -lt 60 ] || fail "took $took s"
+  echo "watchdog ended the job after $took s"
+  ;;
+_stalled)
+  mpi 3 "${base[@]}" --set train.watchdog_timeout_s=3 --run-dir run
+  ;;
+badlaunch)  # each bad launch is one clear error
+  out=$(mpirun "${flags[@]}" -np 1 "$gdlam" train "${base[@]}" --run-dir one 2>&1) && fail "1 rank accepted"
+  echo "$out" | grep -q "needs 1 coordinator + at least 1 worker" || fail "$out"
+  out=$(mpi 4 "${base[@]}" --run-dir three 2>&1) && fail "batch 8 on 3 workers accepted"
+  echo "$out" | grep -q "train.batch_size = 8 does not divide by the 3 workers" || fail "$out"
+  mpi 3 "${base[@]}" --set train.steps=2 --run-dir mine >/dev/null
+  out=$(mpi 3 "${base[@]}" --set train.steps=3 --run-dir mine 2>&1) && fail "another config's run dir accepted"
+  echo "$out" | grep -q "belongs to another config" || fail "$out"
+  mpi 3 "${base[@]}" --set train.steps=3 --run-dir mine --force >/dev/null
+  ;;
+*) fail "unknown case $case" ;;
+esac
+echo "PASS: $case"
