@@ -3,10 +3,12 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <filesystem>
 #include <map>
 
 #include "apps/commands.h"
 #include "common/error.h"        // UserError
+#include "checkpoints/checkpoint.h"  // ListCheckpoints, VerifyCheckpoint
 #include "config/config.h"       // config::Load
 #include "data/episode_store.h"  // EpisodeStore
 #include "data/synth_world.h"    // WriteSynthDataset
@@ -86,10 +88,29 @@ void AddIngest(CLI::App* app) {
 }
 
 void AddInspect(CLI::App* app) {
-  auto* cmd = app->add_subcommand("inspect", "print what a dataset holds");
+  auto* cmd = app->add_subcommand("inspect", "print what a dataset or a training run holds");
   auto path = std::make_shared<std::string>();
-  cmd->add_option("path", *path, "dataset directory or episode file")->required();
+  cmd->add_option("path", *path, "dataset directory, episode file, or run directory")->required();
   cmd->callback([=] {
+    namespace fs = std::filesystem;
+    if (fs::exists(fs::path(*path) / "config.pbtxt") || !checkpoints::ListCheckpoints(*path).empty()) {
+      // A training run: list its checkpoints and verify every checksum.
+      const auto list = checkpoints::ListCheckpoints(*path);
+      std::printf("run %s: %zu checkpoint(s)\n", path->c_str(), list.size());
+      int damaged = 0;
+      for (const auto& c : list) {
+        pb::Manifest m;
+        std::string why;
+        const bool ok = checkpoints::VerifyCheckpoint(c.dir, &m, &why);
+        uint64_t bytes = 0;
+        for (const auto& f : m.files()) bytes += f.bytes();
+        if (ok) std::printf("  %s  step %lld  %d worker(s)  %.2f MB  ok\n", fs::path(c.dir).filename().c_str(),
+                            (long long)m.step(), m.world_size(), bytes / 1e6);
+        else std::printf("  %s  DAMAGED: %s\n", fs::path(c.dir).filename().c_str(), why.c_str()), ++damaged;
+      }
+      GDLAM_CHECK(damaged == 0, "{}: {} damaged checkpoint(s) (resume --resume auto uses the newest good one)", *path, damaged);
+      return;
+    }
     auto store = data::EpisodeStore::Open(*path);
     const auto& eps = store->episodes();
     std::map<std::string, int> splits, files;

@@ -2,6 +2,7 @@
 
 #include <mpi.h>
 #include <signal.h>
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include <spdlog/spdlog.h>
@@ -120,6 +121,12 @@ std::map<std::string, double> Aggregate(const std::vector<pb::StepReport>& repor
   return m;
 }
 
+double ProcessCpuSeconds() {
+  struct rusage ru {};
+  getrusage(RUSAGE_SELF, &ru);
+  return double(ru.ru_utime.tv_sec + ru.ru_stime.tv_sec) + 1e-6 * double(ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
+}
+
 void SendToAll(const pb::StepPlan& plan, int workers) {
   for (int w = 0; w < workers; ++w) worker::SendProto(plan, w + 1, worker::kTagPlan);
 }
@@ -208,6 +215,7 @@ int RunCoordinator(const worker::TrainArgs& args) {
                start.start_step(), W, per_worker, log.jsonl_path(), log.events_path());
 
   const int64_t steps = cfg.train().steps();
+  const double cpu_t0 = ProcessCpuSeconds();
   int64_t nonfinite_in_row = resumed.nonfinite_in_row(), nonfinite_total = resumed.nonfinite_total();
   const auto run_t0 = Clock::now();
   int exit_code = 0;
@@ -293,6 +301,10 @@ int RunCoordinator(const worker::TrainArgs& args) {
   pb::StepPlan stop;
   stop.set_stop(true);
   SendToAll(stop, W);
+  // The coordinator must not steal a core from the workers (DESIGN 2): say how much it used.
+  const double cpu = ProcessCpuSeconds() - cpu_t0;
+  const double wall = std::chrono::duration<double>(Clock::now() - run_t0).count();
+  spdlog::info("coordinator CPU {:.2f} s over {:.1f} s of training: {:.1f}% of a core", cpu, wall, 100 * cpu / std::max(wall, 1e-9));
   return exit_code;
 }
 

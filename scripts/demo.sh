@@ -21,3 +21,14 @@ for d in data/synth data/synth-ood data/mine; do
   echo
   $gdlam inspect $d
 done
+
+echo
+echo "demo: training the smoke config on 1 coordinator + 2 workers (runs/demo, fresh each time)"
+rm -rf runs/demo
+WORKERS=2 ./scripts/launch.sh --config $config --run-dir runs/demo --log-level warn
+$gdlam inspect runs/demo
+echo "demo: loss curve (runs/demo/metrics.jsonl; TensorBoard: tensorboard --logdir runs/demo)"
+awk -F'"loss/total": ' '{ split($2, a, ","); split($1, s, "\"step\": "); split(s[2], t, ",");
+  loss[NR] = a[1]; step[NR] = t[1] }
+  END { for (i = 1; i <= NR; i += (NR > 8 ? int(NR / 8) : 1)) printf "  step %3d  loss %.4f\n", step[i], loss[i];
+        printf "  step %3d  loss %.4f\n", step[NR], loss[NR] }' runs/demo/metrics.jsonl

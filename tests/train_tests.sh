@@ -6,6 +6,7 @@ self=$(readlink -f "$0")
 case=$1 gdlam=$2 check=$3 src=$4 work=$5
 rm -rf "$work" && mkdir -p "$work"
 cd "$work"
+export OMPI_MCA_coll_libnbc_iallreduce_algorithm=1  # as scripts/launch.sh
 flags=(--oversubscribe --bind-to none)
 [ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)
 [ -n "${GDLAM_TEST_STALL:-}" ] && flags+=(-x GDLAM_TEST_STALL)

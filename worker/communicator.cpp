@@ -47,30 +47,40 @@ class MpiCommunicator final : public Communicator {
     MPI_CHECK(MPI_Allreduce(MPI_IN_PLACE, &v, 1, MPI_DOUBLE, MPI_MIN, comm_));
     return v;
   }
+  // A bucket travels as pieces of at most kPiece floats: Open MPI's non-blocking allreduce
+  // (libnbc) loses bandwidth on large messages (bench_allreduce: 4 MB pieces keep it near the
+  // blocking rate), while the bucket stays the unit of ordering and of overlap.
   int StartAllreduceSum(float* data, size_t n) override {
-    GDLAM_ASSERT(n <= size_t(INT32_MAX), "bucket of {} floats is too large for one MPI call", n);
-    requests_.push_back(MPI_REQUEST_NULL);
-    MPI_CHECK(MPI_Iallreduce(MPI_IN_PLACE, data, int(n), MPI_FLOAT, MPI_SUM, comm_, &requests_.back()));
-    return int(requests_.size()) - 1;
+    handles_.emplace_back();
+    for (size_t off = 0; off < n; off += kPiece) {
+      handles_.back().push_back(MPI_REQUEST_NULL);
+      MPI_CHECK(MPI_Iallreduce(MPI_IN_PLACE, data + off, int(std::min(kPiece, n - off)), MPI_FLOAT, MPI_SUM, comm_,
+                               &handles_.back().back()));
+    }
+    return int(handles_.size()) - 1;
   }
   bool Test(int handle) override {
+    auto& reqs = handles_.at(size_t(handle));
     int done = 0;
-    MPI_CHECK(MPI_Test(&requests_.at(size_t(handle)), &done, MPI_STATUS_IGNORE));
+    MPI_CHECK(MPI_Testall(int(reqs.size()), reqs.data(), &done, MPI_STATUSES_IGNORE));
     return done != 0;
   }
   void Wait(int handle) override {
-    MPI_CHECK(MPI_Wait(&requests_.at(size_t(handle)), MPI_STATUS_IGNORE));
+    auto& reqs = handles_.at(size_t(handle));
+    MPI_CHECK(MPI_Waitall(int(reqs.size()), reqs.data(), MPI_STATUSES_IGNORE));
     // Every handle of a step has been waited on once the last one is: recycle the slots.
     bool all_done = true;
-    for (auto r : requests_) all_done = all_done && r == MPI_REQUEST_NULL;
-    if (all_done) requests_.clear();
+    for (const auto& h : handles_)
+      for (auto r : h) all_done = all_done && r == MPI_REQUEST_NULL;
+    if (all_done) handles_.clear();
   }
 
  private:
   static constexpr size_t kChunk = size_t(1) << 28;  // MPI counts are int
+  static constexpr size_t kPiece = size_t(1) << 20;  // 4 MB of floats
   MPI_Comm comm_;
   int rank_ = 0, size_ = 1;
-  std::vector<MPI_Request> requests_;  // [handle]
+  std::vector<std::vector<MPI_Request>> handles_;  // [handle][piece]
 };
 
 }  // namespace
