@@ -31,6 +31,10 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
     : cfg_(cfg), comm_(comm) {
   const int W = comm->size();
   const int per_worker = cfg.train().batch_size() / W;
+  // The CUDA path (cuda:local_rank, pinned host buffers for the buckets) is not built: Debian's
+  // LibTorch is CPU-only, so it could be neither compiled nor tested here.
+  GDLAM_CHECK(cfg.model().device() == "cpu", "model.device = '{}': this build trains on the CPU only (the CUDA path is "
+              "not built; Debian's LibTorch has no CUDA)", cfg.model().device());
   torch::manual_seed(int64_t(cfg.train().seed()));  // identical initial model on every worker
   model_ = model::GdlamModel(cfg, weights);
   model_->train();
