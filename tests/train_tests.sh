@@ -10,6 +10,7 @@ export OMPI_MCA_coll_libnbc_iallreduce_algorithm=1  # as scripts/launch.sh
 flags=(--oversubscribe --bind-to none)
 [ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)
 [ -n "${GDLAM_TEST_STALL:-}" ] && flags+=(-x GDLAM_TEST_STALL)
+[ -n "${GDLAM_TEST_NAN:-}" ] && flags+=(-x GDLAM_TEST_NAN)
 mpi() { local np=$1; shift; mpirun "${flags[@]}" -np "$np" "$gdlam" train "$@"; }
 fail() { echo "FAIL: $*" >&2; exit 1; }
 "$gdlam" synth --config "$src/configs/smoke.pbtxt" --out data --log-level warn >/dev/null
@@ -39,6 +40,23 @@ resume)  # 30 steps straight vs 15, stop, resume, 15: byte-identical parameters 
   [ -d split/step-000000015 ] && [ ! -d split/step-000000030 ] || fail "--stop-at-step 15 did not stop at 15"
   mpi 3 "${base[@]}" "${s[@]}" --run-dir split --resume auto
   "$check" compare straight/step-000000030 split/step-000000030 0
+  # Another worker count re-shards from the same stream position.
+  mpi 2 "${base[@]}" --set train.steps=40 --set train.checkpoint_every=15 --run-dir split --resume auto --force
+  [ -d split/step-000000040 ] || fail "resume on 1 worker did not reach step 40"
+  ;;
+nonfinite)  # NaN on one worker from step 3: skipped everywhere; 3 in a row (> 2) stop with a checkpoint
+  set +e
+  GDLAM_TEST_NAN=1:3 "$self" _nan "$gdlam" "$check" "$src" "$work/nan" > log 2>&1
+  rc=$?
+  set -e
+  [ $rc -ne 0 ] || fail "exit 0 after too many non-finite steps: $(cat log)"
+  grep -q "non-finite loss or gradient, skipped on every worker (3 in a row" log || fail "skips not logged: $(cat log)"
+  grep -q "stopping with a checkpoint of the last good state" log || fail "no stop message: $(cat log)"
+  [ "$(cat nan/run/latest)" = "step-000000006" ] || fail "latest is $(cat nan/run/latest), expected step-000000006"
+  "$check" verify nan/run
+  ;;
+_nan)
+  mpi 3 "${cfgargs[@]}" --set train.steps=20 --set train.max_nonfinite_in_row=2 --run-dir run
   ;;
 crash)  # SIGKILL a worker mid-run: non-zero exit, no half-written checkpoint, exact continuation
   s=(--set train.steps=30 --set train.checkpoint_every=5)

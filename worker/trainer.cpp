@@ -4,6 +4,9 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <limits>
 
 #include "checkpoints/checkpoint.h"  // WriteTensors, ReadTensors, LoadInto
 #include "common/crc32c.h"           // Crc32c
@@ -15,6 +18,15 @@ namespace gdlam::worker {
 namespace {
 using Clock = std::chrono::steady_clock;
 double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+// Test-only switch (issue 4): GDLAM_TEST_NAN=<worker>:<first step> makes that worker's loss NaN
+// from that step on, to exercise the joint skip and the stop after too many in a row.
+bool InjectNonFinite(int rank, int64_t step) {
+  static const char* s = std::getenv("GDLAM_TEST_NAN");
+  int r = -1;
+  long long from = -1;
+  return s && std::sscanf(s, "%d:%lld", &r, &from) == 2 && r == rank && step >= from;
+}
+
 }  // namespace
 
 uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors) {
@@ -134,7 +146,12 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
     for (size_t g = 0; g < kl_groups.size(); ++g) kl_groups[g] += L.kl_per_group[int64_t(g)].item<double>() / double(accum);
     t = Clock::now();
     buckets_->BeginBackward(k == accum - 1);  // gradient accumulation: communicate on the last
-    (L.total / double(accum)).backward();
+    auto objective = L.total / double(accum);
+    if (InjectNonFinite(comm_->rank(), plan.step())) {
+      objective = objective * std::numeric_limits<float>::quiet_NaN();
+      sums["total"] = std::numeric_limits<double>::quiet_NaN();
+    }
+    objective.backward();
     bwd += Since(t);
   }
   t0 = Clock::now();
