@@ -55,14 +55,9 @@ std::map<std::string, torch::Tensor> ReadTensors(const std::string& path, std::m
   GDLAM_CHECK(fid.valid(), "{}: cannot open (damaged?)", path);
   h5::Handle group(H5Gopen2(fid.get(), "tensors", H5P_DEFAULT));
   GDLAM_CHECK(group.valid(), "{}: no 'tensors' group", path);
-  H5G_info_t info;
-  GDLAM_CHECK(H5Gget_info(group.get(), &info) >= 0, "{}: damaged tensor group", path);
   std::map<std::string, torch::Tensor> out;
-  for (hsize_t i = 0; i < info.nlinks; ++i) {
-    char name[1024] = {0};
-    GDLAM_CHECK(H5Lget_name_by_idx(group.get(), ".", H5_INDEX_NAME, H5_ITER_INC, i, name, sizeof(name) - 1, H5P_DEFAULT) >= 0,
-                "{}: cannot list tensor {}", path, i);
-    h5::Handle d(H5Dopen2(group.get(), name, H5P_DEFAULT));
+  for (const auto& name : h5::LinkNames(group.get(), path + ": tensors")) {
+    h5::Handle d(H5Dopen2(group.get(), name.c_str(), H5P_DEFAULT));
     GDLAM_CHECK(d.valid(), "{}: cannot open tensor '{}'", path, name);
     const auto dims = h5::DatasetDims(d.get(), H5T_FLOAT, 4, false, path + ": " + name);
     std::vector<int64_t> shape(dims.begin(), dims.end());

@@ -283,14 +283,10 @@ void EpisodeStore::Impl::OpenFile(const std::string& file, std::vector<double>* 
   GDLAM_CHECK(H5Lexists(root, "episodes", H5P_DEFAULT) > 0, "{}: missing group 'episodes'", file);
   h5::Handle eps(H5Gopen2(root, "episodes", H5P_DEFAULT));
   GDLAM_CHECK(eps.valid(), "{}: cannot open group 'episodes'", file);
-  H5G_info_t ginfo;
-  GDLAM_CHECK(H5Gget_info(eps.get(), &ginfo) >= 0, "{}: group 'episodes' is damaged", file);
-  GDLAM_CHECK(ginfo.nlinks > 0, "{}: holds no episodes", file);
-  for (hsize_t i = 0; i < ginfo.nlinks; ++i) {
-    char name[256] = {0};
-    GDLAM_CHECK(H5Lget_name_by_idx(eps.get(), ".", H5_INDEX_NAME, H5_ITER_INC, i, name, sizeof(name) - 1, H5P_DEFAULT) >= 0,
-                "{}: cannot list episode {}", file, i);
-    h5::Handle g(H5Gopen2(eps.get(), name, H5P_DEFAULT));
+  const auto names = h5::LinkNames(eps.get(), file + ": episodes");
+  GDLAM_CHECK(!names.empty(), "{}: holds no episodes", file);
+  for (const auto& name : names) {
+    h5::Handle g(H5Gopen2(eps.get(), name.c_str(), H5P_DEFAULT));
     GDLAM_CHECK(g.valid(), "{}: episodes/{} is not a group", file, name);
     OpenEpisode(g.get(), file, std::string("episodes/") + name);
   }

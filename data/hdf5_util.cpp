@@ -166,6 +166,22 @@ std::vector<hsize_t> DatasetDims(hid_t dset, H5T_class_t expect_class, size_t ex
   return dims;
 }
 
+std::vector<std::string> LinkNames(hid_t group, const std::string& where) {
+  H5G_info_t info;
+  GDLAM_CHECK(H5Gget_info(group, &info) >= 0, "{}: damaged group", where);
+  std::vector<std::string> names;
+  for (hsize_t i = 0; i < info.nlinks; ++i) {
+    const ssize_t len = H5Lget_name_by_idx(group, ".", H5_INDEX_NAME, H5_ITER_INC, i, nullptr, 0, H5P_DEFAULT);
+    GDLAM_CHECK(len > 0 && len < (1 << 16), "{}: cannot list member {}", where, i);
+    std::string name(size_t(len) + 1, '\0');
+    GDLAM_CHECK(H5Lget_name_by_idx(group, ".", H5_INDEX_NAME, H5_ITER_INC, i, name.data(), name.size(), H5P_DEFAULT) >= 0,
+                "{}: cannot list member {}", where, i);
+    name.resize(size_t(len));
+    names.push_back(std::move(name));
+  }
+  return names;
+}
+
 std::vector<float> ReadFloats(hid_t dset, size_t count, const std::string& where) {
   std::vector<float> out(count);
   if (count > 0)

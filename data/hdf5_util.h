@@ -51,6 +51,9 @@ int64_t ReadAttrInt(hid_t loc, const std::string& name, const std::string& where
 std::vector<hsize_t> DatasetDims(hid_t dset, H5T_class_t expect_class, size_t expect_size, bool expect_unsigned,
                                  const std::string& where);
 
+/// Names of the links of a group, in name order; UserError naming `where` when it is damaged.
+std::vector<std::string> LinkNames(hid_t group, const std::string& where);
+
 /// Reads a whole float32 dataset.
 std::vector<float> ReadFloats(hid_t dset, size_t count, const std::string& where);
 

@@ -62,4 +62,10 @@ if [ ! -x "$probe" ] || [ scripts/blas_probe.cpp -nt "$probe" ]; then
     -I/usr/include/torch/csrc/api/include -ltorch -ltorch_cpu -lc10 -Wl,--no-as-needed
   mv "$probe.tmp" "$probe"
 fi
-"$probe" 20 || { echo "setup: FAILED: LibTorch matmul is below 20 GFLOP/s on one thread; is libopenblas0-openmp the active libblas.so.3? (update-alternatives --display libblas.so.3-x86_64-linux-gnu)" >&2; exit 1; }
+# The machine is shared: a busy neighbour can halve one measurement, so take the best of three.
+for attempt in 1 2 3; do
+  "$probe" 20 && exit 0
+  [ $attempt -lt 3 ] && { echo "setup: retrying the BLAS measurement (the machine may be busy)"; sleep 2; }
+done
+echo "setup: FAILED: LibTorch matmul stays below 20 GFLOP/s on one thread; is libopenblas0-openmp the active libblas.so.3? (update-alternatives --display libblas.so.3-x86_64-linux-gnu)" >&2
+exit 1
