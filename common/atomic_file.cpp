@@ -50,10 +50,10 @@ void WriteFileAtomic(const std::string& path, const std::string& bytes) {
   AtomicFile file(path);
   {
     std::ofstream out(file.temp_path(), std::ios::binary | std::ios::trunc);
-    GDLAM_CHECK(out.good(), "{}: cannot open for writing", file.temp_path());
+    GDLAM_CHECK(out.good(), "{}: cannot open for writing (does the directory exist and is it writable?)", path);
     out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
     out.flush();
-    GDLAM_CHECK(out.good(), "{}: write failed (disk full?)", file.temp_path());
+    GDLAM_CHECK(out.good(), "{}: write failed (disk full?)", path);
   }
   file.Commit();
 }

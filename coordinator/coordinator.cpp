@@ -10,6 +10,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -65,6 +66,12 @@ std::vector<pb::StepReport> Collect(int workers, int64_t step, double timeout_s)
         got[size_t(w)] = true;
         --remaining;
         any = true;
+        // A failed worker has left; the others may be waiting for it in a collective. Say who
+        // failed and why, and end the job now rather than let the watchdog blame the waiters.
+        if (reports[size_t(w)].has_error() && step >= 0) {
+          spdlog::error("worker {} failed at step {}: {}", w, step, reports[size_t(w)].error());
+          MPI_Abort(MPI_COMM_WORLD, 2);
+        }
       }
     if (any) continue;
     const double waited = std::chrono::duration<double>(Clock::now() - t0).count();
@@ -219,6 +226,9 @@ int RunCoordinator(const worker::TrainArgs& args) {
   int64_t nonfinite_in_row = resumed.nonfinite_in_row(), nonfinite_total = resumed.nonfinite_total();
   const auto run_t0 = Clock::now();
   int exit_code = 0;
+  // Past this point the workers are in the step loop: a failure here (disk full, a checkpoint
+  // that cannot be committed) must end the whole job, or they would wait for a plan forever.
+  try {
   for (int64_t step = start.start_step(); step < steps; ++step) {
     // 1. Plan.
     pb::StepPlan plan = PlanStep(cfg, step);
@@ -240,11 +250,6 @@ int RunCoordinator(const worker::TrainArgs& args) {
     SendToAll(plan, W);
     const auto reports = Collect(W, step, cfg.train().watchdog_timeout_s());
     const double step_s = std::chrono::duration<double>(Clock::now() - t0).count();
-    for (const auto& r : reports)
-      if (r.has_error()) {
-        spdlog::error("worker {} failed at step {}: {}", r.rank(), step, r.error());
-        MPI_Abort(MPI_COMM_WORLD, 2);
-      }
     // 4. Log.
     const auto m = Aggregate(reports, plan, step_s);
     if (reports.front().skipped()) {
@@ -280,7 +285,7 @@ int RunCoordinator(const worker::TrainArgs& args) {
       bool written = false;
       for (const auto& r : reports) written = written || r.checkpoint_written();
       GDLAM_ASSERT(written, "checkpoint of step {} not written by worker 0", step + 1);
-      std::ofstream(fs::path(tmp) / "config.pbtxt") << man.config_text();
+      WriteFileAtomic((fs::path(tmp) / "config.pbtxt").string(), man.config_text());
       const auto dir = checkpoints::CommitCheckpoint(args.run_dir, tmp, man);
       checkpoints::PruneCheckpoints(args.run_dir, cfg.train().keep_last(), cfg.train().keep_every());
       spdlog::info("checkpoint {} committed", dir);
@@ -297,6 +302,11 @@ int RunCoordinator(const worker::TrainArgs& args) {
       spdlog::info("--stop-at-step {}: stopped with a checkpoint; continue with --resume auto", step + 1);
       break;
     }
+  }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "gdlam: error: %s\n", e.what());
+    std::fflush(stderr);
+    MPI_Abort(MPI_COMM_WORLD, 1);
   }
   pb::StepPlan stop;
   stop.set_stop(true);

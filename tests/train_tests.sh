@@ -115,6 +115,15 @@ badlaunch)  # each bad launch is one clear error
   echo "$out" | grep -q "belongs to another config" || fail "$out"
   mpi 3 "${base[@]}" --set train.steps=3 --run-dir mine --force >/dev/null
   ;;
+commitfail)  # a checkpoint that cannot be committed ends the whole job with the reason, no hang
+  mkdir -p run/latest/blocker  # `latest` cannot be replaced by a file
+  start=$(date +%s)
+  if out=$(timeout 120 mpirun "${flags[@]}" -np 3 "$gdlam" train "${base[@]}" --set train.checkpoint_every=3 --run-dir run 2>&1); then
+    fail "exit 0 with an uncommittable checkpoint"
+  fi
+  [ $(( $(date +%s) - start )) -lt 100 ] || fail "the job hung"
+  echo "$out" | grep -q "gdlam: error: .*latest: cannot rename" || fail "reason not reported: $out"
+  ;;
 *) fail "unknown case $case" ;;
 esac
 echo "PASS: $case"

@@ -83,8 +83,10 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
     try {
       report = trainer->Step(plan);
       if (!plan.checkpoint_dir().empty()) {
-        if (rank == 0) trainer->Save(plan.checkpoint_dir());  // parameters are identical on every worker
-        report.set_checkpoint_written(true);
+        if (rank == 0) {  // parameters are identical on every worker
+          trainer->Save(plan.checkpoint_dir());
+          report.set_checkpoint_written(true);
+        }
       }
     } catch (const std::exception& e) {
       report.set_rank(rank);
