@@ -29,6 +29,13 @@ torch::Tensor Images(int64_t B, int64_t size, int seed) {
 
 double Scalar(const torch::Tensor& t) { return t.item<double>(); }
 
+// Every term on, at the end values of Table "Main hyperparameters".
+LossWeights AllTermsOn() {
+  LossWeights w;
+  w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+  return w;
+}
+
 TEST(Model, DeltaEncoderStartsAsLayerNormOfTheFrozenTokens) {
   torch::manual_seed(0);
   DeltaEncoder enc(DeltaEncoderOptions(64, 32, 8).depth(2).heads(2));
@@ -156,8 +163,7 @@ TEST(Model, ShapesForEveryGroupCountAndBothTokenizers) {
       SCOPED_TRACE(std::string(kind) + " N=" + std::to_string(N));
       GdlamModel m(Smoke({std::string("model.tokenizer.kind=") + kind, "model.num_groups=" + std::to_string(N)}));
       m->train();
-      LossWeights w;
-      w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+      const LossWeights w = AllTermsOn();
       auto out = m->Forward(Images(2, 64, N), Images(2, 64, N + 1), w, 0.5);
       EXPECT_EQ(out.latents.a.sizes(), (std::vector<int64_t>{2, N, 1, 32}));
       EXPECT_EQ(out.latents.mu.dtype(), torch::kFloat);
@@ -177,8 +183,7 @@ TEST(Model, TrainingStepLowersTheLossAndReachesEveryParameter) {
   torch::manual_seed(5);
   GdlamModel m(Smoke());
   m->train();
-  LossWeights w;
-  w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+  const LossWeights w = AllTermsOn();
   auto x_t = Images(4, 64, 10), x_t1 = Images(4, 64, 11);
   std::vector<torch::Tensor> params;
   for (auto& p : m->parameters())
@@ -213,8 +218,7 @@ TEST(Model, TwoHalfBatchesGiveTheGradientOfTheWholeBatch) {
   torch::manual_seed(8);
   GdlamModel m(Smoke());
   m->train();
-  LossWeights w;
-  w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+  const LossWeights w = AllTermsOn();
   auto x_t = Images(4, 64, 30), x_t1 = Images(4, 64, 31);
   StepNoise noise{torch::randn({4, 4, 1, 32}), torch::rand({4})};
   // Own zeroed .grad buffers, as the trainer keeps them (worker/trainer.cpp: an undefined .grad
