@@ -5,10 +5,6 @@
 namespace gdlam::model {
 
 namespace {
-torch::Tensor Uniform(std::vector<int64_t> shape, int64_t fan_in) {
-  const double bound = 1.0 / std::sqrt(double(fan_in));
-  return torch::empty(shape).uniform_(-bound, bound);
-}
 torch::nn::LayerNormOptions NoAffine(int64_t w) { return torch::nn::LayerNormOptions({w}).elementwise_affine(false); }
 }  // namespace
 
@@ -18,10 +14,10 @@ GroupCrossAttentionImpl::GroupCrossAttentionImpl(int64_t width, int64_t h, int64
   out = register_module("out", torch::nn::Linear(width, width));
   if (tokens > 1) {
     query = register_module("query", torch::nn::Linear(width, width));
-    wk = register_parameter("wk", Uniform({groups, latent_dim, width}, latent_dim));  // no key bias (layers.cpp)
+    wk = register_parameter("wk", UniformInit({groups, latent_dim, width}, latent_dim));  // no key bias (layers.cpp)
   }
-  wv = register_parameter("wv", Uniform({groups, latent_dim, width}, latent_dim));
-  bv = register_parameter("bv", Uniform({groups, width}, latent_dim));
+  wv = register_parameter("wv", UniformInit({groups, latent_dim, width}, latent_dim));
+  bv = register_parameter("bv", UniformInit({groups, width}, latent_dim));
 }
 
 torch::Tensor GroupCrossAttentionImpl::forward(const torch::Tensor& x, const torch::Tensor& a) {
@@ -50,7 +46,7 @@ GroupedDiTBlockImpl::GroupedDiTBlockImpl(int64_t width, int64_t heads, double ml
   if (tokens_per_group > 1)
     norm_cross = register_module("norm_cross", torch::nn::LayerNorm(torch::nn::LayerNormOptions({width})));
   cross = register_module("cross", GroupCrossAttention(width, heads, groups, latent_dim, tokens_per_group));
-  group_mod_w = register_parameter("group_mod_w", Uniform({groups, latent_dim, 2 * width}, latent_dim));
+  group_mod_w = register_parameter("group_mod_w", UniformInit({groups, latent_dim, 2 * width}, latent_dim));
   group_mod_b = register_parameter("group_mod_b", torch::zeros({groups, 2 * width}));
 }
 

@@ -52,6 +52,11 @@ torch::Tensor Sinusoidal2d(int64_t grid_h, int64_t grid_w, int64_t dim) {
   return emb.narrow(1, 0, dim).contiguous();
 }
 
+torch::Tensor UniformInit(std::vector<int64_t> shape, int64_t fan_in) {
+  const double bound = 1.0 / std::sqrt(double(fan_in));
+  return torch::empty(shape).uniform_(-bound, bound);
+}
+
 int64_t CountParameters(const torch::nn::Module& m, bool trainable_only) {
   int64_t n = 0;
   for (const auto& p : m.parameters())

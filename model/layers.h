@@ -46,6 +46,9 @@ inline torch::Tensor Modulate(const torch::Tensor& x, const torch::Tensor& shift
   return x * (1 + scale) + shift;
 }
 
+/// U(-1/sqrt(fan_in), 1/sqrt(fan_in)), LibTorch's Linear initialisation, for batched per-group weights.
+torch::Tensor UniformInit(std::vector<int64_t> shape, int64_t fan_in);
+
 /// Number of parameters of a module (all, or only those that require grad).
 int64_t CountParameters(const torch::nn::Module& m, bool trainable_only);
 

@@ -1,24 +1,19 @@
 #include "model/spatial_gate.h"
 
+#include "model/layers.h"  // UniformInit
+
 #include <cmath>
 
 namespace gdlam::model {
 
-namespace {
-torch::Tensor Uniform(std::vector<int64_t> shape, int64_t fan_in) {
-  const double bound = 1.0 / std::sqrt(double(fan_in));
-  return torch::empty(shape).uniform_(-bound, bound);
-}
-}  // namespace
-
 SpatialGateImpl::SpatialGateImpl(const SpatialGateOptions& o) : options(o) {
   const int64_t N = o.groups(), d = o.latent_dim(), h = o.hidden(), g2 = o.gate_grid() * o.gate_grid();
-  w1 = register_parameter("w1", Uniform({N, d, h}, d));
-  b1 = register_parameter("b1", Uniform({N, h}, d));
-  w2 = register_parameter("w2", Uniform({N, h, h}, h));
-  b2 = register_parameter("b2", Uniform({N, h}, h));
+  w1 = register_parameter("w1", UniformInit({N, d, h}, d));
+  b1 = register_parameter("b1", UniformInit({N, h}, d));
+  w2 = register_parameter("w2", UniformInit({N, h, h}, h));
+  b2 = register_parameter("b2", UniformInit({N, h}, h));
   if (o.nonzero_init()) {  // Table "ablation", "non-zero gate init"
-    w3 = register_parameter("w3", Uniform({N, h, g2}, h));
+    w3 = register_parameter("w3", UniformInit({N, h, g2}, h));
     b3 = register_parameter("b3", torch::zeros({N, g2}));
   } else {
     w3 = register_parameter("w3", torch::zeros({N, h, g2}));
