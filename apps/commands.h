@@ -27,5 +27,8 @@ void AddTokenize(CLI::App* app);
 void AddModelInfo(CLI::App* app);
 /// `train` sets *exit_code (its ranks may exit non-zero without a UserError on rank 0).
 void AddTrain(CLI::App* app, const std::string* level, int* exit_code);
+/// `eval` and `encode` set *exit_code too (they may run under mpirun).
+void AddEval(CLI::App* app, const std::string* level, int* exit_code);
+void AddEncode(CLI::App* app, const std::string* level, int* exit_code);
 
 }  // namespace gdlam::apps

@@ -6,7 +6,7 @@
 
 #include <c10/util/Exception.h>  // c10::Error
 
-#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo
+#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddTrain, AddEval, AddEncode
 #include "common/error.h"   // UserError
 #include "common/log.h"     // InitLogging
 
@@ -24,6 +24,8 @@ int main(int argc, char** argv) {
   gdlam::apps::AddModelInfo(&app);
   int exit_code = 0;
   gdlam::apps::AddTrain(&app, &level, &exit_code);
+  gdlam::apps::AddEval(&app, &level, &exit_code);
+  gdlam::apps::AddEncode(&app, &level, &exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

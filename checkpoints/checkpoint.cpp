@@ -87,6 +87,15 @@ void LoadInto(const std::map<std::string, torch::Tensor>& file, const NamedTenso
 // ---------------------------------------------------------------------------------------------
 // The commit sequence.
 
+uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors) {
+  uint32_t crc = 0;
+  for (const auto& t : tensors) {
+    auto c = t.detach().contiguous();
+    crc = Crc32c(c.data_ptr(), size_t(c.numel()) * c.element_size(), crc);
+  }
+  return crc;
+}
+
 std::string StepDirName(int64_t step) { return fmt::format("step-{:09d}", step); }
 
 std::string BeginCheckpoint(const std::string& run_dir, int64_t step) {

@@ -26,6 +26,10 @@ std::map<std::string, torch::Tensor> ReadTensors(const std::string& path, std::m
 /// Copies `file` tensors into `into` (same names and shapes required).
 void LoadInto(const std::map<std::string, torch::Tensor>& file, const NamedTensors& into, const std::string& what);
 
+/// CRC-32C over the raw bytes of tensors in order: the identity of the frozen tokenizer, which a
+/// checkpoint records instead of storing it.
+uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors);
+
 std::string StepDirName(int64_t step);  // "step-000000040"
 
 /// Creates and returns the temporary directory of the checkpoint after `step` steps.

@@ -33,24 +33,30 @@ PairIndex::Pair PairIndex::At(uint64_t i) const {
 
 void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
                 uint64_t step, Batch* out) {
-  const int B = opt.per_worker_batch, H = store.height(), W = store.width(), s = pairs.stride();
+  const int B = opt.per_worker_batch;
+  GDLAM_ASSERT(step >= opt.state.next_step, "step {} before the loader's start {}", step, opt.state.next_step);
+  const uint64_t position = opt.state.position + sharding::StepPosition(step - opt.state.next_step, opt.world, B);
+  FillPairs(store, pairs, data, sharding::WorkerBatch(pairs.size(), opt.state.seed, position, opt.world, opt.rank, B), out);
+  out->step = step;
+  for (int b = 0; b < B; ++b) out->position[size_t(b)] = position + uint64_t(opt.rank) * uint64_t(B) + uint64_t(b);
+}
+
+void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
+               const std::vector<uint64_t>& ids, Batch* out) {
+  const int B = int(ids.size()), H = store.height(), W = store.width(), s = pairs.stride();
   const int A = store.action_dim();
   const int K = int(store.factor_names().size());
   const size_t plane = size_t(H) * size_t(W);
-  GDLAM_ASSERT(step >= opt.state.next_step, "step {} before the loader's start {}", step, opt.state.next_step);
-  const uint64_t position = opt.state.position + sharding::StepPosition(step - opt.state.next_step, opt.world, B);
-  const auto ids = sharding::WorkerBatch(pairs.size(), opt.state.seed, position, opt.world, opt.rank, B);
   out->size = B;
   out->height = H;
   out->width = W;
-  out->step = step;
+  out->step = 0;
   out->x_t.resize(size_t(B) * 3 * plane);
   out->x_t1.resize(size_t(B) * 3 * plane);
   out->net_action.resize(size_t(B) * size_t(A));
   out->factors.resize(size_t(B) * size_t(K));
   out->pair = ids;
-  out->position.resize(size_t(B));
-  for (int b = 0; b < B; ++b) out->position[size_t(b)] = position + uint64_t(opt.rank) * uint64_t(B) + uint64_t(b);
+  out->position.assign(size_t(B), 0);
   out->episode.resize(size_t(B));
   out->t.resize(size_t(B));
 

@@ -81,4 +81,9 @@ class PairLoader {
 void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
                 uint64_t step, Batch* out);
 
+/// Fills `out` with the pairs `ids` (in that order): what BuildBatch does for a step's share, and
+/// what evaluation uses for its held-out pairs. position and step are left 0.
+void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
+               const std::vector<uint64_t>& ids, Batch* out);
+
 }  // namespace gdlam::data

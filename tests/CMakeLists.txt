@@ -25,6 +25,14 @@ target_compile_definitions(test_model PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE
 gdlam_test(test_tokenizer SOURCES test_tokenizer.cpp DEPS gdlam_model)
 gdlam_use_torch(test_tokenizer)
 
+# Evaluation: known-answer tests of every metric (label-free, neural MI, causal protocols).
+foreach(t test_eval_metrics test_eval_neural test_eval_causal)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${t}.cpp)
+    gdlam_test(${t} SOURCES ${t}.cpp DEPS gdlam_eval gdlam_config)
+    gdlam_use_torch(${t})
+  endif()
+endforeach()
+
 # MPI integration tests of gdlam train (tests/train_tests.sh), run one at a time: several share
 # the two cores and some measure how fast a signal or the watchdog acts.
 add_executable(train_check train_check.cpp)

@@ -9,7 +9,6 @@
 #include <limits>
 
 #include "checkpoints/checkpoint.h"  // WriteTensors, ReadTensors, LoadInto
-#include "common/crc32c.h"           // Crc32c
 #include "common/error.h"            // GDLAM_CHECK
 #include "data/rng.h"                // SplitMix64
 
@@ -28,15 +27,6 @@ bool InjectNonFinite(int rank, int64_t step) {
 }
 
 }  // namespace
-
-uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors) {
-  uint32_t crc = 0;
-  for (const auto& t : tensors) {
-    auto c = t.detach().contiguous();
-    crc = Crc32c(c.data_ptr(), size_t(c.numel()) * c.element_size(), crc);
-  }
-  return crc;
-}
 
 Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::EpisodeStore& store,
                  data::LoaderState start)
@@ -59,7 +49,7 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
       frozen.push_back(item.value());
     }
   }
-  tokenizer_crc_ = TensorsCrc(frozen);
+  tokenizer_crc_ = checkpoints::TensorsCrc(frozen);
   const auto& t = cfg.train();
   adamw_ = std::make_unique<AdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay());
   buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm);
@@ -83,7 +73,7 @@ void Trainer::SyncParameters() {
   for (auto& [n, p] : trainable_) comm_->Broadcast(p.data_ptr<float>(), size_t(p.numel()), 0);
   std::vector<torch::Tensor> all;
   for (auto& [n, p] : trainable_) all.push_back(p);
-  const double crc = double(TensorsCrc(all)), tok = double(tokenizer_crc_);
+  const double crc = double(checkpoints::TensorsCrc(all)), tok = double(tokenizer_crc_);
   GDLAM_CHECK(comm_->AllreduceMin(crc) == comm_->AllreduceMax(crc), "workers hold different parameters after the broadcast");
   GDLAM_CHECK(comm_->AllreduceMin(tok) == comm_->AllreduceMax(tok),
               "workers loaded different tokenizer weights (is model.tokenizer.weights the same file on every node?)");

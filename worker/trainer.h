@@ -48,7 +48,4 @@ class Trainer {
   uint32_t tokenizer_crc_ = 0;
 };
 
-/// CRC-32C over the bytes of a list of tensors, in order.
-uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors);
-
 }  // namespace gdlam::worker

@@ -1,0 +1,49 @@
+// Evaluation subcommands (DESIGN 8): eval (a checkpoint, or another system's codes, into the
+// paper's tables) and encode (latent actions for downstream pretraining).
+#include "apps/commands.h"
+#include "eval/runner.h"  // RunEval, RunEncode
+
+namespace gdlam::apps {
+
+void AddEval(CLI::App* app, const std::string* level, int* exit_code) {
+  auto* cmd = app->add_subcommand("eval", "score a checkpoint (or a codes file) with the paper's metrics: report.json, "
+                                          "report.md, pictures");
+  auto a = std::make_shared<eval::EvalArgs>();
+  auto cfg = std::make_shared<ConfigArgs>();
+  cfg->Add(cmd, false);
+  cmd->add_option("--checkpoint", a->checkpoint, "checkpoint directory, run directory (newest good) or a run's latest");
+  cmd->add_option("--data", a->data, "held-out episodes (ID) for --checkpoint");
+  cmd->add_option("--ood", a->ood, "out-of-distribution episodes (linear probe ID -> OOD)");
+  cmd->add_option("--weights", a->weights, "tokenizer model.safetensors the run trained with");
+  cmd->add_option("--codes", a->codes, "codes [N, C] from another system (.h5, .npy or headerless CSV)");
+  cmd->add_option("--factors", a->factors, "factors or actions [N, K] for --codes (.h5, .npy or CSV)");
+  cmd->add_option("--codes-key", a->codes_key, "HDF5 dataset of --codes (default: its only 2-D dataset)");
+  cmd->add_option("--factors-key", a->factors_key, "HDF5 dataset of --factors (default: its only 2-D dataset)");
+  cmd->add_option("--groups", a->groups, "partition of the C code units, e.g. 32,32,32,32 (default: one group)");
+  cmd->add_option("--name", a->name, "model name in the tables");
+  cmd->add_option("--out", a->out, "report directory")->required();
+  cmd->callback([=] {
+    a->config_path = cfg->path;
+    a->overrides = cfg->overrides;
+    *exit_code = eval::RunEval(*a);
+  });
+}
+
+void AddEncode(CLI::App* app, const std::string* level, int* exit_code) {
+  auto* cmd = app->add_subcommand("encode", "export every pair's group latents (HDF5) for world-model / VLA pretraining");
+  auto a = std::make_shared<eval::EncodeArgs>();
+  cmd->add_option("--checkpoint", a->checkpoint, "checkpoint directory, run directory (newest good) or a run's latest")
+      ->required();
+  cmd->add_option("--data", a->data, "episodes to encode")->required();
+  cmd->add_option("--out", a->out, "output .h5 (layout: README, \"Exporting latent actions\")")->required();
+  cmd->add_option("--weights", a->weights, "tokenizer model.safetensors the run trained with");
+  cmd->add_option("--batch-size", a->batch_size, "pairs per forward (default eval.batch_size)")->check(CLI::PositiveNumber);
+  cmd->add_option("--set", a->overrides, "override a config field (repeatable)")
+      ->expected(1)
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+  cmd->callback([=] {
+    *exit_code = eval::RunEncode(*a);
+  });
+}
+
+}  // namespace gdlam::apps

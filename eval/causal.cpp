@@ -1,0 +1,111 @@
+#include "eval/causal.h"
+
+#include "common/error.h"  // GDLAM_ASSERT
+
+namespace gdlam::eval {
+
+namespace F = torch::nn::functional;
+
+namespace {
+
+torch::Tensor Renorm(const torch::Tensor& x) { return F::normalize(x, F::NormalizeFuncOptions().dim(-1).eps(1e-6)); }
+
+}  // namespace
+
+torch::Tensor SubjectCode(const torch::Tensor& a) {
+  const int64_t B = a.size(0), N = a.size(1), U = a.size(2) * a.size(3);
+  if (N > 1) return a.reshape({B, N, U});
+  GDLAM_CHECK(U >= 2 && U % 2 == 0, "the monolithic code has {} unit(s); the half split of Appendix H needs an even number", U);
+  return a.reshape({B, 2, U / 2});
+}
+
+CausalSubject GdlamSubject(model::GdlamModel& m, const torch::Tensor& c_t) {
+  const auto& mc = m->cfg_.model();
+  const int64_t N = mc.num_groups(), T = mc.tokens_per_group(), d = mc.latent_dim(), G = m->grid();
+  CausalSubject s;
+  s.groups = N > 1 ? int(N) : 2;
+  auto to_model = [=](const torch::Tensor& a) { return a.reshape({a.size(0), N, T, d}); };
+  auto from_model = [=](const torch::Tensor& a) {
+    return N > 1 ? a.reshape({a.size(0), N, T * d}) : a.reshape({a.size(0), 2, T * d / 2});
+  };
+  s.decode = [m, c_t, to_model](const torch::Tensor& a) mutable { return m->Predict(c_t, to_model(a)).z; };
+  s.reencode = [m, c_t, from_model](const torch::Tensor& future) mutable {
+    return from_model(m->grouped_encoder(c_t, future).a);
+  };
+  s.project = [to_model, from_model](const torch::Tensor& a) {
+    // GDLAM's group tokens live on the unit sphere (renorm), so a perturbed code is projected back.
+    return from_model(Renorm(to_model(a)));
+  };
+  if (N > 1) {
+    s.gates = [m, to_model](const torch::Tensor& a) mutable { return m->Gates(to_model(a)); };
+  } else {
+    // Appendix H: monolithic models get a fixed half-image split (left / right token columns).
+    auto cols = torch::arange(G).repeat({G});  // column of each token, row-major grid
+    auto left = (cols < (G + 1) / 2).to(torch::kFloat);
+    auto halves = torch::stack({left, 1 - left});  // [2, P]
+    s.gates = [halves](const torch::Tensor& a) { return halves.unsqueeze(0).expand({a.size(0), 2, halves.size(1)}); };
+  }
+  return s;
+}
+
+double ResponseSums::Diag() const {
+  double s = 0;
+  for (int j = 0; j < groups; ++j) s += M(j, j);
+  return s / groups;
+}
+
+double ResponseSums::Leakage() const {
+  if (groups < 2) return 0;
+  double s = 0;
+  for (int i = 0; i < groups; ++i)
+    for (int j = 0; j < groups; ++j)
+      if (i != j) s += M(i, j);
+  return s / (double(groups) * (groups - 1));
+}
+
+std::vector<double> ResponseSums::Matrix() const {
+  std::vector<double> out(size_t(groups) * size_t(groups));
+  for (int i = 0; i < groups; ++i)
+    for (int j = 0; j < groups; ++j) out[size_t(i * groups + j)] = M(i, j);
+  return out;
+}
+
+// Appendix H (1): the gate-weighted, normalised change of the decoded feature map.
+void AccumulateResponse(const CausalSubject& s, const torch::Tensor& a, const torch::Tensor& a_j, int j, double eps0,
+                        ResponseSums* out) {
+  GDLAM_ASSERT(out->groups == s.groups && j >= 0 && j < s.groups, "response sums for {} groups, intervention {}",
+               out->groups, j);
+  torch::NoGradGuard no_grad;
+  const auto base = s.decode(a);                     // [B, P, F]
+  const auto gate = s.gates(a).unsqueeze(-1);        // [B, N, P, 1]
+  const auto a_new = s.reencode(s.decode(a_j));      // a': the code re-inferred from the intervened prediction
+  const auto diff = (s.decode(a_new) - base).unsqueeze(1);                        // [B, 1, P, F]
+  const auto num = (gate * diff).flatten(2).norm(2, -1);                          // [B, N]
+  const auto den = (gate * base.unsqueeze(1)).flatten(2).norm(2, -1) + eps0;      // [B, N]
+  const auto m = (num / den).sum(0).to(torch::kDouble).contiguous();              // [N]
+  const double* p = m.data_ptr<double>();
+  for (int i = 0; i < s.groups; ++i) out->sum[size_t(i * s.groups + j)] += p[i];
+  out->count[size_t(j)] += double(a.size(0));
+}
+
+torch::Tensor NoiseIntervention(const CausalSubject& s, const torch::Tensor& a, int j, double sigma,
+                                const torch::Tensor& noise) {
+  auto out = a.clone();
+  out.select(1, j).add_(noise * sigma);
+  return s.project(out);
+}
+
+torch::Tensor SpliceGroup(const torch::Tensor& a, const torch::Tensor& donor, int j) {
+  auto out = a.clone();
+  out.select(1, j).copy_(donor.select(1, j));
+  return out;
+}
+
+std::vector<double> GroupStd(const torch::Tensor& codes) {
+  const auto var = codes.to(torch::kDouble).var(0, /*unbiased=*/false).mean(-1);  // [N]
+  std::vector<double> out;
+  for (int64_t g = 0; g < var.size(0); ++g) out.push_back(std::sqrt(var[g].item<double>()));
+  return out;
+}
+
+}  // namespace gdlam::eval

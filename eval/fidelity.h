@@ -1,0 +1,28 @@
+// Next-frame fidelity (Appendix C, Table "Next-frame prediction error"): the predicted future
+// against the true one, as MSE and cosine, in two spaces: the frozen tokenizer's (the paper's
+// yardstick: the predicted tokens are decoded to pixels and re-embedded by the same frozen
+// tokenizer, as the paper does for pixel-decoding baselines) and the compressed token space the
+// predictor works in.
+#pragma once
+
+#include <torch/torch.h>
+
+#include "model/gdlam_model.h"  // GdlamModel
+
+namespace gdlam::eval {
+
+struct FidelitySums {
+  double tokenizer_mse = 0, tokenizer_cos = 0;  // sums over samples of per-sample means
+  double latent_mse = 0, latent_cos = 0;
+  double count = 0;
+};
+
+/// MSE = mean over tokens and channels of (pred - true)^2; cosine = mean over tokens.
+/// x_t, x_t1 [B, 3, H, W]; c_t, c_t1 their compressed tokens; a the eval-mode code.
+void AccumulateFidelity(model::GdlamModel& m, const torch::Tensor& x_t1, const torch::Tensor& c_t,
+                        const torch::Tensor& c_t1, const torch::Tensor& a, FidelitySums* out);
+
+/// Per-sample MSE and cosine of token maps [B, P, D] (exposed for tests).
+std::pair<torch::Tensor, torch::Tensor> TokenMseCos(const torch::Tensor& pred, const torch::Tensor& target);
+
+}  // namespace gdlam::eval

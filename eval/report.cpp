@@ -1,0 +1,168 @@
+#include "eval/report.h"
+
+#include <cmath>
+#include <filesystem>
+#include <sstream>
+
+#include "common/atomic_file.h"  // WriteFileAtomic
+#include "common/error.h"        // GDLAM_CHECK
+
+namespace gdlam::eval {
+
+using nlohmann::json;
+
+json SeedStat(const std::vector<double>& values) {
+  double mean = 0, var = 0;
+  for (double v : values) mean += v;
+  mean /= double(std::max<size_t>(values.size(), 1));
+  for (double v : values) var += (v - mean) * (v - mean);
+  var /= double(std::max<size_t>(values.size(), 1));
+  return {{"mean", mean}, {"std", std::sqrt(var)}, {"values", values}};
+}
+
+std::string FormatStat(const json& stat, int digits) {
+  if (stat.is_null()) return "-";
+  char b[64];
+  if (stat.is_number()) {
+    std::snprintf(b, sizeof b, "%.*f", digits, stat.get<double>());
+    return b;
+  }
+  if (!stat.contains("mean")) return "-";
+  const double m = stat["mean"].get<double>(), s = stat["std"].get<double>();
+  if (stat["values"].size() > 1) std::snprintf(b, sizeof b, "%.*f ± %.*f", digits, m, digits, s);
+  else std::snprintf(b, sizeof b, "%.*f", digits, m);
+  return b;
+}
+
+namespace {
+
+const json& At(const json& j, std::initializer_list<const char*> path) {
+  static const json null;
+  const json* p = &j;
+  for (const char* k : path) {
+    if (!p->is_object() || !p->contains(k)) return null;
+    p = &(*p)[k];
+  }
+  return *p;
+}
+
+void Row(std::ostringstream& o, const std::vector<std::string>& cells) {
+  o << "|";
+  for (const auto& c : cells) o << " " << c << " |";
+  o << "\n";
+}
+
+void Header(std::ostringstream& o, const std::vector<std::string>& cells) {
+  Row(o, cells);
+  o << "|";
+  for (size_t i = 0; i < cells.size(); ++i) o << (i == 0 ? "---|" : ":---:|");
+  o << "\n";
+}
+
+void FactorSetTables(std::ostringstream& o, const json& r, const std::string& name) {
+  for (const auto& [key, fs] : At(r, {"disentanglement"}).items()) {
+    o << "\n**Label-free disentanglement (Appendix A, Table 1) against " << fs.value("title", key) << "** ("
+      << fs.value("factors", json::array()).size() << " factors, " << At(r, {"sets", "probe"}).dump() << " pairs)\n\n";
+    Header(o, {"Model", "Modularity↑", "MIG↑", "DCI↑"});
+    Row(o, {name, FormatStat(fs["modularity_group"]), FormatStat(fs["mig"]), FormatStat(fs["dci_d_group"])});
+    o << "\nDetails: unit-level Modularity " << FormatStat(fs["modularity_unit"]) << ", unit-level DCI-D "
+      << FormatStat(fs["dci_d_unit"]) << ", Completeness " << FormatStat(fs["dci_c"]) << ", Informativeness R² "
+      << FormatStat(fs["dci_i_r2"]) << " (NMSE " << FormatStat(fs["dci_i_nmse"]) << ").";
+    if (fs.contains("mig_skipped") && !fs["mig_skipped"].empty())
+      o << " MIG skipped constant factors: " << fs["mig_skipped"].dump() << ".";
+    o << "\n";
+  }
+}
+
+}  // namespace
+
+std::string RenderMarkdown(const json& r) {
+  std::ostringstream o;
+  const std::string name = r.value("model_name", std::string("model"));
+  o << "# gdlam evaluation report\n\n";
+  for (const auto& [k, v] : At(r, {"source"}).items()) o << "- " << k << ": `" << (v.is_string() ? v.get<std::string>() : v.dump()) << "`\n";
+  o << "- seeds: " << At(r, {"seeds"}).dump() << " (mean ± std over seeds)\n";
+  o << "- held-out pairs: " << At(r, {"sets"}).dump() << "\n";
+  FactorSetTables(o, r, name);
+
+  if (const auto& info = At(r, {"information"}); !info.is_null()) {
+    o << "\n**Action informativeness of the pooled code (Appendix B, Figure MI)**, bits, against the "
+      << info.value("target", std::string("net relative action")) << "\n\n";
+    Header(o, {"Model", "MI-KSG↑", "MI-BA↑", "MI-MINE↑", "Probe NMSE↓", "H(Z) bits"});
+    Row(o, {name, FormatStat(info["ksg"]), FormatStat(info["ba"]), FormatStat(info["mine"]), FormatStat(info["probe_nmse_id"], 3),
+            FormatStat(At(info, {"code_entropy", "mean_unit_bits"}))});
+    Row(o, {"shuffled pairing (control)", FormatStat(At(info, {"control", "ksg"})), FormatStat(At(info, {"control", "ba"})),
+            FormatStat(At(info, {"control", "mine"})), FormatStat(At(info, {"control", "probe_nmse"}), 3), "-"});
+    o << "\nH(Z): mean per-unit entropy of the quantised code; joint entropy "
+      << FormatStat(At(info, {"code_entropy", "joint_bits"})) << " bits (at most log2 of the pairs).\n";
+    if (!info["probe_nmse_ood"].is_null()) {
+      o << "\n**Linear probe, in-distribution vs OOD (Figure \"In-distribution vs OOD\")**\n\n";
+      Header(o, {"Model", "ID NMSE↓", "OOD NMSE↓", "ID→OOD gap↓"});
+      Row(o, {name, FormatStat(info["probe_nmse_id"], 3), FormatStat(info["probe_nmse_ood"], 3), FormatStat(info["probe_gap"], 3)});
+    }
+  }
+  if (const auto& c = At(r, {"causal"}); !c.is_null()) {
+    o << "\n**Causal group separation (Appendix H, Table 2)**" << (c.value("half_split", false) ? " (monolithic code split in half)" : "")
+      << "\n\n";
+    Header(o, {"Model", "Diag.↑", "Leakage↓", "Cross-R²↓"});
+    Row(o, {name, FormatStat(At(c, {"noise", "diag"})), FormatStat(At(c, {"noise", "leakage"})), FormatStat(c["cross_r2"])});
+    o << "\nResampling from the group's marginal: Diag " << FormatStat(At(c, {"resample", "diag"})) << ", Leakage "
+      << FormatStat(At(c, {"resample", "leakage"})) << ". Group-swap sweep: Diag " << FormatStat(At(c, {"swap", "diag"}))
+      << ", Leakage " << FormatStat(At(c, {"swap", "leakage"})) << ", largest entry difference from the noise matrix "
+      << FormatStat(c["swap_max_diff"], 3) << ".\n\nResponse matrix M (noise intervention; row i responds, column j intervened):\n\n";
+    const auto& M = At(c, {"noise", "matrix"});
+    if (M.is_array() && !M.empty()) {
+      std::vector<std::string> head = {"M"};
+      for (size_t j = 0; j < M.size(); ++j) head.push_back("j=" + std::to_string(j));
+      Header(o, head);
+      for (size_t i = 0; i < M.size(); ++i) {
+        std::vector<std::string> row = {"i=" + std::to_string(i)};
+        for (const auto& v : M[i]) row.push_back(FormatStat(v, 3));
+        Row(o, row);
+      }
+    }
+  }
+  if (const auto& f = At(r, {"fidelity"}); !f.is_null()) {
+    o << "\n**Next-frame prediction error (Appendix C, Table \"Next-frame prediction error\")**\n\n";
+    Header(o, {"Model", "Tokenizer MSE↓", "Cosine sim.↑", "Latent MSE↓", "Latent cosine↑"});
+    Row(o, {name, FormatStat(f["tokenizer_mse"], 4), FormatStat(f["tokenizer_cos"], 3), FormatStat(f["latent_mse"], 4),
+            FormatStat(f["latent_cos"], 3)});
+  }
+  if (const auto& g = At(r, {"gate_leakage"}); !g.is_null()) {
+    o << "\n**Gate leakage (Table \"Sensitivity\")**: fraction of dynamic-group gate mass on the static background: "
+      << FormatStat(g, 3) << "\n";
+  }
+  if (const auto& s = At(r, {"skipped"}); s.is_array() && !s.empty()) {
+    o << "\n**Skipped**\n\n";
+    for (const auto& e : s) o << "- " << e.value("metric", std::string()) << ": " << e.value("reason", std::string()) << "\n";
+  }
+  if (const auto& n = At(r, {"notes"}); n.is_array() && !n.empty()) {
+    o << "\n**Notes**\n\n";
+    for (const auto& e : n) o << "- " << e.get<std::string>() << "\n";
+  }
+  if (const auto& t = At(r, {"timings_s"}); t.is_object()) {
+    o << "\n**Time per metric** (seconds, all seeds)\n\n";
+    Header(o, {"step", "seconds"});
+    for (const auto& [k, v] : t.items()) Row(o, {k, FormatStat(v, 1)});
+  }
+  if (const auto& cv = At(r, {"conventions"}); cv.is_array()) {
+    o << "\n**Conventions** (the paper leaves these open)\n\n";
+    for (const auto& e : cv) o << "- " << e.get<std::string>() << "\n";
+  }
+  if (const auto& files = At(r, {"files"}); files.is_array()) {
+    o << "\n**Files**: ";
+    for (size_t i = 0; i < files.size(); ++i) o << (i ? ", " : "") << "`" << files[i].get<std::string>() << "`";
+    o << "\n";
+  }
+  return o.str();
+}
+
+void WriteReport(const std::string& dir, const json& report) {
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  GDLAM_CHECK(!ec, "--out {}: cannot create the directory ({})", dir, ec.message());
+  WriteFileAtomic(dir + "/report.json", report.dump(2) + "\n");
+  WriteFileAtomic(dir + "/report.md", RenderMarkdown(report));
+}
+
+}  // namespace gdlam::eval

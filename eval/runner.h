@@ -1,0 +1,36 @@
+// `gdlam eval` and `gdlam encode` (DESIGN 8): the whole evaluation of a checkpoint on held-out
+// data, or of a code another system produced (`--codes`), into report.json, report.md, the split
+// masks and projection used, and pictures. One process or under mpirun (pairs split over ranks).
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace gdlam::eval {
+
+struct EvalArgs {
+  // Checkpoint form.
+  std::string checkpoint;   // checkpoint dir, run dir or a run's `latest`
+  std::string data, ood;    // held-out episode stores (ood optional)
+  std::string weights;      // tokenizer weights (else model.tokenizer.weights)
+  // Codes form (no model).
+  std::string codes, factors, codes_key, factors_key, groups;
+  // Both.
+  std::string config_path;  // optional: its eval section replaces the checkpoint's
+  std::vector<std::string> overrides;  // --set
+  std::string out;
+  std::string name;         // model name in the tables
+};
+
+/// Returns the process exit code; UserErrors are reported on rank 0 (and end every rank).
+int RunEval(const EvalArgs& args);
+
+struct EncodeArgs {
+  std::string checkpoint, data, out, weights;
+  std::vector<std::string> overrides;
+  int batch_size = 0;  // 0 = eval.batch_size
+};
+
+int RunEncode(const EncodeArgs& args);
+
+}  // namespace gdlam::eval

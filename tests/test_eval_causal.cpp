@@ -1,0 +1,155 @@
+// Known answers for the model-facing evaluation (Appendix H, Appendix C, Table "Sensitivity"):
+// the response-matrix protocol on hand-built models whose groups are disjoint or mixed by
+// construction, Diag / Leakage on a hand matrix, the monolithic half split, gate leakage and the
+// token fidelity measures on hand-computed values.
+#include <gtest/gtest.h>
+
+#include <torch/torch.h>
+
+#include "common/error.h"  // UserError
+#include "eval/causal.h"
+#include "eval/fidelity.h"
+#include "eval/gate_leakage.h"
+#include "eval/report.h"
+
+namespace gdlam::eval {
+namespace {
+
+constexpr int kGroups = 3, kUnits = 2, kFeatures = 4;
+
+// A linear "model": token p's features = sum_g W[p][g] a_g + offset. Disjoint: W[p][g] = 0 for
+// p != g (token g is group g's region), gates one-hot on the group's own token. Re-encoding
+// solves the linear map back, so a' is the intervened code.
+CausalSubject LinearSubject(bool disjoint) {
+  torch::manual_seed(3);
+  auto W = torch::randn({kGroups, kGroups, kFeatures, kUnits});  // [p, g, F, U]
+  if (disjoint) W = W * torch::eye(kGroups).view({kGroups, kGroups, 1, 1});
+  const auto offset = torch::ones({kGroups, kFeatures});
+  // The whole map as one matrix [P*F, N*U] so re-encoding is a least-squares solve.
+  const auto big = W.permute({0, 2, 1, 3}).reshape({kGroups * kFeatures, kGroups * kUnits});
+  const auto pinv = torch::pinverse(big);
+  CausalSubject s;
+  s.groups = kGroups;
+  s.decode = [=](const torch::Tensor& a) {
+    auto flat = a.reshape({a.size(0), kGroups * kUnits});
+    return torch::matmul(flat, big.t()).view({a.size(0), kGroups, kFeatures}) + offset;
+  };
+  s.reencode = [=](const torch::Tensor& f) {
+    auto flat = (f - offset).reshape({f.size(0), kGroups * kFeatures});
+    return torch::matmul(flat, pinv.t()).view({f.size(0), kGroups, kUnits});
+  };
+  s.gates = [](const torch::Tensor& a) { return torch::eye(kGroups).unsqueeze(0).expand({a.size(0), kGroups, kGroups}); };
+  s.project = [](const torch::Tensor& a) { return a; };
+  return s;
+}
+
+ResponseSums NoiseResponses(const CausalSubject& s) {
+  torch::manual_seed(5);
+  const auto a = torch::randn({64, kGroups, kUnits});
+  ResponseSums sums(kGroups);
+  for (int j = 0; j < kGroups; ++j)
+    AccumulateResponse(s, a, NoiseIntervention(s, a, j, 0.5, torch::randn({64, kUnits})), j, 1e-6, &sums);
+  return sums;
+}
+
+TEST(ResponseMatrix, DisjointGroupsGiveADiagonalMatrix) {
+  const auto sums = NoiseResponses(LinearSubject(true));
+  EXPECT_LT(sums.Leakage(), 0.01);
+  EXPECT_GT(sums.Diag(), 0.1);
+  for (int i = 0; i < kGroups; ++i)
+    for (int j = 0; j < kGroups; ++j)
+      if (i != j) EXPECT_LT(sums.M(i, j), 1e-5) << i << "," << j;
+}
+
+TEST(ResponseMatrix, MixedGroupsGiveADenseMatrix) {
+  const auto sums = NoiseResponses(LinearSubject(false));
+  for (int i = 0; i < kGroups; ++i)
+    for (int j = 0; j < kGroups; ++j) EXPECT_GT(sums.M(i, j), 0.05) << i << "," << j;
+  EXPECT_GT(sums.Leakage(), 0.2 * sums.Diag());
+}
+
+TEST(ResponseMatrix, SwappingInAnotherClipsGroupIsLocalForDisjointGroups) {
+  const auto s = LinearSubject(true);
+  torch::manual_seed(7);
+  const auto a = torch::randn({16, kGroups, kUnits}), donor = torch::randn({16, kGroups, kUnits});
+  ResponseSums sums(kGroups);
+  for (int k = 0; k < kGroups; ++k) AccumulateResponse(s, a, SpliceGroup(a, donor, k), k, 1e-6, &sums);
+  EXPECT_LT(sums.Leakage(), 1e-5);
+  EXPECT_GT(sums.Diag(), 0.1);
+}
+
+TEST(ResponseMatrix, OneSampleMatchesTheAppendixHFormulaByHand) {
+  // One group, one token, one feature: D(a) = 2a + 1, gate 1. a = 1 -> D = 3; intervened a = 2 ->
+  // re-encoded a' = 2 -> D = 5. M = |5 - 3| / (|3| + eps0) = 2/3.
+  CausalSubject s;
+  s.groups = 1;
+  s.decode = [](const torch::Tensor& a) { return (2 * a + 1).view({a.size(0), 1, 1}); };
+  s.reencode = [](const torch::Tensor& f) { return ((f - 1) / 2).view({f.size(0), 1, 1}); };
+  s.gates = [](const torch::Tensor& a) { return torch::ones({a.size(0), 1, 1}); };
+  s.project = [](const torch::Tensor& a) { return a; };
+  ResponseSums sums(1);
+  AccumulateResponse(s, torch::ones({1, 1, 1}), torch::full({1, 1, 1}, 2.0f), 0, 0.0, &sums);
+  EXPECT_NEAR(sums.M(0, 0), 2.0 / 3.0, 1e-6);
+}
+
+TEST(ResponseSums, DiagAndLeakageOfAHandMatrix) {
+  ResponseSums r(2);
+  r.sum = {0.9, 0.1, 0.3, 0.7};  // M = [[0.9, 0.1], [0.3, 0.7]] over one sample
+  r.count = {1, 1};
+  EXPECT_NEAR(r.Diag(), 0.8, 1e-12);
+  EXPECT_NEAR(r.Leakage(), 0.2, 1e-12);
+}
+
+TEST(CausalLayout, MonolithicCodeIsSplitIntoHalves) {
+  auto a = torch::arange(8, torch::kFloat).view({1, 1, 1, 8});  // N = 1, tau = 1, d = 8
+  auto s = SubjectCode(a);
+  ASSERT_EQ(s.sizes(), (std::vector<int64_t>{1, 2, 4}));
+  EXPECT_EQ(s[0][1][0].item<float>(), 4.0f);
+  auto g = SubjectCode(torch::zeros({2, 4, 1, 3}));
+  EXPECT_EQ(g.sizes(), (std::vector<int64_t>{2, 4, 3}));
+  EXPECT_THROW(SubjectCode(torch::zeros({1, 1, 1, 3})), UserError);
+}
+
+TEST(CausalLayout, GroupStdIsTheRootMeanUnitVariance) {
+  // Group 0 units: {0, 2} and {0, 4} -> variances 1 and 4 -> sqrt(2.5).
+  auto codes = torch::tensor({0.f, 0.f, 2.f, 4.f}).view({2, 1, 2});
+  EXPECT_NEAR(GroupStd(codes)[0], std::sqrt(2.5), 1e-9);
+}
+
+TEST(GateLeakage, FractionOfDynamicMassOnBackground) {
+  // 2x2 token grid over a 4x4 mask; background bit 3 set on the left half.
+  auto masks = torch::zeros({1, 4, 4}, torch::kUInt8);
+  masks.index_put_({0, torch::indexing::Slice(), torch::indexing::Slice(0, 2)}, 8);
+  const auto bg = BackgroundPerToken(masks, 3, 2);
+  ASSERT_TRUE(torch::allclose(bg, torch::tensor({1.f, 0.f, 1.f, 0.f}).view({1, 4})));
+  // Static group 0 all on background (ignored); group 1: mass 1 on token 0 (bg), 3 on token 1.
+  auto gates = torch::tensor({1.f, 0.f, 1.f, 0.f, 1.f, 3.f, 0.f, 0.f}).view({1, 2, 4});
+  EXPECT_NEAR(GateLeakage(gates, bg, 0).item<float>(), 0.25, 1e-6);
+  // Without a static group both count: (2 + 1) / (2 + 4) = 0.5.
+  EXPECT_NEAR(GateLeakage(gates, bg, -1).item<float>(), 0.5, 1e-6);
+  EXPECT_EQ(GateLeakage(torch::zeros({1, 2, 4}), bg, 0).item<float>(), 0.0f);
+}
+
+TEST(Fidelity, TokenMseAndCosineByHand) {
+  auto pred = torch::tensor({1.f, 0.f, 0.f, 1.f}).view({1, 2, 2});
+  auto target = torch::tensor({1.f, 0.f, 1.f, 0.f}).view({1, 2, 2});
+  auto [mse, cos] = TokenMseCos(pred, target);
+  EXPECT_NEAR(mse.item<float>(), 0.5, 1e-6);  // (0 + 0 + 1 + 1) / 4
+  EXPECT_NEAR(cos.item<float>(), 0.5, 1e-6);  // tokens: cos 1 and cos 0
+}
+
+TEST(Report, SeedStatAndFormatting) {
+  const auto s = SeedStat({1.0, 3.0});
+  EXPECT_DOUBLE_EQ(s["mean"].get<double>(), 2.0);
+  EXPECT_DOUBLE_EQ(s["std"].get<double>(), 1.0);
+  EXPECT_EQ(FormatStat(s), "2.00 ± 1.00");
+  EXPECT_EQ(FormatStat(SeedStat({0.5})), "0.50");
+  EXPECT_EQ(FormatStat(nlohmann::json()), "-");
+  nlohmann::json r = {{"model_name", "m"}, {"causal", {{"noise", {{"diag", SeedStat({0.9})}, {"leakage", SeedStat({0.05})}}},
+                                                       {"cross_r2", SeedStat({0.1})}}}};
+  const auto md = RenderMarkdown(r);
+  EXPECT_NE(md.find("| m | 0.90 | 0.05 | 0.10 |"), std::string::npos) << md;
+}
+
+}  // namespace
+}  // namespace gdlam::eval
