@@ -47,6 +47,13 @@ cv::Vec3b Colour(double v) {
   return c.at<cv::Vec3b>(0, 0);
 }
 
+// Ten distinguishable line colours (BGR), cycled.
+cv::Scalar LineColour(size_t i) {
+  static const cv::Scalar kPalette[] = {{180, 119, 31}, {14, 127, 255}, {44, 160, 44},  {40, 39, 214},   {189, 103, 148},
+                                        {75, 86, 140},  {194, 119, 227}, {127, 127, 127}, {34, 189, 188}, {207, 190, 23}};
+  return kPalette[i % 10];
+}
+
 std::string Fmt(double v) {
   char b[32];
   std::snprintf(b, sizeof b, std::fabs(v) >= 100 || (v != 0 && std::fabs(v) < 0.01) ? "%.2g" : "%.2f", v);
@@ -155,10 +162,9 @@ void WriteLinePlot(const std::string& path, const std::string& title, const std:
     }
   }
   Text(img, x_label, {left + pw / 2, H - 14}, 0.45, kBlack, true);
-  Text(img, y_label + (log_y ? " (log)" : ""), {left, top - 8}, 0.45);
+  Text(img, y_label + (log_y ? " (log scale)" : ""), {left + 60, top - 8}, 0.45);
   for (size_t s = 0; s < series.size(); ++s) {
-    const auto c = Colour(series.size() > 1 ? double(s) / double(series.size() - 1) * 0.9 : 0.2);
-    const cv::Scalar colour(c[0], c[1], c[2]);
+    const cv::Scalar colour = LineColour(s);
     std::vector<cv::Point> pts;
     for (size_t i = 0; i < series[s].x.size(); ++i)
       if (std::isfinite(series[s].y[i])) pts.emplace_back(px(series[s].x[i]), py(series[s].y[i]));

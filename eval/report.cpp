@@ -20,18 +20,26 @@ json SeedStat(const std::vector<double>& values) {
   return {{"mean", mean}, {"std", std::sqrt(var)}, {"values", values}};
 }
 
+namespace {
+
+// Fixed decimals, except a non-zero value too small for them, which keeps two significant digits
+// (a response of 5e-5 must not read as 0.00).
+std::string Number(double v, int digits) {
+  char b[32];
+  if (v != 0 && std::fabs(v) < 0.5 * std::pow(10.0, -digits)) std::snprintf(b, sizeof b, "%.1e", v);
+  else std::snprintf(b, sizeof b, "%.*f", digits, v);
+  return b;
+}
+
+}  // namespace
+
 std::string FormatStat(const json& stat, int digits) {
   if (stat.is_null()) return "-";
-  char b[64];
-  if (stat.is_number()) {
-    std::snprintf(b, sizeof b, "%.*f", digits, stat.get<double>());
-    return b;
-  }
+  if (stat.is_number()) return Number(stat.get<double>(), digits);
   if (!stat.contains("mean")) return "-";
   const double m = stat["mean"].get<double>(), s = stat["std"].get<double>();
-  if (stat["values"].size() > 1) std::snprintf(b, sizeof b, "%.*f ± %.*f", digits, m, digits, s);
-  else std::snprintf(b, sizeof b, "%.*f", digits, m);
-  return b;
+  if (stat["values"].size() > 1) return Number(m, digits) + " ± " + Number(s, digits);
+  return Number(m, digits);
 }
 
 namespace {

@@ -523,10 +523,9 @@ void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStor
   for (const auto& ck : chosen) {
     LoadedModel mk = LoadCheckpointModel(ck.dir, args.weights, {});
     torch::NoGradGuard no_grad;
-    const auto code = mk.model->Encode(
-        torch::from_blob((data::FillPairs(store, index, mk.cfg.data(), {causal[0]}, &b), b.x_t.data()),
-                         {1, 3, b.height, b.width}, torch::kFloat),
-        torch::from_blob(b.x_t1.data(), {1, 3, b.height, b.width}, torch::kFloat));
+    data::FillPairs(store, index, mk.cfg.data(), {causal[0]}, &b);
+    const auto code = mk.model->Encode(torch::from_blob(b.x_t.data(), {1, 3, b.height, b.width}, torch::kFloat),
+                                       torch::from_blob(b.x_t1.data(), {1, 3, b.height, b.width}, torch::kFloat));
     auto gates = mk.model->Gates(code.a)[0].contiguous();  // [N, P]
     steps.push_back("step " + std::to_string(ck.step));
     for (int g = 0; g < N; ++g) {

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The main job on the built-in synthetic world. Today: install, build, generate the ID and OOD
+# The main job on the built-in synthetic world: install, build, generate the ID and OOD
 # synthetic datasets, write a video of the world and ingest it like real footage (with its
-# action sidecar), and summarise the three datasets. Training and evaluation join as they land.
+# action sidecar), train the smoke config on 1 + 2 ranks, evaluate the trained model on held-out
+# episodes (the paper's tables, pictures), and export its latent actions.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
@@ -32,3 +33,13 @@ awk -F'"loss/total": ' '{ split($2, a, ","); split($1, s, "\"step\": "); split(s
   loss[NR] = a[1]; step[NR] = t[1] }
   END { for (i = 1; i <= NR; i += (NR > 8 ? int(NR / 8) : 1)) printf "  step %3d  loss %.4f\n", step[i], loss[i];
         printf "  step %3d  loss %.4f\n", step[NR], loss[NR] }' runs/demo/metrics.jsonl
+
+echo
+echo "demo: held-out episodes for evaluation (same world, another seed: never seen in training)"
+$gdlam synth --config $config --out data/synth-heldout --set synth.seed=2 --set synth.num_episodes=24 --log-level warn
+echo "demo: evaluating runs/demo on them (report, tables and pictures in runs/demo/eval)"
+$gdlam eval --checkpoint runs/demo --data data/synth-heldout --ood data/synth-ood --out runs/demo/eval \
+  --config $config --log-level warn
+echo
+echo "demo: exporting the latent actions of the ingested video for downstream pretraining"
+$gdlam encode --checkpoint runs/demo/latest --data data/mine --out runs/demo/latents.h5 --log-level warn

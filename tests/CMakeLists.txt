@@ -27,10 +27,8 @@ gdlam_use_torch(test_tokenizer)
 
 # Evaluation: known-answer tests of every metric (label-free, neural MI, causal protocols).
 foreach(t test_eval_metrics test_eval_neural test_eval_causal)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${t}.cpp)
-    gdlam_test(${t} SOURCES ${t}.cpp DEPS gdlam_eval gdlam_config)
-    gdlam_use_torch(${t})
-  endif()
+  gdlam_test(${t} SOURCES ${t}.cpp DEPS gdlam_eval gdlam_config)
+  gdlam_use_torch(${t})
 endforeach()
 
 # MPI integration tests of gdlam train (tests/train_tests.sh), run one at a time: several share
@@ -44,4 +42,16 @@ foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonf
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:train_check>
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/train_${case})
   set_tests_properties(train_${case} PROPERTIES RUN_SERIAL TRUE TIMEOUT 600)
+endforeach()
+
+# Integration tests of gdlam eval and gdlam encode (tests/eval_tests.sh), one at a time: each
+# trains a tiny run on 1 + 1 ranks and evaluates it with the two cores to itself.
+add_executable(eval_check eval_check.cpp)
+target_compile_options(eval_check PRIVATE ${GDLAM_WARNINGS})
+target_link_libraries(eval_check PRIVATE gdlam_data gdlam_config gdlam_common)
+foreach(case checkpoint mpi codes encode badinput)
+  add_test(NAME eval_${case}
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/eval_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:eval_check>
+                   ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/eval_${case})
+  set_tests_properties(eval_${case} PROPERTIES RUN_SERIAL TRUE TIMEOUT 300)
 endforeach()

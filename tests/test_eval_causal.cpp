@@ -145,6 +145,8 @@ TEST(Report, SeedStatAndFormatting) {
   EXPECT_EQ(FormatStat(s), "2.00 ± 1.00");
   EXPECT_EQ(FormatStat(SeedStat({0.5})), "0.50");
   EXPECT_EQ(FormatStat(nlohmann::json()), "-");
+  EXPECT_EQ(FormatStat(SeedStat({5.5e-5})), "5.5e-05");  // small, not "0.00"
+  EXPECT_EQ(FormatStat(SeedStat({0.0})), "0.00");
   nlohmann::json r = {{"model_name", "m"}, {"causal", {{"noise", {{"diag", SeedStat({0.9})}, {"leakage", SeedStat({0.05})}}},
                                                        {"cross_r2", SeedStat({0.1})}}}};
   const auto md = RenderMarkdown(r);
