@@ -36,7 +36,7 @@ LoadedModel LoadCheckpointModel(const std::string& path, const std::string& weig
   LoadedModel out;
   out.dir = ResolveCheckpointDir(path);
   std::string problem;
-  GDLAM_CHECK(checkpoints::VerifyCheckpoint(out.dir, &out.manifest, &problem), "checkpoint {}: {}", out.dir, problem);
+  GDLAM_CHECK(checkpoints::VerifyCheckpoint(out.dir, &out.manifest, &problem), "checkpoint {}", problem);
   out.cfg = config::LoadFromString(out.manifest.config_text(), out.dir + "/manifest.pb (config)", overrides);
   for (const auto& f : out.manifest.files())
     if (f.name() == "model.h5") out.hash = fmt::format("crc32c:{:08x}", f.crc32c());

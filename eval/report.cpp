@@ -37,8 +37,8 @@ std::string FormatStat(const json& stat, int digits) {
   if (stat.is_null()) return "-";
   if (stat.is_number()) return Number(stat.get<double>(), digits);
   if (!stat.contains("mean")) return "-";
-  const double m = stat["mean"].get<double>(), s = stat["std"].get<double>();
-  if (stat["values"].size() > 1) return Number(m, digits) + " ± " + Number(s, digits);
+  const double m = stat.value("mean", 0.0), s = stat.value("std", 0.0);
+  if (stat.contains("values") && stat.at("values").size() > 1) return Number(m, digits) + " ± " + Number(s, digits);
   return Number(m, digits);
 }
 
@@ -72,12 +72,12 @@ void FactorSetTables(std::ostringstream& o, const json& r, const std::string& na
     o << "\n**Label-free disentanglement (Appendix A, Table 1) against " << fs.value("title", key) << "** ("
       << fs.value("factors", json::array()).size() << " factors, " << At(r, {"sets", "probe"}).dump() << " pairs)\n\n";
     Header(o, {"Model", "Modularity↑", "MIG↑", "DCI↑"});
-    Row(o, {name, FormatStat(fs["modularity_group"]), FormatStat(fs["mig"]), FormatStat(fs["dci_d_group"])});
-    o << "\nDetails: unit-level Modularity " << FormatStat(fs["modularity_unit"]) << ", unit-level DCI-D "
-      << FormatStat(fs["dci_d_unit"]) << ", Completeness " << FormatStat(fs["dci_c"]) << ", Informativeness R² "
-      << FormatStat(fs["dci_i_r2"]) << " (NMSE " << FormatStat(fs["dci_i_nmse"]) << ").";
-    if (fs.contains("mig_skipped") && !fs["mig_skipped"].empty())
-      o << " MIG skipped constant factors: " << fs["mig_skipped"].dump() << ".";
+    Row(o, {name, FormatStat(At(fs, {"modularity_group"})), FormatStat(At(fs, {"mig"})), FormatStat(At(fs, {"dci_d_group"}))});
+    o << "\nDetails: unit-level Modularity " << FormatStat(At(fs, {"modularity_unit"})) << ", unit-level DCI-D "
+      << FormatStat(At(fs, {"dci_d_unit"})) << ", Completeness " << FormatStat(At(fs, {"dci_c"})) << ", Informativeness R² "
+      << FormatStat(At(fs, {"dci_i_r2"})) << " (NMSE " << FormatStat(At(fs, {"dci_i_nmse"})) << ").";
+    if (fs.contains("mig_skipped") && !At(fs, {"mig_skipped"}).empty())
+      o << " MIG skipped constant factors: " << At(fs, {"mig_skipped"}).dump() << ".";
     o << "\n";
   }
 }
@@ -97,29 +97,31 @@ std::string RenderMarkdown(const json& r) {
     o << "\n**Action informativeness of the pooled code (Appendix B, Figure MI)**, bits, against the "
       << info.value("target", std::string("net relative action")) << "\n\n";
     Header(o, {"Model", "MI-KSG↑", "MI-BA↑", "MI-MINE↑", "Probe NMSE↓", "H(Z) bits"});
-    Row(o, {name, FormatStat(info["ksg"]), FormatStat(info["ba"]), FormatStat(info["mine"]), FormatStat(info["probe_nmse_id"], 3),
+    Row(o, {name, FormatStat(At(info, {"ksg"})), FormatStat(At(info, {"ba"})), FormatStat(At(info, {"mine"})), FormatStat(At(info, {"probe_nmse_id"}), 3),
             FormatStat(At(info, {"code_entropy", "mean_unit_bits"}))});
     Row(o, {"shuffled pairing (control)", FormatStat(At(info, {"control", "ksg"})), FormatStat(At(info, {"control", "ba"})),
             FormatStat(At(info, {"control", "mine"})), FormatStat(At(info, {"control", "probe_nmse"}), 3), "-"});
     o << "\nH(Z): mean per-unit entropy of the quantised code; joint entropy "
       << FormatStat(At(info, {"code_entropy", "joint_bits"})) << " bits (at most log2 of the pairs).\n";
-    if (!info["probe_nmse_ood"].is_null()) {
+    if (!At(info, {"probe_nmse_ood"}).is_null()) {
       o << "\n**Linear probe, in-distribution vs OOD (Figure \"In-distribution vs OOD\")**\n\n";
       Header(o, {"Model", "ID NMSE↓", "OOD NMSE↓", "ID→OOD gap↓"});
-      Row(o, {name, FormatStat(info["probe_nmse_id"], 3), FormatStat(info["probe_nmse_ood"], 3), FormatStat(info["probe_gap"], 3)});
+      Row(o, {name, FormatStat(At(info, {"probe_nmse_id"}), 3), FormatStat(At(info, {"probe_nmse_ood"}), 3), FormatStat(At(info, {"probe_gap"}), 3)});
     }
   }
   if (const auto& c = At(r, {"causal"}); !c.is_null()) {
     o << "\n**Causal group separation (Appendix H, Table 2)**" << (c.value("half_split", false) ? " (monolithic code split in half)" : "")
       << "\n\n";
     Header(o, {"Model", "Diag.↑", "Leakage↓", "Cross-R²↓"});
-    Row(o, {name, FormatStat(At(c, {"noise", "diag"})), FormatStat(At(c, {"noise", "leakage"})), FormatStat(c["cross_r2"])});
-    o << "\nResampling from the group's marginal: Diag " << FormatStat(At(c, {"resample", "diag"})) << ", Leakage "
+    Row(o, {name, FormatStat(At(c, {"noise", "diag"})), FormatStat(At(c, {"noise", "leakage"})), FormatStat(At(c, {"cross_r2"}))});
+    if (!At(c, {"noise"}).is_null())
+      o << "\nResampling from the group's marginal: Diag " << FormatStat(At(c, {"resample", "diag"})) << ", Leakage "
       << FormatStat(At(c, {"resample", "leakage"})) << ". Group-swap sweep: Diag " << FormatStat(At(c, {"swap", "diag"}))
       << ", Leakage " << FormatStat(At(c, {"swap", "leakage"})) << ", largest entry difference from the noise matrix "
-      << FormatStat(c["swap_max_diff"], 3) << ".\n\nResponse matrix M (noise intervention; row i responds, column j intervened):\n\n";
+      << FormatStat(At(c, {"swap_max_diff"}), 3) << ".\n";
     const auto& M = At(c, {"noise", "matrix"});
     if (M.is_array() && !M.empty()) {
+      o << "\nResponse matrix M (noise intervention; row i responds, column j intervened):\n\n";
       std::vector<std::string> head = {"M"};
       for (size_t j = 0; j < M.size(); ++j) head.push_back("j=" + std::to_string(j));
       Header(o, head);
@@ -133,8 +135,8 @@ std::string RenderMarkdown(const json& r) {
   if (const auto& f = At(r, {"fidelity"}); !f.is_null()) {
     o << "\n**Next-frame prediction error (Appendix C, Table \"Next-frame prediction error\")**\n\n";
     Header(o, {"Model", "Tokenizer MSE↓", "Cosine sim.↑", "Latent MSE↓", "Latent cosine↑"});
-    Row(o, {name, FormatStat(f["tokenizer_mse"], 4), FormatStat(f["tokenizer_cos"], 3), FormatStat(f["latent_mse"], 4),
-            FormatStat(f["latent_cos"], 3)});
+    Row(o, {name, FormatStat(At(f, {"tokenizer_mse"}), 4), FormatStat(At(f, {"tokenizer_cos"}), 3), FormatStat(At(f, {"latent_mse"}), 4),
+            FormatStat(At(f, {"latent_cos"}), 3)});
   }
   if (const auto& g = At(r, {"gate_leakage"}); !g.is_null()) {
     o << "\n**Gate leakage (Table \"Sensitivity\")**: fraction of dynamic-group gate mass on the static background: "

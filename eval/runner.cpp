@@ -5,6 +5,9 @@
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
 
+#include <unistd.h>
+
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -102,10 +105,18 @@ ProgressFn Every(const std::string& what) {
   return [what](int step, double val) { spdlog::debug("eval: {} step {} validation {:.4f}", what, step, val); };
 }
 
+/// `--set` may change how the evaluation runs, never the model a checkpoint was trained with.
+void CheckEvalOverrides(const std::vector<std::string>& overrides) {
+  for (const auto& o : overrides)
+    GDLAM_CHECK(o.rfind("eval.", 0) == 0, "--set {}: only eval.* fields can be set here; the model and data settings "
+                "are the checkpoint's own (train another model to change them)", o);
+}
+
 /// The eval section in effect: the checkpoint's, or --config's (whose model must be the same),
 /// then --set. BA's learning rate defaults to the paper's 5e-5 (Table "Optimization
 /// hyperparameters"), not the message default (MINE's 1e-4).
 pb::Config ResolveConfig(pb::Config cfg, const std::string& from, const EvalArgs& args) {
+  CheckEvalOverrides(args.overrides);
   if (!args.config_path.empty()) {
     const pb::Config other = config::Load(args.config_path);
     google::protobuf::util::MessageDifferencer diff;
@@ -122,6 +133,11 @@ pb::Config ResolveConfig(pb::Config cfg, const std::string& from, const EvalArgs
   cfg = config::LoadFromString(config::ToText(cfg), from + " (config)", args.overrides);
   if (!cfg.eval().ba().has_lr()) cfg.mutable_eval()->mutable_ba()->set_lr(5e-5);
   return cfg;
+}
+
+void SetThreads(const pb::EvalConfig& e, const Ranks& ranks) {
+  torch::set_num_threads(e.threads() > 0 ? e.threads()
+                                         : std::max(1, int(std::thread::hardware_concurrency()) / ranks.size));
 }
 
 json Conventions() {
@@ -148,6 +164,39 @@ json Conventions() {
       "Seeds: seed i of eval.num_seeds uses eval.seed + i for splits, projections, initialisations and noise; "
       "mean +- population std over seeds."};
 }
+
+/// The report directory is written under a temporary name and renamed into place at the end, so
+/// a failed evaluation never leaves a half-written report (nor touches an earlier one).
+class StagedDir {
+ public:
+  explicit StagedDir(std::string final_dir) : final_(std::move(final_dir)) {
+    GDLAM_CHECK(!fs::exists(final_) || fs::is_directory(final_), "--out {}: exists and is not a directory", final_);
+    const auto parent = fs::absolute(final_).parent_path();
+    GDLAM_CHECK(fs::is_directory(parent), "--out {}: the directory {} does not exist", final_, parent.string());
+    stage_ = final_ + fmt::format(".tmp-{}", ::getpid());
+    std::error_code ec;
+    fs::remove_all(stage_, ec);
+    fs::create_directories(stage_, ec);
+    GDLAM_CHECK(!ec, "--out {}: cannot create {} ({})", final_, stage_, ec.message());
+  }
+  ~StagedDir() {
+    std::error_code ec;
+    if (!committed_) fs::remove_all(stage_, ec);
+  }
+  const std::string& path() const { return stage_; }
+  void Commit() {
+    std::error_code ec;
+    fs::remove_all(final_, ec);
+    fs::rename(stage_, final_, ec);
+    GDLAM_CHECK(!ec, "--out {}: cannot move the finished report into place ({})", final_, ec.message());
+    FsyncPath(fs::absolute(final_).parent_path().string());
+    committed_ = true;
+  }
+
+ private:
+  std::string final_, stage_;
+  bool committed_ = false;
+};
 
 // ---------------------------------------------------------------------------------------------
 // Metrics that need no model: shared by both forms.
@@ -218,6 +267,10 @@ json Information(const Matrix& z, const Matrix& a, const Matrix* z_ood, const Ma
   const double tr = e.mi_train_fraction(), va = e.mi_val_fraction();
   GDLAM_CHECK(tr + va < 1, "eval.mi_train_fraction + eval.mi_val_fraction = {} leaves no test split", tr + va);
   std::vector<double> ksg, ksg_c, mine, mine_c, ba, ba_c, id, ood, gap, probe_c;
+  spdlog::info("eval: MINE {}x{}, {} steps; BA {}x{}, {} steps; {} seed(s), each with its shuffled control (the "
+               "paper's 1024x4 / 8000 steps take hours per run on a CPU: configs/smoke.pbtxt has small settings)",
+               e.mine().hidden(), e.mine().depth(), e.mine().steps(), e.ba().hidden(), e.ba().depth(), e.ba().steps(),
+               e.num_seeds());
   for (uint64_t seed : Seeds(e)) {
     const bool first = seed == e.seed();
     const auto perm = Permutation(n, Mix(seed ^ 0x5348554646ull));  // the shuffled-pairing control
@@ -280,6 +333,14 @@ json CrossR2Stat(const CodeSet& cs, const pb::EvalConfig& e, Clock* clock) {
   for (uint64_t seed : Seeds(e))
     clock->Time("Cross-R^2", [&] { v.push_back(CrossR2(cs.codes, cs.groups, e.cross_r2(), seed, Every("Cross-R^2")).estimate.value); });
   return SeedStat(v);
+}
+
+/// Every file in the report directory, by name (pictures, pair lists, masks, matrices).
+json ListedFiles(const std::string& dir) {
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir)) names.push_back(e.path().filename().string());
+  std::sort(names.begin(), names.end());
+  return names;
 }
 
 void ProbePicture(const json& info, const std::string& out, const std::string& name, json* files) {
@@ -510,7 +571,18 @@ void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStor
   files->push_back("gates.png");
 
   if (!fs::is_directory(args.checkpoint) || fs::exists(fs::path(args.checkpoint) / "manifest.pb")) return;
-  auto list = checkpoints::ListCheckpoints(args.checkpoint);
+  // The run's good checkpoints up to the evaluated one (a damaged one is skipped with a warning).
+  std::vector<checkpoints::Listed> list;
+  for (const auto& ck : checkpoints::ListCheckpoints(args.checkpoint)) {
+    pb::Manifest man;
+    std::string problem;
+    if (ck.step > m.manifest.step()) continue;
+    if (!checkpoints::VerifyCheckpoint(ck.dir, &man, &problem)) {
+      spdlog::warn("gate picture over training: {} skipped ({})", ck.dir, problem);
+      continue;
+    }
+    list.push_back(ck);
+  }
   if (list.size() < 2) return;
   const size_t keep = 8;  // at most 8 columns, evenly spaced, always including the last
   std::vector<checkpoints::Listed> chosen;
@@ -543,28 +615,33 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   const double t_start = Now();
   Clock clock;
   GDLAM_CHECK(!args.data.empty(), "gdlam eval --checkpoint needs --data (held-out episodes)");
+  std::unique_ptr<StagedDir> stage;
+  if (ranks.root()) stage = std::make_unique<StagedDir>(args.out);  // bad --out fails before any work
   LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, {});
   m.cfg = ResolveConfig(m.cfg, m.dir, args);
   const pb::EvalConfig& e = m.cfg.eval();
-  torch::set_num_threads(std::max(1, int(std::thread::hardware_concurrency()) / ranks.size));
+  SetThreads(e, ranks);
   const auto store = data::EpisodeStore::Open(args.data);
   CheckDataMatchesModel(*store, m);
   const data::PairIndex index(*store, m.cfg.data().stride());
   json report, notes = json::array(), skipped = json::array(), files = json::array();
   const PairSets sets = ChoosePairs(index.size(), e, &notes);
   GDLAM_CHECK(sets.probe.size() >= 10 && sets.causal.size() >= 4,
-              "{}: {} pairs at stride {} are too few to evaluate (need at least 10 probing and 4 causal pairs)",
+              "{}: {} pair(s) at stride {} are too few to evaluate (need at least 10 probing and 4 causal pairs)",
               args.data, index.size(), m.cfg.data().stride());
+  std::unique_ptr<data::EpisodeStore> ood_store;
+  if (!args.ood.empty()) {  // checked before the long steps
+    ood_store = data::EpisodeStore::Open(args.ood);
+    CheckDataMatchesModel(*ood_store, m);
+  }
   std::vector<uint64_t> probe_and_mi = sets.probe;
   probe_and_mi.insert(probe_and_mi.end(), sets.mi.begin(), sets.mi.end());
   auto progress = [](int64_t done, int64_t total) { spdlog::info("eval: encoded {}/{} pairs", done, total); };
   const EncodedPairs enc = clock.Time("encoding held-out pairs", [&] {
     return EncodePairs(m, *store, probe_and_mi, e.batch_size(), e.seed(), ranks, progress);
   });
-  std::unique_ptr<data::EpisodeStore> ood_store;
   EncodedPairs ood;
-  if (!args.ood.empty()) {
-    ood_store = data::EpisodeStore::Open(args.ood);
+  if (ood_store) {
     const data::PairIndex ood_index(*ood_store, m.cfg.data().stride());
     const auto perm = Permutation(int(ood_index.size()), Mix(e.seed() ^ 0x4F4F44ull));
     std::vector<uint64_t> ids;
@@ -580,14 +657,13 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
     sigma = GroupStd(SubjectCode(codes.unsqueeze(2)));
   }
   BroadcastDoubles(ranks, &sigma);
-  const bool masks = !store->mask_names().empty();
+  const bool masks = !store->mask_names().empty();  // the synthetic world's cause masks
   const CausalResult causal = clock.Time("causal protocols, fidelity, gate leakage", [&] {
     return RunCausal(m, *store, sets.causal, sigma, e, ranks, masks);
   });
   if (!ranks.root()) return 0;
 
-  const std::string out = args.out;
-  fs::create_directories(out);
+  const std::string out = stage->path();
   const std::string name = args.name.empty() ? "GDLAM (ours)" : args.name;
   report["model_name"] = name;
   report["source"] = {{"checkpoint", m.dir}, {"step", m.manifest.step()}, {"checkpoint_hash", m.hash}, {"data", args.data}};
@@ -684,9 +760,7 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
     const fs::path run = fs::path(m.dir).parent_path() / "metrics.jsonl";
     if (WriteLossCurves(out + "/loss_curves.png", run.string())) files.push_back("loss_curves.png");
   });
-  for (const char* f2 : {"pairs_probe.csv", "pairs_mi.csv", "pairs_causal.csv", "mi_split.npy", "probe_train_mask.npy",
-                         "ksg_projection.npy"})
-    if (fs::exists(fs::path(out) / f2)) files.push_back(f2);
+  files = ListedFiles(out);
   report["skipped"] = skipped;
   report["notes"] = notes;
   report["conventions"] = Conventions();
@@ -695,8 +769,9 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   report["files"] = files;
   report["config"] = config::ToText(m.cfg);
   WriteReport(out, report);
+  stage->Commit();
   std::fputs(RenderMarkdown(report).c_str(), stdout);
-  std::printf("\neval: report written to %s/report.md (and report.json) in %.1f s\n", out.c_str(), Now() - t_start);
+  std::printf("\neval: report written to %s/report.md (and report.json) in %.1f s\n", args.out.c_str(), Now() - t_start);
   return 0;
 }
 
@@ -711,6 +786,7 @@ int EvalCodes(const EvalArgs& args) {
                                                   : config::Load(args.config_path, args.overrides);
   pb::EvalConfig e = cfg.eval();
   if (!e.ba().has_lr()) e.mutable_ba()->set_lr(5e-5);
+  SetThreads(e, Ranks{});
   CodeSet cs;
   cs.codes = ReadMatrix(args.codes, args.codes_key, "--codes");
   const Matrix factors = ReadMatrix(args.factors, args.factors_key, "--factors");
@@ -718,9 +794,13 @@ int EvalCodes(const EvalArgs& args) {
               "the same sample", args.codes, cs.codes.rows(), args.factors, factors.rows());
   GDLAM_CHECK(cs.codes.rows() >= 10, "--codes {}: {} samples are too few to evaluate (need at least 10)", args.codes,
               cs.codes.rows());
-  cs.groups = ParseGroups(args.groups, int(cs.codes.cols()));
-  const std::string out = args.out;
-  fs::create_directories(out);
+  try {
+    cs.groups = ParseGroups(args.groups, int(cs.codes.cols()));
+  } catch (const UserError& e) {
+    throw UserError(fmt::format("--groups: {}", e.what()));
+  }
+  StagedDir stage(args.out);
+  const std::string out = stage.path();
   const std::string name = args.name.empty() ? fs::path(args.codes).stem().string() : args.name;
   json report, skipped = json::array(), files = json::array();
   report["model_name"] = name;
@@ -729,7 +809,7 @@ int EvalCodes(const EvalArgs& args) {
   report["sets"] = {{"probe", cs.codes.rows()}, {"mi", cs.codes.rows()}};
   std::vector<std::string> names;
   for (int k = 0; k < factors.cols(); ++k) names.push_back("f" + std::to_string(k));
-  report["disentanglement"] = {{"factors", Disentanglement(cs, factors, names, "the given factors", e, out, "factors", &clock)}};
+  report["disentanglement"] = {{"factors", Disentanglement(cs, factors, names, "given factors", e, out, "factors", &clock)}};
   report["information"] = Information(cs.codes, factors, nullptr, nullptr, e, "the given factors", out, &clock);
   CodeSet cross = cs;
   if (cs.groups.size() == 1) {  // Appendix H: a monolithic code is split in half
@@ -745,12 +825,11 @@ int EvalCodes(const EvalArgs& args) {
   report["conventions"] = Conventions();
   report["timings_s"] = clock.ToJson();
   report["timings_s"]["total"] = Now() - t_start;
-  for (const char* f2 : {"mi_split.npy", "probe_train_mask.npy", "ksg_projection.npy", "dci_train_mask_factors.npy"})
-    if (fs::exists(fs::path(out) / f2)) files.push_back(f2);
-  report["files"] = files;
+  report["files"] = ListedFiles(out);
   WriteReport(out, report);
+  stage.Commit();
   std::fputs(RenderMarkdown(report).c_str(), stdout);
-  std::printf("\neval: report written to %s/report.md (and report.json) in %.1f s\n", out.c_str(), Now() - t_start);
+  std::printf("\neval: report written to %s/report.md (and report.json) in %.1f s\n", args.out.c_str(), Now() - t_start);
   return 0;
 }
 
@@ -787,8 +866,12 @@ int RunEncode(const EncodeArgs& args) {
   if (!ranks.root()) spdlog::set_level(spdlog::level::warn);
   return Guarded(ranks, [&] {
     const double t0 = Now();
+    CheckEvalOverrides(args.overrides);
+    const auto parent = fs::absolute(args.out).parent_path();
+    GDLAM_CHECK(fs::is_directory(parent), "--out {}: the directory {} does not exist", args.out, parent.string());
+    GDLAM_CHECK(!fs::is_directory(args.out), "--out {}: is a directory (expected an .h5 file name)", args.out);
     LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, args.overrides);
-    torch::set_num_threads(std::max(1, int(std::thread::hardware_concurrency()) / ranks.size));
+    SetThreads(m.cfg.eval(), ranks);
     const auto store = data::EpisodeStore::Open(args.data);
     CheckDataMatchesModel(*store, m);
     const data::PairIndex index(*store, m.cfg.data().stride());

@@ -1,0 +1,257 @@
+#!/usr/bin/env bash
+# Integration tests of `gdlam eval` and `gdlam encode` (DESIGN 8), one case per CTest test:
+#   eval_tests.sh CASE GDLAM EVAL_CHECK SOURCE_DIR WORK_DIR
+# Each case that needs a model trains its own tiny run (6 steps on 1 + 1 ranks, checkpoints at
+# steps 3 and 6) on 6 synthetic episodes, and evaluates it with estimators small enough for
+# seconds (the `small` settings below).
+set -euo pipefail
+case=$1 gdlam=$2 check=$3 src=$4 work=$5
+rm -rf "$work" && mkdir -p "$work"
+cd "$work"
+export OMPI_MCA_coll_libnbc_iallreduce_algorithm=1  # as scripts/launch.sh
+flags=(--oversubscribe --bind-to none)
+[ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)
+fail() { echo "FAIL: $*" >&2; exit 1; }
+smoke=$src/configs/smoke.pbtxt
+small=(--set eval.num_seeds=1 --set eval.probe_pairs=60 --set eval.mi_pairs=60 --set eval.causal_pairs=16
+       --set eval.dci.trees=20 --set eval.mine.steps=50 --set eval.ba.steps=50 --set eval.cross_r2.steps=50
+       --set eval.swap_partners=1)
+synth() { local out=$1; shift; "$gdlam" synth --config "$smoke" --out "$out" --set synth.num_episodes=6 --log-level warn "$@" >/dev/null; }
+prepare() {  # data (ID), data-ood, run/ with step-000000003 and step-000000006
+  echo "preparing: 6 ID and 6 OOD episodes, 6 training steps on 1 + 1 ranks"
+  synth data
+  synth data-ood --split ood
+  mpirun "${flags[@]}" -np 2 "$gdlam" train --config "$smoke" --set data.path="$work/data" --set train.steps=6 \
+    --set train.checkpoint_every=3 --run-dir run --log-level warn
+}
+# eval / encode with the small settings; the report goes to LOG (it is also printed as markdown).
+ev() {
+  local log=$1 rc=0; shift
+  "$gdlam" eval "$@" "${small[@]}" --log-level warn > "$log" 2>&1 || rc=$?
+  [ $rc -eq 0 ] || fail "eval $* (exit $rc): $(cat "$log")"
+}
+ev_mpi() {
+  local log=$1 rc=0; shift
+  mpirun "${flags[@]}" -np 2 "$gdlam" eval "$@" "${small[@]}" --log-level warn > "$log" 2>&1 || rc=$?
+  [ $rc -eq 0 ] || fail "mpirun eval $* (exit $rc): $(cat "$log")"
+}
+flip() {  # flip one bit of the byte in the middle of FILE
+  local off=$(( $(stat -c %s "$1") / 2 ))
+  printf "$(printf '\\x%02x' $(( ( $(od -An -tu1 -j $off -N1 "$1") ^ 1 ) )))" | dd of="$1" bs=1 seek=$off conv=notrunc status=none
+}
+png() { for f; do [ "$(head -c 8 "$f" | od -An -tx1 | tr -d ' \n')" = 89504e470d0a1a0a ] || fail "$f is not a PNG"; done; }
+# reject WHAT PATTERN OUT CMD...: CMD prints exactly one line, "gdlam: error: ..." matching
+# PATTERN, exits 1 (2 is an internal error, anything else a crash) and writes no report to OUT.
+reject() {
+  local what=$1 pattern=$2 out=$3 msg rc; shift 3
+  set +e
+  msg=$("$@" 2>&1)
+  rc=$?
+  set -e
+  [ $rc -eq 1 ] || fail "$what: exit $rc, expected 1: $msg"
+  [ "$(printf '%s\n' "$msg" | wc -l)" -eq 1 ] && [[ $msg == "gdlam: error: "* ]] || fail "$what: expected one error line: $msg"
+  printf '%s\n' "$msg" | grep -q -- "$pattern" || fail "$what: the message does not match '$pattern': $msg"
+  [ ! -e "$out/report.json" ] && [ ! -e "$out/report.md" ] || fail "$what: a report was written to $out"
+  echo "$what: $msg"
+}
+# Headerless CSVs: 600 samples of 4 code units in two groups, factor 0 from group 0's units and
+# factor 1 from group 1's, so the groups are modular by construction.
+codes_csv() {
+  awk -v seed="$1" 'BEGIN { srand(seed); for (i = 0; i < 600; ++i) {
+    u0 = rand(); u1 = rand(); u2 = rand(); u3 = rand();
+    printf "%.6f,%.6f,%.6f,%.6f\n", u0, u1, u2, u3 > "codes.csv";
+    printf "%.6f,%.6f\n", u0 + u1, u2 - u3 > "factors.csv" } }'
+}
+
+case $case in
+checkpoint)  # a run directory, its latest and one checkpoint: report.json, report.md, pictures, sets
+  prepare
+  ev log --checkpoint run --data data --ood data-ood --out ev
+  r=ev/report.json
+  for set in net_action synthetic_factors; do
+    "$check" stat $r disentanglement.$set.modularity_group disentanglement.$set.mig disentanglement.$set.dci_d_group
+  done
+  "$check" stat $r information.ksg information.mine information.ba information.control.ksg information.control.mine \
+    information.control.ba information.control.probe_nmse information.probe_nmse_id information.probe_nmse_ood \
+    information.probe_gap causal.noise.diag causal.noise.leakage causal.resample.diag causal.resample.leakage \
+    causal.swap.diag causal.swap.leakage causal.cross_r2
+  "$check" has $r information.code_entropy.mean_unit_bits information.code_entropy.joint_bits causal.swap_max_diff \
+    fidelity.tokenizer_mse fidelity.tokenizer_cos fidelity.latent_mse fidelity.latent_cos timings_s.total skipped
+  [ "$("$check" get $r fidelity.pairs)" = 16.0 ] || fail "fidelity over $("$check" get $r fidelity.pairs) pairs, expected 16"
+  for m in noise resample swap; do "$check" matrix $r causal.$m.matrix 4; done
+  "$check" range $r gate_leakage 0 1
+  "$check" range $r causal.swap_max_diff 0 1e9
+  [ "$("$check" get $r causal.half_split)" = false ] || fail "half_split for a 4-group model"
+  [ "$("$check" get $r source.step)" = 6 ] || fail "run dir: evaluated step $("$check" get $r source.step), expected 6"
+  [ "$("$check" get $r skipped)" = "[]" ] || fail "skipped on synthetic data: $("$check" get $r skipped)"
+  for h in Modularity MI-KSG Diag. "Tokenizer MSE"; do grep -qF "$h" ev/report.md || fail "report.md lacks '$h'"; done
+  png ev/{response_matrix,swap_matrix,gates,gates_over_training,probe_id_ood,loss_curves}.png
+  for f in pairs_probe.csv pairs_mi.csv pairs_causal.csv; do [ -s ev/$f ] || fail "no ev/$f"; done
+  [ "$(wc -l < ev/pairs_probe.csv)" = 60 ] && [ "$(wc -l < ev/pairs_mi.csv)" = 60 ] && [ "$(wc -l < ev/pairs_causal.csv)" = 16 ] \
+    || fail "pair sets of $(wc -l < ev/pairs_probe.csv), $(wc -l < ev/pairs_mi.csv), $(wc -l < ev/pairs_causal.csv) rows"
+  [ "$(sort -u ev/pairs_*.csv | wc -l)" = 136 ] || fail "the probe, MI and causal pair sets overlap"
+  "$check" npy ev/mi_split.npy 60 2
+  "$check" npy ev/probe_train_mask.npy 60 1
+  ev log2 --checkpoint run/latest --data data --out ev-latest
+  [ "$("$check" get ev-latest/report.json source.step)" = 6 ] || fail "run/latest is not step 6"
+  [ ! -e ev-latest/gates_over_training.png ] || fail "gates over training drawn for a single checkpoint"
+  "$check" same $r ev-latest/report.json 0 disentanglement causal.noise fidelity gate_leakage
+  ev log3 --checkpoint run/step-000000003 --data data --out ev-3
+  [ "$("$check" get ev-3/report.json source.step)" = 3 ] || fail "step-000000003 evaluated step $("$check" get ev-3/report.json source.step)"
+  png ev-3/{response_matrix,gates}.png
+  ;;
+mpi)  # 2 ranks give the one-process report and export
+  prepare
+  ev one.log --checkpoint run --data data --ood data-ood --out one --set eval.threads=1
+  ev_mpi two.log --checkpoint run --data data --ood data-ood --out two --set eval.threads=1
+  # One LibTorch thread in both (eval.threads), so the trained estimators (MINE, BA, Cross-R^2)
+  # take the same float path; the encodings are bitwise the same. Only the sums over ranks (the
+  # causal protocols, fidelity, leakage) add in another order: 1e-12 apart here.
+  "$check" same one/report.json two/report.json 1e-6 disentanglement information causal fidelity gate_leakage
+  "$check" same one/report.json two/report.json 0 sets source
+  for f in pairs_probe.csv pairs_mi.csv pairs_causal.csv; do cmp one/$f two/$f || fail "$f differs under MPI"; done
+  png two/{response_matrix,gates,gates_over_training}.png
+  "$gdlam" encode --checkpoint run --data data --out one.h5 --log-level warn >/dev/null
+  mpirun "${flags[@]}" -np 2 "$gdlam" encode --checkpoint run --data data --out two.h5 --log-level warn >/dev/null
+  "$check" encode two.h5 data
+  "$check" same-h5 one.h5 two.h5 1e-6
+  ;;
+codes)  # codes from another system: CSV, NPY; groups given or one group (half split for Cross-R^2)
+  codes_csv 1
+  ev log --codes codes.csv --factors factors.csv --groups 2,2 --out evc --config "$smoke"
+  r=evc/report.json
+  "$check" stat $r disentanglement.factors.modularity_group disentanglement.factors.mig disentanglement.factors.dci_d_group \
+    information.ksg information.mine information.ba information.control.ksg information.probe_nmse_id causal.cross_r2
+  "$check" has $r information.code_entropy.joint_bits timings_s.total
+  "$check" skipped $r "response matrix"
+  "$check" range $r disentanglement.factors.modularity_group.mean 0.5 1
+  [ "$("$check" get $r causal.half_split)" = false ] || fail "half_split with --groups 2,2"
+  [ "$("$check" get $r source.groups)" = "[2,2]" ] || fail "groups $("$check" get $r source.groups)"
+  for h in Modularity MI-KSG; do grep -qF "$h" evc/report.md || fail "evc/report.md lacks '$h'"; done
+  ev log1 --codes codes.csv --factors factors.csv --out evc1 --config "$smoke"
+  [ "$("$check" get evc1/report.json causal.half_split)" = true ] || fail "no half split with one group"
+  [ "$("$check" get evc1/report.json source.groups)" = "[4]" ] || fail "groups $("$check" get evc1/report.json source.groups)"
+  "$check" stat evc1/report.json causal.cross_r2 disentanglement.factors.mig
+  # The same numbers as .npy (float32, written with Python's standard library only).
+  command -v python3 >/dev/null || { echo "PASS: $case (no python3: .npy codes not tried)"; exit 0; }
+  python3 - <<'EOF'
+import struct
+def npy(csv, out):
+    rows = [[float(x) for x in line.split(",")] for line in open(csv) if line.strip()]
+    header = "{'descr': '<f4', 'fortran_order': False, 'shape': (%d, %d), }" % (len(rows), len(rows[0]))
+    header += " " * (63 - (10 + len(header)) % 64) + "\n"
+    with open(out, "wb") as f:
+        f.write(b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode())
+        for r in rows: f.write(struct.pack("<%df" % len(r), *r))
+npy("codes.csv", "codes.npy")
+npy("factors.csv", "factors.npy")
+EOF
+  ev logn --codes codes.npy --factors factors.npy --groups 2,2 --out evn --config "$smoke"
+  "$check" same $r evn/report.json 1e-6 disentanglement.factors.modularity_group disentanglement.factors.mig \
+    information.code_entropy
+  ;;
+encode)  # the export's layout, attributes and determinism; read back as an HDF5 --codes file
+  prepare
+  "$gdlam" encode --checkpoint run --data data --out enc.h5 --log-level warn > log || fail "$(cat log)"
+  "$check" encode enc.h5 data
+  [ "$("$check" attr enc.h5 stride)" = 2 ] && [ "$("$check" attr enc.h5 num_groups)" = 4 ] || fail "stride or num_groups"
+  [ "$("$check" attr enc.h5 units_per_group)" = 32 ] || fail "units_per_group $("$check" attr enc.h5 units_per_group)"
+  [ "$("$check" attr enc.h5 checkpoint_step)" = 6 ] || fail "checkpoint_step $("$check" attr enc.h5 checkpoint_step)"
+  grep -q "276 pairs of 6 episodes" log || fail "expected 6 x (48 - 2) = 276 pairs: $(cat log)"
+  "$gdlam" encode --checkpoint run/latest --data data --out again.h5 --log-level warn >/dev/null
+  "$check" same-h5 enc.h5 again.h5 0
+  # Another batching changes the float rounding of the forward only (6e-7 here); the posterior
+  # samples are keyed by pair, so they do not move more than that.
+  "$gdlam" encode --checkpoint run --data data --out batch7.h5 --batch-size 7 --log-level warn >/dev/null
+  "$check" same-h5 enc.h5 batch7.h5 1e-5
+  "$gdlam" encode --checkpoint run/step-000000003 --data data-ood --out ood.h5 --log-level warn >/dev/null
+  "$check" encode ood.h5 data-ood
+  [ "$("$check" attr ood.h5 checkpoint_step)" = 3 ] || fail "step-000000003 exported step $("$check" attr ood.h5 checkpoint_step)"
+  ev logc --codes enc.h5 --codes-key pooled --factors enc.h5 --factors-key net_action --groups 32,32,32,32 --out evh \
+    --config "$smoke"
+  "$check" stat evh/report.json disentanglement.factors.modularity_group information.ksg causal.cross_r2
+  [ "$("$check" get evh/report.json sets.probe)" = 276 ] || fail "HDF5 codes: $("$check" get evh/report.json sets.probe) rows"
+  ;;
+badinput)  # one clear error each, never a crash or a report; data without actions is scored without MI
+  prepare
+  e=("$gdlam" eval --log-level warn)
+  ck=(--checkpoint run --data data "${small[@]}")
+  sed 's/num_groups: 4/num_groups: 2/' "$smoke" > two-groups.pbtxt
+  reject "other model config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config two-groups.pbtxt --out out1
+  reject "paper config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config "$src/configs/paper.pbtxt" --out out1
+  reject "missing checkpoint" "no-such-run" out2 "${e[@]}" --checkpoint no-such-run --data data --out out2
+  reject "missing data" "no-such-data" out2 "${e[@]}" --checkpoint run --data no-such-data --out out2
+  cp -r run/step-000000006 flipped
+  flip flipped/model.h5
+  reject "damaged checkpoint" "flipped.*model.h5" out3 "${e[@]}" --checkpoint flipped --data data "${small[@]}" --out out3
+  reject "damaged checkpoint (encode)" "flipped.*model.h5" . "$gdlam" encode --checkpoint flipped --data data --out x.h5 --log-level warn
+  [ ! -e x.h5 ] || fail "encode wrote x.h5 from a damaged checkpoint"
+  synth px32 --set data.image_size=32
+  reject "32 px data" "32x32.*64x64" out4 "${e[@]}" --checkpoint run --data px32 "${small[@]}" --out out4
+  reject "32 px data (encode)" "32x32.*64x64" . "$gdlam" encode --checkpoint run --data px32 --out y.h5 --log-level warn
+  [ ! -e y.h5 ] || fail "encode wrote y.h5 from 32 px data"
+  synth tiny --set synth.num_episodes=1 --set synth.episode_length=3
+  reject "too few pairs" "too few" out5 "${e[@]}" --checkpoint run --data tiny "${small[@]}" --out out5
+  codes_csv 2
+  printf '1,2,3\n4,5\n' > ragged.csv
+  reject "ragged CSV" "ragged.csv: line 2 has 2 columns, but line 1 has 3" out6 "${e[@]}" --codes ragged.csv \
+    --factors factors.csv --out out6
+  head -n 100 factors.csv > short.csv
+  reject "row counts" "600 rows but --factors short.csv has 100" out7 "${e[@]}" --codes codes.csv --factors short.csv --out out7
+  reject "groups" "sum to 5, but the code has C = 4" out8 "${e[@]}" --codes codes.csv --factors factors.csv --groups 2,3 \
+    --out out8
+  reject "both forms" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --checkpoint run --data data --codes codes.csv \
+    --factors factors.csv --out out9
+  reject "no form" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --data data --out out9
+  reject "codes without factors" "needs --factors" out9 "${e[@]}" --codes codes.csv --out out9
+  "$gdlam" encode --checkpoint run --data data --out enc.h5 --log-level warn >/dev/null
+  reject "HDF5 codes without a key" "no dataset key given.*pooled \[276, 128\]" out9 "${e[@]}" --codes enc.h5 \
+    --factors enc.h5 --out out9
+  reject "HDF5 codes, no such key" "no dataset 'latents'" out9 "${e[@]}" --codes enc.h5 --codes-key latents \
+    --factors enc.h5 --factors-key net_action --out out9
+  # Under mpirun a bad input ends every rank with the message, no hang.
+  set +e
+  msg=$(timeout 120 mpirun "${flags[@]}" -np 2 "$gdlam" eval --checkpoint run --data px32 --out out10 --log-level warn 2>&1)
+  rc=$?
+  set -e
+  [ $rc -ne 0 ] && [ $rc -ne 124 ] || fail "mpirun eval on 32 px data: exit $rc: $msg"
+  [ "$(printf '%s\n' "$msg" | grep -c '^gdlam: error: .*32x32')" -ge 1 ] || fail "mpirun eval on 32 px data: $msg"
+  [ ! -e out10/report.json ] || fail "mpirun eval on 32 px data wrote a report"
+  # A dataset without actions (a video ingested without its sidecar) is scored without them.
+  mkdir video
+  synth video-src --video video/clip.mp4 --video-episodes 2
+  rm video/clip.actions.csv
+  "$gdlam" ingest --config "$smoke" --out noact video/clip.mp4 --log-level warn >/dev/null
+  ev log --checkpoint run --data noact --out evna
+  "$gdlam" encode --checkpoint run --data noact --out noact.h5 --log-level warn >/dev/null
+  "$check" encode noact.h5 noact
+  r=evna/report.json
+  "$check" skipped $r MI probe
+  "$check" skipped $r "gate leakage"
+  grep -q "holds no actions" $r || fail "the reason for skipping MI does not say the data hold no actions"
+  "$check" has $r causal.noise.matrix fidelity.tokenizer_mse
+  ! "$check" has $r information 2>/dev/null || fail "information computed without actions"
+  png evna/{response_matrix,swap_matrix,gates}.png
+  # --set may change the eval section only: the model is the checkpoint's.
+  reject "--set model.num_groups" "model.num_groups" out11 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out11
+  reject "--set data.image_size" "data.image_size" out11 "${e[@]}" --checkpoint run --data px32 "${small[@]}" \
+    --set data.image_size=32 --out out11
+  touch a-file
+  reject "--out is a file" "a-file" a-file "${e[@]}" --codes codes.csv --factors factors.csv --out a-file
+  reject "--out is a file (checkpoint)" "a-file" a-file "${e[@]}" "${ck[@]}" --out a-file
+  ;;
+flip)  # a run whose newest checkpoint is damaged: eval and encode use the previous one, with a warning
+  prepare
+  flip run/step-000000006/model.h5
+  ev log --checkpoint run --data data --out ev
+  grep -q "step-000000006: model.h5 fails its CRC-32C" log || fail "the damage was not reported: $(cat log)"
+  [ "$("$check" get ev/report.json source.step)" = 3 ] || fail "evaluated step $("$check" get ev/report.json source.step)"
+  png ev/{response_matrix,gates}.png
+  "$gdlam" encode --checkpoint run --data data --out enc.h5 --log-level warn > log 2>&1 || fail "$(cat log)"
+  [ "$("$check" attr enc.h5 checkpoint_step)" = 3 ] || fail "exported step $("$check" attr enc.h5 checkpoint_step)"
+  reject "latest names the damaged checkpoint" "step-000000006.*model.h5" ev-latest "$gdlam" eval --checkpoint run/latest \
+    --data data --out ev-latest --log-level warn
+  ;;
+*) fail "unknown case $case" ;;
+esac
+echo "PASS: $case"
