@@ -179,6 +179,9 @@ badinput)  # one clear error each, never a crash or a report; data without actio
   sed 's/num_groups: 4/num_groups: 2/' "$smoke" > two-groups.pbtxt
   reject "other model config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config two-groups.pbtxt --out out1
   reject "paper config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config "$src/configs/paper.pbtxt" --out out1
+  reject "model override" "only eval.\\* fields" out1 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out1
+  touch a-file
+  reject "--out names a file" "exists and is not a directory" a-file "${e[@]}" "${ck[@]}" --out a-file
   reject "missing checkpoint" "no-such-run" out2 "${e[@]}" --checkpoint no-such-run --data data --out out2
   reject "missing data" "no-such-data" out2 "${e[@]}" --checkpoint run --data no-such-data --out out2
   cp -r run/step-000000006 flipped
