@@ -343,13 +343,12 @@ json ListedFiles(const std::string& dir) {
   return names;
 }
 
-void ProbePicture(const json& info, const std::string& out, const std::string& name, json* files) {
+void ProbePicture(const json& info, const std::string& out, const std::string& name) {
   if (!info.contains("probe_nmse_ood")) return;
   Series s{name, {0, 1}, {info["probe_nmse_id"]["mean"].get<double>(), info["probe_nmse_ood"]["mean"].get<double>()}};
   Series c{"shuffled control (ID)", {0}, {info["control"]["probe_nmse"]["mean"].get<double>()}};
   WriteLinePlot(out + "/probe_id_ood.png", "linear probe NMSE, in-distribution vs OOD", "", "NMSE", {s, c}, false,
                 {"ID", "OOD"});
-  files->push_back("probe_id_ood.png");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -405,6 +404,21 @@ torch::Tensor SubjectCodes(LoadedModel& m, const data::EpisodeStore& store, cons
 torch::Tensor Noise(uint64_t seed, uint64_t pair, int j, int64_t units) {
   auto gen = at::detail::createCPUGenerator(Mix(Mix(seed) ^ pair) + uint64_t(j));
   return at::normal(0.0, 1.0, {units}, gen);
+}
+
+/// For each pair of `ids`, another pair of the causal set, drawn from (stream, pair, slot): the
+/// donor of a resampled group (slot = group) or a swap partner (slot = partner index).
+std::vector<uint64_t> Donors(const std::vector<uint64_t>& causal, const std::vector<uint64_t>& ids, uint64_t stream,
+                             uint64_t slot) {
+  const uint64_t R = causal.size();
+  std::vector<uint64_t> donors;
+  for (uint64_t id : ids) {
+    const uint64_t q = Mix(Mix(Mix(stream) ^ id) + slot);
+    uint64_t d = causal[size_t(q % R)];
+    if (d == id) d = causal[size_t((q + 1) % R)];
+    donors.push_back(d);
+  }
+  return donors;
 }
 
 struct CausalResult {
@@ -477,26 +491,14 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
         AccumulateResponse(subject, A, NoiseIntervention(subject, A, j, sigma[size_t(j)], torch::stack(eps)), j,
                            e.response_eps(), &out.noise[si]);
         // (1') resampling from the group's marginal: group j of another held-out pair.
-        std::vector<uint64_t> donors;
-        for (int64_t i = 0; i < B; ++i) {
-          uint64_t q = Mix(Mix(seed ^ 0x52455341ull) ^ ids[size_t(i)]) + uint64_t(j);
-          uint64_t d = causal[size_t(Mix(q) % uint64_t(R))];
-          if (d == ids[size_t(i)]) d = causal[size_t((Mix(q) + 1) % uint64_t(R))];
-          donors.push_back(d);
-        }
+        const auto donors = Donors(causal, ids, seed ^ 0x52455341ull, uint64_t(j));
         AccumulateResponse(subject, A, SpliceGroup(A, SubjectCodes(m, store, index, donors, &donor_batch), j), j,
                            e.response_eps(), &out.resample[si]);
       }
       // (3) group-swap sweep: for each partner clip, every group k spliced in turn.
       for (int p = 0; p < e.swap_partners(); ++p) {
-        std::vector<uint64_t> donors;
-        for (int64_t i = 0; i < B; ++i) {
-          const uint64_t q = Mix(Mix(seed ^ 0x53574150ull) ^ ids[size_t(i)]) + uint64_t(p);
-          uint64_t d = causal[size_t(Mix(q) % uint64_t(R))];
-          if (d == ids[size_t(i)]) d = causal[size_t((Mix(q) + 1) % uint64_t(R))];
-          donors.push_back(d);
-        }
-        const auto donor = SubjectCodes(m, store, index, donors, &donor_batch);
+        const auto donor = SubjectCodes(m, store, index, Donors(causal, ids, seed ^ 0x53574150ull, uint64_t(p)),
+                                        &donor_batch);
         for (int k = 0; k < N; ++k) AccumulateResponse(subject, A, SpliceGroup(A, donor, k), k, e.response_eps(), &out.swap[si]);
       }
     }
@@ -552,7 +554,7 @@ std::vector<double> MatrixOf(const json& r) {
 /// Gate maps of the first held-out frames (rows groups, columns frames), and over the run's
 /// checkpoints when the checkpoint argument is a run directory.
 void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStore& store, const std::vector<uint64_t>& causal,
-                  const EvalArgs& args, const std::string& out, json* files) {
+                  const EvalArgs& args, const std::string& out) {
   if (c.frames.empty()) return;
   const int N = int(m.cfg.model().num_groups());
   const int P = c.frames[0].grid * c.frames[0].grid;
@@ -568,7 +570,6 @@ void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStor
     }
   }
   WriteGateGrid(out + "/gates.png", "spatial gates per group (rows) on held-out frames (columns)", cells, rows, cols);
-  files->push_back("gates.png");
 
   if (!fs::is_directory(args.checkpoint) || fs::exists(fs::path(args.checkpoint) / "manifest.pb")) return;
   // The run's good checkpoints up to the evaluated one (a damaged one is skipped with a warning).
@@ -608,7 +609,6 @@ void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStor
   }
   WriteGateGrid(out + "/gates_over_training.png", "spatial gates per group (rows) over training (columns)", evo, rows,
                 steps);
-  files->push_back("gates_over_training.png");
 }
 
 int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
@@ -624,7 +624,7 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   const auto store = data::EpisodeStore::Open(args.data);
   CheckDataMatchesModel(*store, m);
   const data::PairIndex index(*store, m.cfg.data().stride());
-  json report, notes = json::array(), skipped = json::array(), files = json::array();
+  json report, notes = json::array(), skipped = json::array();
   const PairSets sets = ChoosePairs(index.size(), e, &notes);
   GDLAM_CHECK(sets.probe.size() >= 10 && sets.causal.size() >= 4,
               "{}: {} pair(s) at stride {} are too few to evaluate (need at least 10 probing and 4 causal pairs)",
@@ -712,7 +712,7 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
       if (with_ood) z_ood = ood.Pooled(), a_ood = ood.Actions();
       report["information"] = Information(z_mi, actions.bottomRows(nm), with_ood ? &z_ood : nullptr,
                                           with_ood ? &a_ood : nullptr, e, "net relative action (Appendix B)", out, &clock);
-      ProbePicture(report["information"], out, name, &files);
+      ProbePicture(report["information"], out, name);
     }
   } else if (!args.ood.empty()) {
     skipped.push_back({{"metric", "OOD linear probe"}, {"reason", args.data + " holds no actions"}});
@@ -743,8 +743,6 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
                      "row i: responding group", "column j: intervened group");
   WriteMatrixHeatmap(out + "/swap_matrix.png", "group-swap sweep matrix (Appendix H)", Ms, causal.swap.front().groups,
                      "row i: responding group", "column k: swapped group");
-  files.push_back("response_matrix.png");
-  files.push_back("swap_matrix.png");
   const auto& f = causal.fidelity;
   report["fidelity"] = {{"tokenizer_mse", f.tokenizer_mse / f.count}, {"tokenizer_cos", f.tokenizer_cos / f.count},
                         {"latent_mse", f.latent_mse / f.count}, {"latent_cos", f.latent_cos / f.count},
@@ -756,17 +754,16 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
                        {"reason", args.data + " has no background masks (only the synthetic world has them)"}});
   }
   clock.Time("pictures", [&] {
-    GatePictures(causal, m, *store, sets.causal, args, out, &files);
+    GatePictures(causal, m, *store, sets.causal, args, out);
     const fs::path run = fs::path(m.dir).parent_path() / "metrics.jsonl";
-    if (WriteLossCurves(out + "/loss_curves.png", run.string())) files.push_back("loss_curves.png");
+    WriteLossCurves(out + "/loss_curves.png", run.string());
   });
-  files = ListedFiles(out);
   report["skipped"] = skipped;
   report["notes"] = notes;
   report["conventions"] = Conventions();
   report["timings_s"] = clock.ToJson();
   report["timings_s"]["total"] = Now() - t_start;
-  report["files"] = files;
+  report["files"] = ListedFiles(out);
   report["config"] = config::ToText(m.cfg);
   WriteReport(out, report);
   stage->Commit();
@@ -802,7 +799,7 @@ int EvalCodes(const EvalArgs& args) {
   StagedDir stage(args.out);
   const std::string out = stage.path();
   const std::string name = args.name.empty() ? fs::path(args.codes).stem().string() : args.name;
-  json report, skipped = json::array(), files = json::array();
+  json report, skipped = json::array();
   report["model_name"] = name;
   report["source"] = {{"codes", args.codes}, {"factors", args.factors}, {"groups", cs.groups}};
   report["seeds"] = Seeds(e);
