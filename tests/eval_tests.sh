@@ -6,12 +6,7 @@
 # seconds (the `small` settings below).
 set -euo pipefail
 case=$1 gdlam=$2 check=$3 src=$4 work=$5
-rm -rf "$work" && mkdir -p "$work"
-cd "$work"
-export OMPI_MCA_coll_libnbc_iallreduce_algorithm=1  # as scripts/launch.sh
-flags=(--oversubscribe --bind-to none)
-[ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)
-fail() { echo "FAIL: $*" >&2; exit 1; }
+source "$(dirname "$(readlink -f "$0")")/mpi_case.sh"
 smoke=$src/configs/smoke.pbtxt
 small=(--set eval.num_seeds=1 --set eval.probe_pairs=60 --set eval.mi_pairs=60 --set eval.causal_pairs=16
        --set eval.dci.trees=20 --set eval.mine.steps=50 --set eval.ba.steps=50 --set eval.cross_r2.steps=50

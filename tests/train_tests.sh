@@ -4,15 +4,10 @@
 set -euo pipefail
 self=$(readlink -f "$0")
 case=$1 gdlam=$2 check=$3 src=$4 work=$5
-rm -rf "$work" && mkdir -p "$work"
-cd "$work"
-export OMPI_MCA_coll_libnbc_iallreduce_algorithm=1  # as scripts/launch.sh
-flags=(--oversubscribe --bind-to none)
-[ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)
+source "$(dirname "$self")/mpi_case.sh"
 [ -n "${GDLAM_TEST_STALL:-}" ] && flags+=(-x GDLAM_TEST_STALL)
 [ -n "${GDLAM_TEST_NAN:-}" ] && flags+=(-x GDLAM_TEST_NAN)
 mpi() { local np=$1; shift; mpirun "${flags[@]}" -np "$np" "$gdlam" train "$@"; }
-fail() { echo "FAIL: $*" >&2; exit 1; }
 "$gdlam" synth --config "$src/configs/smoke.pbtxt" --out data --log-level warn >/dev/null
 cfgargs=(--config "$src/configs/smoke.pbtxt" --set data.path="$work/data")
 base=("${cfgargs[@]}" --log-level warn)
