@@ -24,9 +24,9 @@ void ConfigArgs::Add(CLI::App* cmd, bool required) {
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
 }
 
-pb::Config ConfigArgs::Load() const {
-  if (path.empty()) return config::LoadFromString("", "(defaults)", overrides);
-  return config::Load(path, overrides);
+pb::Config ConfigArgs::Load(const std::string& weights) const {
+  if (path.empty()) return config::LoadFromString("", "(defaults)", overrides, weights);
+  return config::Load(path, overrides, weights);
 }
 
 void AddSynth(CLI::App* app) {

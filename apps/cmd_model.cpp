@@ -14,6 +14,7 @@
 #include "model/flops.h"        // AnalyticForwardFlops
 #include "model/gdlam_model.h"  // GdlamModel
 #include "model/profile.h"      // FlopCounter, MemoryCounter
+#include "model/weight_decay.h"  // DecayedParameters
 
 namespace gdlam::apps {
 
@@ -41,7 +42,7 @@ void AddTokenize(CLI::App* app) {
   cmd->add_option("--image", *image, "image file (letterboxed to data.image_size)")->required();
   cmd->add_option("--out", *out, "output .npy, float32 [P, D] (class and register tokens dropped)")->required();
   cmd->callback([=] {
-    const pb::Config cfg = args->Load();
+    const pb::Config cfg = args->Load(*weights);
     const std::string w = weights->empty() ? cfg.model().tokenizer().weights() : *weights;
     const auto arch = model::ResolveTokenizerArch(cfg.model().tokenizer(), cfg.data().image_size(), w);
     model::Tokenizer tok(arch);
@@ -64,7 +65,7 @@ void AddModelInfo(CLI::App* app) {
   cmd->add_option("--runs", *runs, "timed forward passes after one warm-up")->check(CLI::PositiveNumber)->capture_default_str();
   cmd->callback([=] {
     model::MemoryCounter::Install();
-    const pb::Config cfg = args->Load();
+    const pb::Config cfg = args->Load(*weights);
     torch::manual_seed(0);
     model::GdlamModel m(cfg, *weights);
     m->eval();
@@ -105,6 +106,18 @@ void AddModelInfo(CLI::App* app) {
       std::printf("%-16s %12.2f %14.2f %10.2f\n", child.key().c_str(), p / 1e6, t / 1e6, f / 1e9);
     }
     std::printf("%-16s %12.2f %14.2f %10.2f\n", "total", total_p / 1e6, total_t / 1e6, total_flops / 1e9);
+    {
+      int64_t n_decay = 0, n_keep = 0, t_decay = 0, t_keep = 0;
+      const auto params = m->named_parameters();
+      for (const auto& [name, decayed] : model::DecayedParameters(*m, cfg.train().decay_all())) {
+        (decayed ? n_decay : n_keep) += params[name].numel();
+        ++(decayed ? t_decay : t_keep);
+      }
+      std::printf("AdamW weight decay %g (train.decay_all = %s): %.3f M parameters in %lld tensors decayed, %.3f M in "
+                  "%lld tensors not (biases, norms, LayerScale, embeddings, queries)\n",
+                  cfg.train().weight_decay(), cfg.train().decay_all() ? "true" : "false", double(n_decay) / 1e6,
+                  (long long)t_decay, double(n_keep) / 1e6, (long long)t_keep);
+    }
     std::printf("GFLOPs: analytic %.3f, counted by the operator observer %.3f (ratio %.4f)\n", total_flops / 1e9,
                 counted / 1e9, counted / total_flops);
     std::printf("peak forward activation memory: %.3f GB = %.1f MB (eval, no grad, batch 1 pair)\n", peak_gb, peak_gb * 1e3);

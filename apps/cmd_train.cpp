@@ -31,7 +31,7 @@ int Train(worker::TrainArgs args, const ConfigArgs& cfg_args, const std::string&
   // says why once.
   std::string error;
   try {
-    args.cfg = cfg_args.Load();
+    args.cfg = cfg_args.Load(args.weights);
     const int W = args.world_size - 1;
     GDLAM_CHECK(W >= 1, "gdlam train needs 1 coordinator + at least 1 worker, got {} rank(s): launch with "
                 "scripts/launch.sh (mpirun -np 1+W)", args.world_size);

@@ -16,8 +16,9 @@ struct ConfigArgs {
   std::string path;
   std::vector<std::string> overrides;
   void Add(CLI::App* cmd, bool required);
-  /// The validated config; the schema's defaults when no --config was given.
-  pb::Config Load() const;
+  /// The validated config; the schema's defaults when no --config was given. `weights`
+  /// (a --weights flag) stands in for model.tokenizer.weights when looking for its config.json.
+  pb::Config Load(const std::string& weights = "") const;
 };
 
 void AddSynth(CLI::App* app);

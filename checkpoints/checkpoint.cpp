@@ -32,7 +32,10 @@ void WriteTensors(const std::string& path, const NamedTensors& tensors, const st
   {
     h5::Handle fid(H5Fcreate(file.temp_path().c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT));
     GDLAM_CHECK(fid.valid(), "{}: cannot create checkpoint file", path);
-    h5::Handle group(H5Gcreate2(fid.get(), "tensors", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
+    // No object timestamps on the group either (the datasets have none): equal state, equal bytes.
+    h5::Handle gcpl(H5Pcreate(H5P_GROUP_CREATE));
+    H5Pset_obj_track_times(gcpl.get(), 0);
+    h5::Handle group(H5Gcreate2(fid.get(), "tensors", H5P_DEFAULT, gcpl.get(), H5P_DEFAULT));
     for (const auto& [name, t] : tensors) {
       auto c = t.detach().to(torch::kFloat).contiguous();
       std::vector<hsize_t> dims;

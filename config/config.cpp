@@ -11,6 +11,9 @@
 #include <map>
 #include <sstream>
 
+#include <nlohmann/json.hpp>  // the tokenizer's config.json
+#include <spdlog/spdlog.h>
+
 #include "common/error.h"     // GDLAM_CHECK, UserError
 #include "proto/options.pb.h" // pb::min, pb::max, pb::gt, pb::nonempty
 
@@ -193,8 +196,9 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
               Origin(o, "model.grouped_encoder.logvar_min"), m.grouped_encoder().logvar_min(),
               m.grouped_encoder().logvar_max());
   GDLAM_CHECK(c.data().image_size() % m.tokenizer().patch_size() == 0,
-              "{}: data.image_size = {} is not a multiple of model.tokenizer.patch_size = {}",
-              Origin(o, "data.image_size"), c.data().image_size(), m.tokenizer().patch_size());
+              "{}: data.image_size = {} is not a multiple of model.tokenizer.patch_size = {} (from {})",
+              Origin(o, "data.image_size"), c.data().image_size(), m.tokenizer().patch_size(),
+              Origin(o, "model.tokenizer.patch_size"));
   CheckDivides(o, "model.tokenizer.hidden_size", m.tokenizer().hidden_size(), "model.tokenizer.num_heads",
                m.tokenizer().num_heads());
   CheckDivides(o, "model.tokenizer.hidden_size", m.tokenizer().hidden_size(), "model.delta_encoder.num_heads",
@@ -211,9 +215,16 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
   }
 }
 
-pb::Config Finish(pb::Config cfg, const Origins& origins_in, const std::vector<std::string>& overrides) {
+pb::Config Finish(pb::Config cfg, const Origins& origins_in, const std::vector<std::string>& overrides,
+                  const std::string& weights) {
   Origins origins = origins_in;
   for (const auto& s : overrides) ApplyOverride(s, &cfg, &origins);
+  // The weights' own description comes before any check that involves the tokenizer (issue 9:
+  // a patch-14 checkpoint at 70 px was refused against the config's patch 8).
+  std::vector<std::pair<std::string, std::string>> changed;
+  ApplyTokenizerJson(weights.empty() ? cfg.model().tokenizer().weights() : weights,
+                     cfg.mutable_model()->mutable_tokenizer(), &changed);
+  for (const auto& [field, where] : changed) origins["model.tokenizer." + field] = where;
   ValidateRanges(cfg, "", origins);
   ValidateRelations(cfg, origins);
   return cfg;
@@ -221,18 +232,85 @@ pb::Config Finish(pb::Config cfg, const Origins& origins_in, const std::vector<s
 
 }  // namespace
 
-pb::Config Load(const std::string& path, const std::vector<std::string>& overrides) {
+pb::Config Load(const std::string& path, const std::vector<std::string>& overrides, const std::string& weights) {
   pb::Config cfg;
   Origins origins;
   LoadFileInto(path, 0, &cfg, &origins);
-  return Finish(std::move(cfg), origins, overrides);
+  return Finish(std::move(cfg), origins, overrides, weights);
 }
 
-pb::Config LoadFromString(const std::string& text, const std::string& name, const std::vector<std::string>& overrides) {
+pb::Config LoadFromString(const std::string& text, const std::string& name, const std::vector<std::string>& overrides,
+                          const std::string& weights) {
   pb::Config cfg;
   Origins origins;
   ParseInto(text, name, 0, &cfg, &origins);
-  return Finish(std::move(cfg), origins, overrides);
+  return Finish(std::move(cfg), origins, overrides, weights);
+}
+
+std::string ApplyTokenizerJson(const std::string& weights, pb::TokenizerConfig* tok,
+                               std::vector<std::pair<std::string, std::string>>* changed) {
+  namespace fs = std::filesystem;
+  if (weights.empty() || tok->kind() != pb::TokenizerConfig::DINOV2) return "";
+  const std::string path = (fs::path(weights).parent_path() / "config.json").string();
+  std::error_code ec;
+  if (!fs::exists(path, ec)) return "";
+  nlohmann::json j;
+  try {
+    std::ifstream in(path);
+    j = nlohmann::json::parse(in);
+  } catch (const std::exception& e) {
+    throw UserError(fmt::format("{}: not valid JSON ({})", path, e.what()));
+  }
+  GDLAM_CHECK(j.is_object(), "{}: not a JSON object", path);
+  // Hugging Face's Dinov2WithRegistersConfig names -> model.tokenizer fields.
+  const std::pair<const char*, const char*> names[] = {
+      {"hidden_size", "hidden_size"}, {"num_hidden_layers", "num_layers"}, {"num_attention_heads", "num_heads"},
+      {"patch_size", "patch_size"}, {"num_register_tokens", "num_register_tokens"}, {"mlp_ratio", "mlp_ratio"},
+      {"use_swiglu_ffn", "use_swiglu"}, {"layer_norm_eps", "layer_norm_eps"}};
+  const gp::Reflection* r = tok->GetReflection();
+  auto set = [&](const char* key, const gp::FieldDescriptor* f, const nlohmann::json& v) {
+    std::string before, after;
+    gp::TextFormat::PrintFieldValueToString(*tok, f, -1, &before);
+    try {
+      switch (f->cpp_type()) {
+        case gp::FieldDescriptor::CPPTYPE_INT32:
+          GDLAM_CHECK(v.is_number_integer(), "{}: field '{}' is not an integer", path, key);
+          r->SetInt32(tok, f, v.get<int32_t>());
+          break;
+        case gp::FieldDescriptor::CPPTYPE_DOUBLE:
+          GDLAM_CHECK(v.is_number(), "{}: field '{}' is not a number", path, key);
+          r->SetDouble(tok, f, v.get<double>());
+          break;
+        case gp::FieldDescriptor::CPPTYPE_BOOL:
+          GDLAM_CHECK(v.is_boolean(), "{}: field '{}' is not true or false", path, key);
+          r->SetBool(tok, f, v.get<bool>());
+          break;
+        default: GDLAM_ASSERT(false, "model.tokenizer.{}: unexpected type", f->name());
+      }
+    } catch (const nlohmann::json::exception&) {
+      throw UserError(fmt::format("{}: field '{}' is out of range", path, key));
+    }
+    gp::TextFormat::PrintFieldValueToString(*tok, f, -1, &after);
+    if (before != after)
+      spdlog::warn("{}: {} = {} differs from model.tokenizer.{} = {}; using the weights' value", path, key, after,
+                   f->name(), before);
+    if (changed) changed->emplace_back(f->name(), fmt::format("{}: {}", path, key));
+  };
+  for (const auto& [key, field] : names) {
+    if (!j.contains(key) || j[key].is_null()) continue;
+    set(key, tok->GetDescriptor()->FindFieldByName(field), j[key]);
+  }
+  if (j.contains("image_size") && j["image_size"].is_number_integer()) {
+    const int64_t side = j["image_size"].get<int64_t>();
+    GDLAM_CHECK(tok->patch_size() > 0 && side > 0 && side % tok->patch_size() == 0,
+                "{}: image_size {} is not a multiple of patch_size {}", path, side, tok->patch_size());
+    set("image_size / patch_size", tok->GetDescriptor()->FindFieldByName("pretrained_grid"),
+        nlohmann::json(side / tok->patch_size()));
+  }
+  if (j.contains("hidden_act") && j["hidden_act"].is_string())
+    GDLAM_CHECK(j["hidden_act"].get<std::string>() == "gelu", "{}: hidden_act '{}' is not supported (gelu expected)",
+                path, j["hidden_act"].get<std::string>());
+  return path;
 }
 
 namespace {

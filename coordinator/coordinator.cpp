@@ -18,6 +18,7 @@
 #include "checkpoints/checkpoint.h"   // BeginCheckpoint, CommitCheckpoint, FindLatestGood, ...
 #include "common/atomic_file.h"       // WriteFileAtomic
 #include "common/error.h"             // GDLAM_CHECK, UserError
+#include "common/progress.h"          // Hms
 #include "config/config.h"            // config::ToText
 #include "coordinator/metrics_log.h"  // MetricsLog
 #include "coordinator/schedule.h"     // PlanStep
@@ -45,11 +46,6 @@ void InstallSignals() {
   sa.sa_handler = &OnSignal;
   sigemptyset(&sa.sa_mask);
   for (int s : {SIGTERM, SIGINT, SIGUSR1}) sigaction(s, &sa, nullptr);
-}
-
-std::string Hms(double seconds) {
-  const int64_t s = int64_t(std::max(0.0, seconds));
-  return fmt::format("{}:{:02d}:{:02d}", s / 3600, (s / 60) % 60, s % 60);
 }
 
 // Waits for one report from every worker, sleeping between polls (no spinning). A worker silent

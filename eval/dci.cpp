@@ -79,7 +79,7 @@ struct FactorFit {
 
 // One boosted-tree regressor f_k ~ z (Appendix A: "R_k(z) ~ f_k using the full code z").
 FactorFit FitFactor(const XgbMatrix& train, const XgbMatrix& test, const std::vector<float>& y_train,
-                    const Eigen::VectorXd& y_test, int units, const DciOptions& o) {
+                    const Eigen::VectorXd& y_test, int units, const DciOptions& o, int trees_before, int trees_total) {
   GDLAM_XGB(XGDMatrixSetFloatInfo(train.get(), "label", y_train.data(), bst_ulong(y_train.size())));
   XgbBooster booster(train.get());
   booster.Set("objective", "reg:squarederror");
@@ -92,7 +92,10 @@ FactorFit FitFactor(const XgbMatrix& train, const XgbMatrix& test, const std::ve
   booster.Set("tree_method", "hist");
   booster.Set("verbosity", "0");
   if (o.threads > 0) booster.Set("nthread", std::to_string(o.threads));
-  for (int it = 0; it < o.trees; ++it) GDLAM_XGB(XGBoosterUpdateOneIter(booster.get(), it, train.get()));
+  for (int it = 0; it < o.trees; ++it) {
+    GDLAM_XGB(XGBoosterUpdateOneIter(booster.get(), it, train.get()));
+    if (o.progress) o.progress(trees_before + it + 1, trees_total);
+  }
 
   FactorFit fit;
   fit.gain = Eigen::VectorXd::Zero(units);
@@ -185,7 +188,7 @@ DciResult Dci(const Matrix& codes, const Matrix& factors, const std::vector<int>
     for (size_t s = 0; s < split.train.size(); ++s) y_train[s] = float(factors(split.train[s], k));
     Eigen::VectorXd y_test(Eigen::Index(split.test.size()));
     for (size_t s = 0; s < split.test.size(); ++s) y_test[Eigen::Index(s)] = factors(split.test[s], k);
-    const FactorFit fit = FitFactor(train, test, y_train, y_test, C, o);
+    const FactorFit fit = FitFactor(train, test, y_train, y_test, C, o, k * o.trees, K * o.trees);
     const double gain_sum = fit.gain.sum();
     if (gain_sum > 0)
       r.importance.col(k) = fit.gain / gain_sum;

@@ -4,6 +4,7 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <functional>
 #include <vector>
 
 #include "eval/split.h"  // Matrix
@@ -18,6 +19,7 @@ struct DciOptions {
   double train_fraction = 0.8;  // rest is the test split for Informativeness
   uint64_t seed = 0;            // the split and XGBoost's seed
   int threads = 0;              // 0 = XGBoost's default (all cores)
+  std::function<void(int trees_done, int trees_total)> progress;  // optional, after every tree
 };
 
 /// D and C from an importance matrix alone (no trees), so the formulas are testable by hand.

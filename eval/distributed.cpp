@@ -2,12 +2,14 @@
 
 #include <mpi.h>
 
+#include <algorithm>
 #include <cstdlib>
 
 namespace gdlam::eval {
 
-std::pair<int64_t, int64_t> Ranks::Slice(int64_t n) const {
-  return {n * rank / size, n * (rank + 1) / size};
+std::pair<int64_t, int64_t> Ranks::BatchSlice(int64_t n, int64_t batch) const {
+  const int64_t batches = (n + batch - 1) / batch;
+  return {std::min(n, batches * rank / size * batch), std::min(n, batches * (rank + 1) / size * batch)};
 }
 
 Ranks InitRanks() {
@@ -50,6 +52,10 @@ std::vector<float> GatherFloats(const Ranks& r, const std::vector<float>& local)
 
 std::vector<int64_t> GatherInts(const Ranks& r, const std::vector<int64_t>& local) {
   return Gather(r, local, MPI_INT64_T);
+}
+
+std::vector<double> GatherDoubles(const Ranks& r, const std::vector<double>& local) {
+  return Gather(r, local, MPI_DOUBLE);
 }
 
 void SumInPlace(const Ranks& r, std::vector<double>* values) {

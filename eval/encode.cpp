@@ -44,10 +44,10 @@ void CheckDataMatchesModel(const data::EpisodeStore& store, const LoadedModel& m
 }
 
 EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const std::vector<uint64_t>& pairs,
-                         int batch_size, uint64_t seed, const Ranks& ranks, const Progress& progress) {
+                         int batch_size, uint64_t seed, const Ranks& ranks, const gdlam::Progress::Callback& progress) {
   CheckDataMatchesModel(store, m);
   const data::PairIndex index(store, m.cfg.data().stride());
-  const auto [begin, end] = ranks.Slice(int64_t(pairs.size()));
+  const auto [begin, end] = ranks.BatchSlice(int64_t(pairs.size()), batch_size);
   EncodedPairs local;
   local.groups = int(m.cfg.model().num_groups());
   local.action_dim = store.action_dim();

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "common/progress.h"        // Progress::Callback
 #include "data/episode_store.h"     // EpisodeStore
 #include "eval/checkpoint_model.h"  // LoadedModel
 #include "eval/distributed.h"       // Ranks
@@ -33,13 +34,11 @@ struct EncodedPairs {
   Matrix Factors() const;  // [n, K]
 };
 
-using Progress = std::function<void(int64_t done, int64_t total)>;
-
 /// Encodes the pairs `pairs` (indices into the store's PairIndex at the model's stride) in
 /// batches; under MPI each rank encodes its slice and rank 0 receives all rows. `seed` keys the
 /// export's posterior samples by pair index, so they do not depend on batching or ranks.
 EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const std::vector<uint64_t>& pairs,
-                         int batch_size, uint64_t seed, const Ranks& ranks, const Progress& progress = {});
+                         int batch_size, uint64_t seed, const Ranks& ranks, const gdlam::Progress::Callback& progress = {});
 
 /// Writes an export file atomically (HDF5; see README for the layout).
 void WriteEncodeFile(const std::string& path, const EncodedPairs& e, const LoadedModel& m,

@@ -18,7 +18,7 @@ LinearProbe LinearProbe::Fit(const Matrix& z_train, const Matrix& a_train, int c
               "linear probe: needs >= 2 train samples and non-empty z and a, found {} x {} and {} x {}", z_train.rows(),
               z_train.cols(), a_train.rows(), a_train.cols());
   GDLAM_CHECK(components >= 1, "linear probe: components = {}, expected >= 1", components);
-  const Eigen::Index d = std::min<Eigen::Index>({Eigen::Index(components), z_train.cols(), z_train.rows() - 1});
+  const Eigen::Index d = Components(components, z_train.rows(), z_train.cols());
 
   LinearProbe p;
   p.mean = z_train.colwise().mean();
@@ -37,6 +37,10 @@ LinearProbe LinearProbe::Fit(const Matrix& z_train, const Matrix& a_train, int c
   p.weight = coef.topRows(d);
   p.bias = coef.row(d);
   return p;
+}
+
+int LinearProbe::Components(int requested, int64_t train_rows, int64_t units) {
+  return int(std::min<int64_t>({int64_t(requested), units, std::max<int64_t>(1, train_rows / 4)}));
 }
 
 Matrix LinearProbe::Predict(const Matrix& z) const {

@@ -121,6 +121,7 @@ TrainStats TrainWithEarlyStopping(const std::vector<torch::Tensor>& params, int6
   std::vector<torch::Tensor> best;  // [param]
   for (const auto& p : params) best.push_back(p.detach().clone());
   int bad = 0;
+  double last_val = std::numeric_limits<double>::quiet_NaN();
   for (int step = 1; step <= o.steps; ++step) {
     if (pos + B > n_train) order = torch::randperm(n_train, gen, torch::kLong), pos = 0;
     const auto idx = order.slice(0, pos, pos + B);
@@ -136,13 +137,17 @@ TrainStats TrainWithEarlyStopping(const std::vector<torch::Tensor>& params, int6
     }
     adam.step();
     st.steps = step;
-    if (step % o.eval_every != 0 && step != o.steps) continue;
+    if (step % o.eval_every != 0 && step != o.steps) {
+      if (o.progress) o.progress(step, last_val);
+      continue;
+    }
     double v;
     {
       torch::NoGradGuard no_grad;
       v = validate();
     }
     if (!std::isfinite(v)) NotFinite(o, "the validation value", v, step);
+    last_val = v;
     if (o.progress) o.progress(step, v);
     if (v > st.best_val) {
       st.best_val = v, st.best_step = step, bad = 0;

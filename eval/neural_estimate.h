@@ -7,8 +7,9 @@
 
 namespace gdlam::eval {
 
-/// Called at every validation with the training step and the validation value (bits for MINE
-/// and BA, R^2 for Cross-R^2), so long estimators can show progress.
+/// Called after every training step with the step and the latest validation value (bits for
+/// MINE and BA, R^2 for Cross-R^2; NaN before the first validation), so long estimators can show
+/// progress.
 using ProgressFn = std::function<void(int step, double val)>;
 
 /// One run of a trainable estimator.

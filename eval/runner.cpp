@@ -18,6 +18,7 @@
 #include "common/atomic_file.h"      // WriteFileAtomic
 #include "common/error.h"            // UserError, GDLAM_CHECK
 #include "common/npy.h"              // WriteNpy
+#include "common/progress.h"         // Progress
 #include "config/config.h"           // Load, LoadFromString, ToText
 #include "data/pair_loader.h"        // PairIndex, FillPairs
 #include "eval/barber_agakov.h"
@@ -37,6 +38,7 @@
 #include "eval/mine.h"
 #include "eval/modularity.h"
 #include "eval/pictures.h"
+#include "eval/plan.h"
 #include "eval/report.h"
 
 namespace gdlam::eval {
@@ -101,8 +103,11 @@ void WriteCsv(const std::string& path, const std::vector<uint64_t>& v) {
 
 void WriteFloatsNpy(const std::string& path, const std::vector<float>& v) { WriteNpy(path, {int64_t(v.size())}, v.data()); }
 
-ProgressFn Every(const std::string& what) {
-  return [what](int step, double val) { spdlog::debug("eval: {} step {} validation {:.4f}", what, step, val); };
+/// Progress with an ETA of a trainable estimator run for at most `steps` steps (early stopping
+/// may end it sooner, so the ETA is an upper bound).
+ProgressFn Every(const std::string& what, int steps) {
+  auto p = std::make_shared<Progress>("eval: " + what, steps, "steps (at most)");
+  return [p](int step, double val) { p->Update(step, std::isnan(val) ? "" : fmt::format("validation {:.4f}", val)); };
 }
 
 /// `--set` may change how the evaluation runs, never the model a checkpoint was trained with.
@@ -153,8 +158,9 @@ json Conventions() {
       "standardisation, then W ~ N(0, 1/256) seeded and re-standardisation when the code has more than 256 units.",
       "MINE / BA: Table 'Optimization hyperparameters' defaults (eval.mine, eval.ba); train / validation / test "
       "splits (eval.mi_train_fraction, eval.mi_val_fraction); early stopping on validation; test-split bound in bits.",
-      "Linear probe: PCA to 128 components fitted on the train split, affine least squares; NMSE denominator = the "
-      "test split's total variance; OOD uses the ID-fitted PCA and probe unchanged.",
+      "Linear probe: PCA to 128 components fitted on the train split (at most a quarter of the train pairs: fewer "
+      "when the split is small, said in the notes), affine least squares; NMSE denominator = the test split's total "
+      "variance; OOD uses the ID-fitted PCA and probe unchanged.",
       "Cross-R^2: MLP with two hidden layers of 128; R^2 averaged uniformly over the group's units, clipped at 0 per "
       "group, then averaged over groups.",
       "Response matrix: Gate^(i) of the unperturbed code; the perturbed group is renormalised onto the sphere; the "
@@ -235,6 +241,8 @@ json Disentanglement(const CodeSet& cs, const Matrix& factors, const std::vector
       o.train_fraction = e.dci().train_fraction();
       o.threads = e.dci().threads();
       o.seed = seed;
+      Progress progress("eval: DCI (" + tag + ")", double(o.trees) * double(factors.cols()), "trees");
+      o.progress = [&](int done, int) { progress.Update(done); };
       const auto r = Dci(cs.codes, factors, cs.groups, o);
       d_unit.push_back(r.disentanglement);
       d_group.push_back(r.group_disentanglement);
@@ -286,12 +294,12 @@ json Information(const Matrix& z, const Matrix& a, const Matrix* z_ood, const Ma
       if (first && r.inputs.projected) WriteMatrixNpy(out + "/ksg_projection.npy", r.inputs.projection);
     });
     clock->Time("MINE", [&] {
-      mine.push_back(Mine(z, a, e.mine(), tr, va, seed, Every("MINE")).value);
-      mine_c.push_back(MineShuffled(z, a, e.mine(), tr, va, seed, Every("MINE control")).value);
+      mine.push_back(Mine(z, a, e.mine(), tr, va, seed, Every("MINE", e.mine().steps())).value);
+      mine_c.push_back(MineShuffled(z, a, e.mine(), tr, va, seed, Every("MINE control", e.mine().steps())).value);
     });
     clock->Time("Barber-Agakov", [&] {
-      ba.push_back(BarberAgakov(z, a, e.ba(), tr, va, seed, Every("BA")).value);
-      ba_c.push_back(BarberAgakovShuffled(z, a, e.ba(), tr, va, seed, Every("BA control")).value);
+      ba.push_back(BarberAgakov(z, a, e.ba(), tr, va, seed, Every("BA", e.ba().steps())).value);
+      ba_c.push_back(BarberAgakovShuffled(z, a, e.ba(), tr, va, seed, Every("BA control", e.ba().steps())).value);
     });
     if (first) {  // the split the neural estimators used with the first seed: 0 train, 1 validation, 2 test
       const auto s = RandomSplit(n, tr, va, seed, "MI estimators");
@@ -318,6 +326,14 @@ json Information(const Matrix& z, const Matrix& a, const Matrix* z_ood, const Ma
   j["ba"] = SeedStat(ba);
   j["control"] = {{"ksg", SeedStat(ksg_c)}, {"mine", SeedStat(mine_c)}, {"ba", SeedStat(ba_c)}, {"probe_nmse", SeedStat(probe_c)}};
   j["probe_nmse_id"] = SeedStat(id);
+  {  // Appendix B's PCA size, or the cap a small train split imposes (linear_probe.h)
+    const int64_t n_train = int64_t(RandomSplit(n, e.probe_train_fraction(), 0, e.seed(), "linear probe").train.size());
+    const int d = LinearProbe::Components(e.probe_pca(), n_train, z.cols());
+    j["probe_pca_components"] = d;
+    if (d < std::min<int64_t>(e.probe_pca(), z.cols()))
+      j["probe_pca_note"] = fmt::format("PCA capped at {} components (a quarter of the {} train pairs) instead of "
+                                        "eval.probe_pca = {}", d, n_train, e.probe_pca());
+  }
   if (z_ood) {
     j["probe_nmse_ood"] = SeedStat(ood);
     j["probe_gap"] = SeedStat(gap);
@@ -331,7 +347,7 @@ json Information(const Matrix& z, const Matrix& a, const Matrix* z_ood, const Ma
 json CrossR2Stat(const CodeSet& cs, const pb::EvalConfig& e, Clock* clock) {
   std::vector<double> v;
   for (uint64_t seed : Seeds(e))
-    clock->Time("Cross-R^2", [&] { v.push_back(CrossR2(cs.codes, cs.groups, e.cross_r2(), seed, Every("Cross-R^2")).estimate.value); });
+    clock->Time("Cross-R^2", [&] { v.push_back(CrossR2(cs.codes, cs.groups, e.cross_r2(), seed, Every("Cross-R^2", int(cs.groups.size()) * e.cross_r2().steps())).estimate.value); });
   return SeedStat(v);
 }
 
@@ -435,20 +451,43 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   const data::PairIndex index(store, m.cfg.data().stride());
   const auto seeds = Seeds(e);
   const int64_t R = int64_t(causal.size());
-  const auto [begin, end] = ranks.Slice(R);
+  const auto [begin, end] = ranks.BatchSlice(R, e.batch_size());
   const int N = m.cfg.model().num_groups() > 1 ? m.cfg.model().num_groups() : 2;
   CausalResult out;
-  out.noise.assign(seeds.size(), ResponseSums(N));
-  out.resample = out.swap = out.noise;
+  // Every accumulator as one flat vector, to sum per batch and then over batches in batch order
+  // (DESIGN 8): the result is bitwise that of one process, whatever the number of ranks.
+  auto pack = [](CausalResult& r, std::vector<double>* flat, bool unpack) {
+    size_t at = 0;
+    auto one = [&](double& v) {
+      if (unpack) v = (*flat)[at];
+      else flat->push_back(v);
+      ++at;
+    };
+    for (auto* set : {&r.noise, &r.resample, &r.swap})
+      for (auto& sums : *set) {
+        for (auto& v : sums.sum) one(v);
+        for (auto& v : sums.count) one(v);
+      }
+    for (double* v : {&r.fidelity.tokenizer_mse, &r.fidelity.tokenizer_cos, &r.fidelity.latent_mse,
+                      &r.fidelity.latent_cos, &r.fidelity.count, &r.leak_sum, &r.leak_count})
+      one(*v);
+    return at;
+  };
+  CausalResult zero;
+  zero.noise.assign(seeds.size(), ResponseSums(N));
+  zero.resample = zero.swap = zero.noise;
+  std::vector<double> per_batch;  // [local batches][accumulators]
   int bg_bit = -1;
   for (size_t i = 0; i < store.mask_names().size(); ++i)
     if (store.mask_names()[i] == "background") bg_bit = int(i);
   torch::NoGradGuard no_grad;
   data::Batch b, donor_batch;
   const int64_t G = m.model->grid();
+  Progress progress("eval: causal protocols", double(R), "pairs");
   for (int64_t s = begin; s < end; s += e.batch_size()) {
     const int64_t stop = std::min<int64_t>(end, s + e.batch_size());
     std::vector<uint64_t> ids(causal.begin() + s, causal.begin() + stop);
+    CausalResult acc = zero;  // this batch's sums
     data::FillPairs(store, index, m.cfg.data(), ids, &b);
     const int64_t B = b.size, H = b.height, W = b.width;
     auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).clone();
@@ -458,29 +497,18 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     const auto subject = GdlamSubject(m.model, e_t.c);
     const auto A = SubjectCode(lat.a);  // [B, N', U']
     const int64_t U = A.size(2);
-    AccumulateFidelity(m.model, x_t1, e_t.c, e_t1.c, lat.a, &out.fidelity);
+    AccumulateFidelity(m.model, x_t1, e_t.c, e_t1.c, lat.a, &acc.fidelity);
     const auto gates = m.model->Gates(lat.a);  // [B, N, P]
     if (with_masks && bg_bit >= 0) {
       auto masks = torch::empty({B, H, W}, torch::kUInt8);
       for (int64_t i = 0; i < B; ++i) store.ReadMask(b.episode[size_t(i)], b.t[size_t(i)], masks[i].data_ptr<uint8_t>());
       const auto leak = GateLeakage(gates, BackgroundPerToken(masks, bg_bit, G), m.cfg.model().static_group());
-      out.leak_sum += leak.sum().item<double>();
-      out.leak_count += double(B);
+      acc.leak_sum += leak.sum().item<double>();
+      acc.leak_count += double(B);
     }
     {
       auto flat = A.reshape({B, -1}).contiguous();
       out.codes.insert(out.codes.end(), flat.data_ptr<float>(), flat.data_ptr<float>() + flat.numel());
-    }
-    if (ranks.root()) {  // the gate-map picture's frames: the first held-out pairs
-      for (int64_t i = 0; i < B && int(out.frames.size()) < e.gate_frames(); ++i) {
-        GateCell c;
-        c.rgb.resize(size_t(H * W * 3));
-        store.ReadFrame(b.episode[size_t(i)], b.t[size_t(i)], c.rgb.data());
-        c.height = int(H), c.width = int(W), c.grid = int(G);
-        out.frames.push_back(std::move(c));
-        auto g = gates[i].contiguous();
-        out.frame_gates.emplace_back(g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
-      }
     }
     for (size_t si = 0; si < seeds.size(); ++si) {
       const uint64_t seed = seeds[si];
@@ -489,42 +517,48 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
         std::vector<torch::Tensor> eps;
         for (int64_t i = 0; i < B; ++i) eps.push_back(Noise(seed, ids[size_t(i)], j, U));
         AccumulateResponse(subject, A, NoiseIntervention(subject, A, j, sigma[size_t(j)], torch::stack(eps)), j,
-                           e.response_eps(), &out.noise[si]);
+                           e.response_eps(), &acc.noise[si]);
         // (1') resampling from the group's marginal: group j of another held-out pair.
         const auto donors = Donors(causal, ids, seed ^ 0x52455341ull, uint64_t(j));
         AccumulateResponse(subject, A, SpliceGroup(A, SubjectCodes(m, store, index, donors, &donor_batch), j), j,
-                           e.response_eps(), &out.resample[si]);
+                           e.response_eps(), &acc.resample[si]);
       }
       // (3) group-swap sweep: for each partner clip, every group k spliced in turn.
       for (int p = 0; p < e.swap_partners(); ++p) {
         const auto donor = SubjectCodes(m, store, index, Donors(causal, ids, seed ^ 0x53574150ull, uint64_t(p)),
                                         &donor_batch);
-        for (int k = 0; k < N; ++k) AccumulateResponse(subject, A, SpliceGroup(A, donor, k), k, e.response_eps(), &out.swap[si]);
+        for (int k = 0; k < N; ++k) AccumulateResponse(subject, A, SpliceGroup(A, donor, k), k, e.response_eps(), &acc.swap[si]);
       }
     }
-    spdlog::info("eval: causal protocols {}/{} pairs", std::min<int64_t>(R, (stop - begin) * ranks.size), R);
+    pack(acc, &per_batch, false);
+    if (ranks.root()) progress.Update(double(std::min<int64_t>(R, (stop - begin) * ranks.size)));
   }
-  // Sum every accumulator over ranks.
-  std::vector<double> flat;
-  auto pack = [&](bool unpack) {
-    size_t at = 0;
-    auto one = [&](double& v) {
-      if (unpack) v = flat[at];
-      else flat.push_back(v);
-      ++at;
-    };
-    for (auto* set : {&out.noise, &out.resample, &out.swap})
-      for (auto& r : *set) {
-        for (auto& v : r.sum) one(v);
-        for (auto& v : r.count) one(v);
-      }
-    for (double* v : {&out.fidelity.tokenizer_mse, &out.fidelity.tokenizer_cos, &out.fidelity.latent_mse,
-                      &out.fidelity.latent_cos, &out.fidelity.count, &out.leak_sum, &out.leak_count})
-      one(*v);
-  };
-  pack(false);
-  SumInPlace(ranks, &flat);
-  pack(true);
+  if (ranks.root() && R > 0) {  // the gate-map picture: the first held-out pairs, whichever rank had them
+    const int64_t F = std::min<int64_t>(R, e.gate_frames());
+    data::FillPairs(store, index, m.cfg.data(), std::vector<uint64_t>(causal.begin(), causal.begin() + F), &b);
+    const int64_t H = b.height, W = b.width;
+    const auto code = m.model->Encode(torch::from_blob(b.x_t.data(), {F, 3, H, W}, torch::kFloat),
+                                      torch::from_blob(b.x_t1.data(), {F, 3, H, W}, torch::kFloat));
+    const auto gates = m.model->Gates(code.a);  // [F, N, P]
+    for (int64_t i = 0; i < F; ++i) {
+      GateCell c;
+      c.rgb.resize(size_t(H * W * 3));
+      store.ReadFrame(b.episode[size_t(i)], b.t[size_t(i)], c.rgb.data());
+      c.height = int(H), c.width = int(W), c.grid = int(G);
+      out.frames.push_back(std::move(c));
+      auto g = gates[i].contiguous();
+      out.frame_gates.emplace_back(g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
+    }
+  }
+  // Batch sums gathered in batch order, added on rank 0 in that order, and sent to every rank.
+  out.noise = zero.noise, out.resample = zero.resample, out.swap = zero.swap;
+  std::vector<double> total;
+  const size_t width = pack(out, &total, false);
+  const auto batches = GatherDoubles(ranks, per_batch);
+  if (ranks.root())
+    for (size_t k = 0; k < batches.size(); ++k) total[k % width] += batches[k];
+  BroadcastDoubles(ranks, &total);
+  pack(out, &total, true);
   out.codes = GatherFloats(ranks, out.codes);
   return out;
 }
@@ -611,6 +645,47 @@ void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStor
                 steps);
 }
 
+/// The plan of a checkpoint evaluation: encoding and the causal protocols timed on one small
+/// batch of the model itself, the estimators by PlanEstimators.
+std::vector<PlanItem> PlanCheckpoint(LoadedModel& m, const data::EpisodeStore& store, const PairSets& sets,
+                                     int64_t ood_pairs, const pb::EvalConfig& e) {
+  const int N = int(m.cfg.model().num_groups()), S = m.cfg.data().image_size();
+  const int64_t B = std::min<int64_t>(4, e.batch_size());
+  torch::NoGradGuard no_grad;  // the model's part only: PlanEstimators trains
+  const auto x = torch::randn({B, 3, S, S}), x1 = torch::randn({B, 3, S, S});
+  const auto lat = m.model->Encode(x, x1);
+  const auto c = m.model->EncodeFrames(x, x1).first.c;
+  const double encode = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) m.model->Encode(x, x1); }) / double(B);
+  // A decode of the response matrix: the predictor, then the grouped encoder re-reads the result.
+  const double decode = SecondsPerUnit([&](int k) {
+    for (int i = 0; i < k; ++i) m.model->grouped_encoder(c, m.model->Predict(c, lat.a).z);
+  }) / double(B);
+  const int Nc = N > 1 ? N : 2, P = e.swap_partners();
+  // Per causal pair and seed: donors encoded for resampling (Nc) and swaps (P); decodes for noise
+  // and resampling (2 Nc) and the swap sweep (P Nc); once per pair the fidelity decode (~ an encode).
+  const int64_t R = int64_t(sets.causal.size());
+  std::vector<PlanItem> items;
+  items.push_back({"encoding", fmt::format("{} held-out + {} OOD pairs", sets.probe.size() + sets.mi.size(), ood_pairs),
+                   encode * double(sets.probe.size() + sets.mi.size() + size_t(ood_pairs))});
+  items.push_back({"causal protocols", fmt::format("{} pairs x {} seed(s) x ({} encodes + {} decodes)", R, e.num_seeds(),
+                                                   Nc + P, 2 * Nc + P * Nc),
+                   double(R) * (encode + e.num_seeds() * ((Nc + P) * encode + (2 * Nc + P * Nc) * decode))});
+  EvalShape shape;
+  shape.probe_pairs = int64_t(sets.probe.size());
+  shape.mi_pairs = int64_t(sets.mi.size());
+  shape.cross_pairs = R;
+  shape.units = int(lat.a.size(1) * lat.a.size(2) * lat.a.size(3));
+  shape.cross_groups = Nc;
+  shape.action_dim = store.action_dim();
+  if (store.action_dim() > 0) shape.factor_sets.push_back(store.action_dim());
+  if (!store.factor_names().empty()) shape.factor_sets.push_back(int(store.factor_names().size()));
+  {
+    at::AutoGradMode grad(true);
+    for (auto& it : PlanEstimators(e, shape)) items.push_back(std::move(it));
+  }
+  return items;
+}
+
 int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   const double t_start = Now();
   Clock clock;
@@ -636,9 +711,10 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   }
   std::vector<uint64_t> probe_and_mi = sets.probe;
   probe_and_mi.insert(probe_and_mi.end(), sets.mi.begin(), sets.mi.end());
-  auto progress = [](int64_t done, int64_t total) { spdlog::info("eval: encoded {}/{} pairs", done, total); };
+  if (ranks.root()) AnnouncePlan(PlanCheckpoint(m, *store, sets, ood_store ? int64_t(e.mi_pairs()) : 0, e));
+  auto encoding = [](const std::string& what) -> Progress::Callback { return Progress::Counter("eval: " + what, "pairs"); };
   const EncodedPairs enc = clock.Time("encoding held-out pairs", [&] {
-    return EncodePairs(m, *store, probe_and_mi, e.batch_size(), e.seed(), ranks, progress);
+    return EncodePairs(m, *store, probe_and_mi, e.batch_size(), e.seed(), ranks, encoding("encoding held-out pairs"));
   });
   EncodedPairs ood;
   if (ood_store) {
@@ -646,7 +722,9 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
     const auto perm = Permutation(int(ood_index.size()), Mix(e.seed() ^ 0x4F4F44ull));
     std::vector<uint64_t> ids;
     for (size_t i = 0; i < std::min<size_t>(perm.size(), size_t(e.mi_pairs())); ++i) ids.push_back(uint64_t(perm[i]));
-    ood = clock.Time("encoding OOD pairs", [&] { return EncodePairs(m, *ood_store, ids, e.batch_size(), e.seed(), ranks, progress); });
+    ood = clock.Time("encoding OOD pairs", [&] {
+      return EncodePairs(m, *ood_store, ids, e.batch_size(), e.seed(), ranks, encoding("encoding OOD pairs"));
+    });
     report["sets_ood_pairs"] = ids.size();
   }
   // Per-group sigma for the noise intervention, from the probing set (rank 0), sent to all.
@@ -759,6 +837,8 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
     WriteLossCurves(out + "/loss_curves.png", run.string());
   });
   report["skipped"] = skipped;
+  if (report.contains("information") && report["information"].contains("probe_pca_note"))
+    notes.push_back(report["information"]["probe_pca_note"]);
   report["notes"] = notes;
   report["conventions"] = Conventions();
   report["timings_s"] = clock.ToJson();
@@ -797,6 +877,15 @@ int EvalCodes(const EvalArgs& args) {
     throw UserError(fmt::format("--groups: {}", e.what()));
   }
   StagedDir stage(args.out);
+  {
+    EvalShape shape;
+    shape.probe_pairs = shape.mi_pairs = shape.cross_pairs = cs.codes.rows();
+    shape.units = int(cs.codes.cols());
+    shape.cross_groups = std::max<int>(2, int(cs.groups.size()));
+    shape.action_dim = int(factors.cols());
+    shape.factor_sets = {int(factors.cols())};
+    AnnouncePlan(PlanEstimators(e, shape));
+  }
   const std::string out = stage.path();
   const std::string name = args.name.empty() ? fs::path(args.codes).stem().string() : args.name;
   json report, skipped = json::array();
@@ -819,6 +908,8 @@ int EvalCodes(const EvalArgs& args) {
   skipped.push_back({{"metric", "OOD linear probe"}, {"reason", "needs a model to encode OOD data"}});
   report["skipped"] = skipped;
   report["notes"] = json::array();
+  if (report.contains("information") && report["information"].contains("probe_pca_note"))
+    report["notes"].push_back(report["information"]["probe_pca_note"]);
   report["conventions"] = Conventions();
   report["timings_s"] = clock.ToJson();
   report["timings_s"]["total"] = Now() - t_start;
@@ -877,9 +968,7 @@ int RunEncode(const EncodeArgs& args) {
     std::vector<uint64_t> ids(index.size());
     for (uint64_t i = 0; i < index.size(); ++i) ids[i] = i;  // every pair, episode by episode
     const int batch = args.batch_size > 0 ? args.batch_size : m.cfg.eval().batch_size();
-    const auto enc = EncodePairs(m, *store, ids, batch, m.cfg.eval().seed(), ranks, [](int64_t done, int64_t total) {
-      spdlog::info("encode: {}/{} pairs", done, total);
-    });
+    const auto enc = EncodePairs(m, *store, ids, batch, m.cfg.eval().seed(), ranks, Progress::Counter("encode", "pairs"));
     if (!ranks.root()) return 0;
     WriteEncodeFile(args.out, enc, m, args.data);
     std::printf("encode: %lld pairs of %zu episodes, %d groups x %d units, written to %s in %.1f s\n", (long long)enc.n,

@@ -73,6 +73,9 @@ torch::Tensor GdlamModelImpl::Tokenize(const torch::Tensor& x) { return tokenize
 std::pair<DeltaEncoding, DeltaEncoding> GdlamModelImpl::EncodeFrames(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
   const int64_t B = x_t.size(0);
   auto u = tokenizer(torch::cat({x_t, x_t1}, 0));  // both frames in one batch
+  // Appendix D: the frozen patch tokens on the unit hypersphere (model.tokenizer.l2_normalize).
+  if (cfg_.model().tokenizer().l2_normalize())
+    u = torch::nn::functional::normalize(u, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
   auto e = delta_encoder(u);
   return {{e.z.narrow(0, 0, B), e.c.narrow(0, 0, B)}, {e.z.narrow(0, B, B), e.c.narrow(0, B, B)}};
 }

@@ -1,6 +1,5 @@
 #include "model/tokenizer.h"
 
-#include <nlohmann/json.hpp>  // config.json
 #include <fmt/ranges.h>    // fmt::join
 #include <spdlog/spdlog.h>
 
@@ -12,13 +11,18 @@
 
 #include "common/error.h"        // GDLAM_CHECK, UserError
 #include "common/safetensors.h"  // SafetensorsFile, ToFloat32
+#include "config/config.h"       // ApplyTokenizerJson
 
 namespace gdlam::model {
 
 namespace fs = std::filesystem;
 using Holder = torch::nn::Module;  // an empty module that only gives a name level
 
-TokenizerArch ResolveTokenizerArch(const pb::TokenizerConfig& cfg, int image_size, const std::string& weights) {
+TokenizerArch ResolveTokenizerArch(const pb::TokenizerConfig& cfg_in, int image_size, const std::string& weights) {
+  // config.json beside the weights wins (config::Load has usually applied it already; then
+  // nothing differs and nothing is logged twice).
+  pb::TokenizerConfig cfg = cfg_in;
+  const std::string json_path = config::ApplyTokenizerJson(weights, &cfg);
   TokenizerArch a;
   a.kind = cfg.kind();
   a.hidden = cfg.hidden_size();
@@ -31,56 +35,11 @@ TokenizerArch ResolveTokenizerArch(const pb::TokenizerConfig& cfg, int image_siz
   a.eps = cfg.layer_norm_eps();
   a.pretrained_grid = cfg.pretrained_grid();
   a.image_size = image_size;
-  if (weights.empty() || a.kind != pb::TokenizerConfig::DINOV2) return a;
-  const auto json_path = fs::path(weights).parent_path() / "config.json";
-  if (!fs::exists(json_path)) return a;
-  nlohmann::json j;
-  try {
-    std::ifstream in(json_path);
-    j = nlohmann::json::parse(in);
-  } catch (const std::exception& e) {
-    throw UserError(fmt::format("{}: not valid JSON ({})", json_path.string(), e.what()));
-  }
-  GDLAM_CHECK(j.is_object(), "{}: not a JSON object", json_path.string());
-  // config.json describes the weights, so it wins; the project config is told what differs.
-  auto take = [&](const char* key, auto* field, const char* ours) {
-    if (!j.contains(key) || j[key].is_null()) return;
-    using T = std::decay_t<decltype(*field)>;
-    T v;
-    try {
-      v = j[key].get<T>();
-    } catch (const std::exception&) {
-      throw UserError(fmt::format("{}: field '{}' has the wrong type", json_path.string(), key));
-    }
-    if (v != *field)
-      spdlog::warn("{}: {} = {} differs from model.tokenizer.{} = {}; using the weights' value", json_path.string(), key,
-                   v, ours, *field);
-    *field = v;
-  };
-  take("hidden_size", &a.hidden, "hidden_size");
-  take("num_hidden_layers", &a.layers, "num_layers");
-  take("num_attention_heads", &a.heads, "num_heads");
-  take("patch_size", &a.patch, "patch_size");
-  take("num_register_tokens", &a.registers, "num_register_tokens");
-  take("mlp_ratio", &a.mlp_ratio, "mlp_ratio");
-  take("use_swiglu_ffn", &a.swiglu, "use_swiglu");
-  take("layer_norm_eps", &a.eps, "layer_norm_eps");
-  if (j.contains("image_size") && j["image_size"].is_number_integer()) {
-    const int64_t side = j["image_size"].get<int64_t>();
-    GDLAM_CHECK(a.patch > 0 && side % a.patch == 0, "{}: image_size {} is not a multiple of patch_size {}",
-                json_path.string(), side, a.patch);
-    if (side / a.patch != a.pretrained_grid)
-      spdlog::warn("{}: pretrained grid {} differs from model.tokenizer.pretrained_grid = {}; using the weights' value",
-                   json_path.string(), side / a.patch, a.pretrained_grid);
-    a.pretrained_grid = side / a.patch;
-  }
-  if (j.contains("hidden_act") && j["hidden_act"].is_string())
-    GDLAM_CHECK(j["hidden_act"].get<std::string>() == "gelu", "{}: hidden_act '{}' is not supported (gelu expected)",
-                json_path.string(), j["hidden_act"].get<std::string>());
-  GDLAM_CHECK(a.hidden % a.heads == 0, "{}: hidden_size {} is not divisible by num_attention_heads {}", json_path.string(),
+  if (json_path.empty()) return a;
+  GDLAM_CHECK(a.hidden % a.heads == 0, "{}: hidden_size {} is not divisible by num_attention_heads {}", json_path,
               a.hidden, a.heads);
-  GDLAM_CHECK(image_size % a.patch == 0, "data.image_size = {} is not a multiple of the weights' patch_size {}", image_size,
-              a.patch);
+  GDLAM_CHECK(image_size % a.patch == 0, "data.image_size = {} is not a multiple of the weights' patch_size {} ({})",
+              image_size, a.patch, json_path);
   return a;
 }
 

@@ -24,6 +24,9 @@ gdlam_use_torch(test_model)
 target_compile_definitions(test_model PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gdlam_test(test_tokenizer SOURCES test_tokenizer.cpp DEPS gdlam_model)
 gdlam_use_torch(test_tokenizer)
+gdlam_test(test_adamw SOURCES test_adamw.cpp DEPS gdlam_worker gdlam_model gdlam_config)
+gdlam_use_torch(test_adamw)
+target_compile_definitions(test_adamw PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # Evaluation: known-answer tests of every metric (label-free, neural MI, causal protocols).
 foreach(t test_eval_metrics test_eval_neural test_eval_causal)

@@ -99,17 +99,22 @@ mpi)  # 2 ranks give the one-process report and export
   prepare
   ev one.log --checkpoint run --data data --ood data-ood --out one --set eval.threads=1
   ev_mpi two.log --checkpoint run --data data --ood data-ood --out two --set eval.threads=1
-  # One LibTorch thread in both (eval.threads), so the trained estimators (MINE, BA, Cross-R^2)
-  # take the same float path; the encodings are bitwise the same. Only the sums over ranks (the
-  # causal protocols, fidelity, leakage) add in another order: 1e-12 apart here.
-  "$check" same one/report.json two/report.json 1e-6 disentanglement information causal fidelity gate_leakage
+  # Bitwise (DESIGN 8, issue 9): ranks take whole batches, so every batch holds the pairs it holds
+  # on one process and gives the same bits (a matmul's rounding depends on its shapes); causal
+  # sums add per batch, then over batches in order. One LibTorch thread in both (eval.threads),
+  # so the estimators fitted on rank 0 take the same float path too.
+  "$check" same one/report.json two/report.json 0 disentanglement information causal fidelity gate_leakage
   "$check" same one/report.json two/report.json 0 sets source
   for f in pairs_probe.csv pairs_mi.csv pairs_causal.csv; do cmp one/$f two/$f || fail "$f differs under MPI"; done
   png two/{response_matrix,gates,gates_over_training}.png
   "$gdlam" encode --checkpoint run --data data --out one.h5 --log-level warn >/dev/null
   mpirun "${flags[@]}" -np 2 "$gdlam" encode --checkpoint run --data data --out two.h5 --log-level warn >/dev/null
   "$check" encode two.h5 data
-  "$check" same-h5 one.h5 two.h5 1e-6
+  "$check" same-h5 one.h5 two.h5 0
+  # 3 ranks, and a batch size that leaves a short last batch: still the one-process export.
+  mpirun "${flags[@]}" -np 3 "$gdlam" encode --checkpoint run --data data --out three.h5 --batch-size 7 --log-level warn >/dev/null
+  "$gdlam" encode --checkpoint run --data data --out one7.h5 --batch-size 7 --log-level warn >/dev/null
+  "$check" same-h5 one7.h5 three.h5 0
   ;;
 codes)  # codes from another system: CSV, NPY; groups given or one group (half split for Cross-R^2)
   codes_csv 1

@@ -126,6 +126,45 @@ TEST(Config, RelationsBetweenFields) {
   EXPECT_NE(e.find("model.predictor.width = 100 is not divisible"), std::string::npos) << e;
 }
 
+// Issue 9: the weights' config.json is applied before validation, so a patch-14 checkpoint at
+// 70 px loads although the config says patch 8; an error names where each value came from.
+TEST(Config, TokenizerConfigJsonIsAppliedBeforeValidation) {
+  const auto dir = fs::temp_directory_path() / "gdlam_cfg_hf_json";
+  fs::create_directories(dir);
+  std::ofstream(dir / "config.json") << R"({"hidden_size": 384, "num_hidden_layers": 12, "num_attention_heads": 6,
+    "patch_size": 14, "num_register_tokens": 4, "mlp_ratio": 4, "use_swiglu_ffn": false, "layer_norm_eps": 1e-6,
+    "image_size": 518, "hidden_act": "gelu"})";
+  const std::string weights = (dir / "model.safetensors").string();
+  const std::string smoke = kSrc + "/configs/smoke.pbtxt";
+  const auto c = config::Load(smoke, {"data.image_size=70"}, weights);
+  EXPECT_EQ(c.model().tokenizer().patch_size(), 14);
+  EXPECT_EQ(c.model().tokenizer().hidden_size(), 384);
+  EXPECT_EQ(c.model().tokenizer().num_layers(), 12);
+  EXPECT_EQ(c.model().tokenizer().pretrained_grid(), 37);
+  // model.tokenizer.weights is looked at when no --weights is given.
+  EXPECT_EQ(config::Load(smoke, {"data.image_size=70", "model.tokenizer.weights=" + weights}).model().tokenizer().patch_size(), 14);
+  // Without the weights the config's own patch 8 is checked, and 70 px is refused.
+  EXPECT_THROW(config::Load(smoke, {"data.image_size=70"}), UserError);
+  try {
+    config::Load(smoke, {"data.image_size=64"}, weights);
+    FAIL() << "64 px accepted with patch 14";
+  } catch (const UserError& e) {
+    const std::string m = e.what();
+    EXPECT_NE(m.find("--set data.image_size=64: data.image_size = 64 is not a multiple of model.tokenizer.patch_size = 14"),
+              std::string::npos) << m;
+    EXPECT_NE(m.find("(from " + (dir / "config.json").string() + ": patch_size)"), std::string::npos) << m;
+  }
+  // A PATCH tokenizer has no Hugging Face config: config.json is not read.
+  EXPECT_EQ(config::Load(smoke, {"model.tokenizer.kind=PATCH"}, weights).model().tokenizer().patch_size(), 8);
+  std::ofstream(dir / "config.json") << R"({"patch_size": "fourteen"})";
+  try {
+    config::Load(smoke, {}, weights);
+    FAIL() << "a string patch_size accepted";
+  } catch (const UserError& e) {
+    EXPECT_NE(std::string(e.what()).find("config.json: field 'patch_size' is not an integer"), std::string::npos) << e.what();
+  }
+}
+
 TEST(Config, MissingFileAndBaseCycle) {
   EXPECT_THROW(config::Load("/nonexistent/x.pbtxt"), UserError);
   const auto dir = fs::temp_directory_path() / "gdlam_cfg_cycle";

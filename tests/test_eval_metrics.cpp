@@ -585,16 +585,22 @@ TEST(LinearProbe, LinearCodeAndIndependentCode) {
   ExpectErrorHas([&] { Nmse(lin, Gaussian(10, 19, 1), Gaussian(10, 7, 2)); }, {"20 units", "19"});
 }
 
-TEST(LinearProbe, PcaKeepsMinOf128CodeWidthAndSamples) {
-  const Matrix a = Gaussian(300, 2, 81);
-  EXPECT_EQ(LinearProbe::Fit(Gaussian(300, 200, 82), a, 128).num_components(), 128);
-  EXPECT_EQ(LinearProbe::Fit(Gaussian(300, 20, 83), a, 128).num_components(), 20);
-  EXPECT_EQ(LinearProbe::Fit(Gaussian(10, 50, 84), a.topRows(10), 128).num_components(), 9);
+// Appendix B's 128 components when the train split has at least 4 x 128 pairs; else a quarter of
+// the train pairs (issue 9: fewer samples per coefficient made the held-out NMSE amplify rounding).
+TEST(LinearProbe, PcaKeepsMinOf128CodeWidthAndAQuarterOfTheTrainPairs) {
+  const Matrix a = Gaussian(600, 2, 81);
+  EXPECT_EQ(LinearProbe::Fit(Gaussian(600, 200, 82), a, 128).num_components(), 128);
+  EXPECT_EQ(LinearProbe::Fit(Gaussian(512, 200, 82), a.topRows(512), 128).num_components(), 128);
+  EXPECT_EQ(LinearProbe::Fit(Gaussian(511, 200, 82), a.topRows(511), 128).num_components(), 127);
+  EXPECT_EQ(LinearProbe::Fit(Gaussian(300, 200, 82), a.topRows(300), 128).num_components(), 75);
+  EXPECT_EQ(LinearProbe::Fit(Gaussian(300, 20, 83), a.topRows(300), 128).num_components(), 20);
+  EXPECT_EQ(LinearProbe::Fit(Gaussian(10, 50, 84), a.topRows(10), 128).num_components(), 2);
+  EXPECT_EQ(LinearProbe::Fit(Gaussian(3, 50, 84), a.topRows(3), 128).num_components(), 1);
   // Components are orthonormal and ordered by decreasing train variance.
   Matrix z = Gaussian(300, 5, 85);
   z.col(3) *= 10;
   z.col(1) *= 3;
-  const LinearProbe p = LinearProbe::Fit(z, a, 128);
+  const LinearProbe p = LinearProbe::Fit(z, a.topRows(300), 128);
   EXPECT_LT((p.components.transpose() * p.components - Matrix::Identity(5, 5)).norm(), 1e-10);
   EXPECT_GT(std::fabs(p.components(3, 0)), 0.99);
   EXPECT_GT(std::fabs(p.components(1, 1)), 0.99);

@@ -48,6 +48,28 @@ TEST(Model, DeltaEncoderStartsAsLayerNormOfTheFrozenTokens) {
   EXPECT_LT((c.norm(2, -1) - 1).abs().max().item<float>(), 1e-5);  // on the unit sphere
 }
 
+// Appendix D: "its patch tokens are l2-normalized onto the hypersphere": at initialisation the
+// FiLM fuse is LN of the delta encoder's input, so z_t = LN(u_t / ||u_t||) with the switch on
+// (the default) and LN(u_t) with it off; Tokenize itself stays the raw tokenizer output.
+TEST(Model, FrozenTokensAreL2NormalisedBeforeTheDeltaEncoder) {
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> z;
+  for (const char* on : {"true", "false"}) {
+    torch::manual_seed(0);
+    GdlamModel m(Smoke({std::string("model.tokenizer.l2_normalize=") + on}));
+    m->eval();
+    const auto x = Images(2, 64, 3), x1 = Images(2, 64, 4);
+    const auto u = m->Tokenize(x);  // [2, 64, 64]
+    const auto unit = u / u.norm(2, -1, true);
+    const auto expect = torch::layer_norm(std::string(on) == "true" ? unit : u, {64});
+    z.push_back(m->EncodeFrames(x, x1).first.z);
+    EXPECT_LT((z.back() - expect).abs().max().item<float>(), 1e-5) << "l2_normalize=" << on;
+  }
+  // LN is scale-invariant but for its eps (1e-5 against a per-unit variance of 1/64): the two
+  // differ by about 3e-4 of z, well above the tolerance above.
+  EXPECT_GT((z[0] - z[1]).abs().max().item<float>(), 5e-5);
+}
+
 TEST(Model, PredictorStartsAsTheIdentityWithClosedGates) {
   torch::manual_seed(1);
   GroupedPredictor pred(GroupedPredictorOptions(32, 4, 8).width(64).depth(2).heads(2).gate(SpatialGateOptions(4, 32, 8).hidden(16)));

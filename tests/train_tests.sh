@@ -35,6 +35,10 @@ resume)  # 30 steps straight vs 15, stop, resume, 15: byte-identical parameters 
   [ -d split/step-000000015 ] && [ ! -d split/step-000000030 ] || fail "--stop-at-step 15 did not stop at 15"
   mpi 3 "${base[@]}" "${s[@]}" --run-dir split --resume auto
   "$check" compare straight/step-000000030 split/step-000000030 0
+  # Equal state, equal bytes: no HDF5 timestamps in the tensor files (DESIGN 7).
+  for f in model.h5 optimizer.h5; do
+    cmp straight/step-000000030/$f split/step-000000030/$f || fail "$f of the resumed run differs byte for byte"
+  done
   # Another worker count re-shards from the same stream position.
   mpi 2 "${base[@]}" --set train.steps=40 --set train.checkpoint_every=15 --run-dir split --resume auto --force
   [ -d split/step-000000040 ] || fail "resume on 1 worker did not reach step 40"

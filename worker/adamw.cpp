@@ -2,11 +2,15 @@
 
 #include <cmath>
 
+#include "common/error.h"  // GDLAM_ASSERT
+
 namespace gdlam::worker {
 
 AdamW::AdamW(std::vector<std::pair<std::string, torch::Tensor>> params, double beta1, double beta2, double eps,
-             double weight_decay)
-    : params_(std::move(params)), beta1_(beta1), beta2_(beta2), eps_(eps), wd_(weight_decay) {
+             double weight_decay, std::vector<bool> decay)
+    : params_(std::move(params)), decay_(std::move(decay)), beta1_(beta1), beta2_(beta2), eps_(eps), wd_(weight_decay) {
+  if (decay_.empty()) decay_.assign(params_.size(), true);
+  GDLAM_ASSERT(decay_.size() == params_.size(), "AdamW: {} decay flags for {} parameters", decay_.size(), params_.size());
   for (const auto& [name, p] : params_) {
     m_.push_back(torch::zeros_like(p));
     v_.push_back(torch::zeros_like(p));
@@ -21,7 +25,7 @@ void AdamW::Step(double lr) {
     auto& p = params_[i].second;
     if (!p.grad().defined()) continue;
     const auto& g = p.grad();
-    p.mul_(1 - lr * wd_);
+    if (decay_[i]) p.mul_(1 - lr * wd_);
     m_[i].mul_(beta1_).add_(g, 1 - beta1_);
     v_[i].mul_(beta2_).addcmul_(g, g, 1 - beta2_);
     auto denom = (v_[i] / bc2).sqrt_().add_(eps_);

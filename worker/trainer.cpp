@@ -11,6 +11,7 @@
 #include "checkpoints/checkpoint.h"  // WriteTensors, ReadTensors, LoadInto
 #include "common/error.h"            // GDLAM_CHECK
 #include "data/rng.h"                // SplitMix64
+#include "model/weight_decay.h"      // DecayedParameters
 
 namespace gdlam::worker {
 
@@ -51,7 +52,13 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
   }
   tokenizer_crc_ = checkpoints::TensorsCrc(frozen);
   const auto& t = cfg.train();
-  adamw_ = std::make_unique<AdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay());
+  std::vector<bool> decay;
+  const auto decayed = model::DecayedParameters(*model_, t.decay_all());
+  for (size_t i = 0; i < trainable_.size(); ++i) {
+    GDLAM_ASSERT(decayed[i].first == trainable_[i].first, "decay flags out of order at {}", trainable_[i].first);
+    decay.push_back(decayed[i].second);
+  }
+  adamw_ = std::make_unique<AdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay(), decay);
   buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm);
   data::LoaderOptions lo;
   lo.world = W;
