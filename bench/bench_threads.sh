@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Oversubscribed cores (issue 9): wall time of one `gdlam train` (1 + 1 ranks, smoke config)
-# alone and of two started together, with LibTorch's default threads and with one thread per
-# worker, each with and without OMP_WAIT_POLICY=PASSIVE in the environment before start (what
-# scripts/launch.sh now sets). Slowdown = (time of the pair) / (time alone): 2 is fair sharing
-# of the cores, more is threads spinning against each other.
+# alone and of two started together, with the default threads (cores / workers) and with one
+# thread per worker, each with libgomp's default wait (threads spin 300000 times before they
+# sleep: gdlam's behaviour before issue 9, reproduced with GOMP_SPINCOUNT=300000, which libgomp
+# lets win over the policy) and with OMP_WAIT_POLICY=PASSIVE (gdlam's default now, and
+# scripts/launch.sh's: no spinning). Slowdown = (time of the pair) / (time alone): 2 would be fair
+# sharing of busy cores, more is threads spinning against each other.
 # Usage: bench/bench_threads.sh [steps=30]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,21 +18,23 @@ build/bin/gdlam synth --config configs/smoke.pbtxt --out "$work/data" --log-leve
 one() {  # NAME POLICY THREADS: one training run; prints its wall seconds
   local dir="$work/$1" t0
   t0=$(date +%s.%N)
-  env ${2:+OMP_WAIT_POLICY=$2} mpirun "${flags[@]}" ${2:+-x OMP_WAIT_POLICY} -np 2 build/bin/gdlam train \
+  local spin=0
+  [ "$2" = spin ] && spin=300000
+  OMP_WAIT_POLICY=PASSIVE GOMP_SPINCOUNT=$spin mpirun "${flags[@]}" -x OMP_WAIT_POLICY -x GOMP_SPINCOUNT -np 2 build/bin/gdlam train \
     --config configs/smoke.pbtxt --set data.path="$work/data" --set train.steps="$steps" \
     --set train.checkpoint_every=100000 --set train.intra_op_threads="$3" --run-dir "$dir" --log-level warn \
     > "$dir.log" 2>&1 || { echo "run $1 failed: $(tail -3 "$dir.log")" >&2; exit 1; }
   awk -v a="$t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }'
 }
-printf "%-34s %10s %16s %9s\n" "setting" "alone (s)" "two at once (s)" "slowdown"
-for policy in "" PASSIVE; do
+printf "%-46s %10s %16s %9s\n" "setting" "alone (s)" "two at once (s)" "slowdown"
+for policy in spin PASSIVE; do
   for threads in 0 1; do
-    name="threads=${threads/#0/default (0)}${policy:+, OMP_WAIT_POLICY=$policy}"
+    name="threads=${threads/#0/default (0)}, $([ "$policy" = spin ] && echo "spin, then sleep (before)" || echo "PASSIVE (now)")"
     alone=$(one "a$threads$policy" "$policy" "$threads")
     one "b$threads$policy" "$policy" "$threads" > "$work/b.t" &
     pair=$(one "c$threads$policy" "$policy" "$threads")
     wait
     pair=$(awk -v x="$pair" -v y="$(cat "$work/b.t")" 'BEGIN { printf "%.1f", (x > y ? x : y) }')
-    printf "%-34s %10s %16s %8.1fx\n" "$name" "$alone" "$pair" "$(awk -v a="$alone" -v p="$pair" 'BEGIN { print p / a }')"
+    printf "%-46s %10s %16s %8.1fx\n" "$name" "$alone" "$pair" "$(awk -v a="$alone" -v p="$pair" 'BEGIN { print p / a }')"
   done
 done

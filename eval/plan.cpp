@@ -6,8 +6,10 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <random>
 
+#include "common/error.h"     // UserError
 #include "common/progress.h"  // Hms
 #include "eval/barber_agakov.h"
 #include "eval/cross_r2.h"
@@ -33,17 +35,19 @@ Matrix Gaussian(int64_t rows, int64_t cols, uint64_t seed) {
 // Seconds per training step of a trainable estimator: `fit` runs `steps` steps with a progress
 // callback after each; the clock runs from the end of step 1 to the end of step 3 (no
 // validation in between), so setup and the first step's allocations are left out.
+// A calibration that fails (too few rows, say) gives NaN: the run itself reports the problem.
 double PerStep(const std::function<void(int steps, const ProgressFn&)>& fit) {
   double t1 = 0, t3 = 0;
-  fit(4, [&](int step, double) {
-    if (step == 1) t1 = Now();
-    if (step == 3) t3 = Now();
-  });
+  try {
+    fit(4, [&](int step, double) {
+      if (step == 1) t1 = Now();
+      if (step == 3) t3 = Now();
+    });
+  } catch (const UserError&) {
+    return std::numeric_limits<double>::quiet_NaN();
+  }
   return (t3 - t1) / 2;
 }
-
-// Rows such that a train split of `fraction` holds a full batch.
-int64_t RowsFor(int batch, double fraction) { return int64_t(std::ceil(double(batch) / fraction)) + 16; }
 
 }  // namespace
 
@@ -68,8 +72,12 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
       if (done == 1) t1 = Now();
       if (done == 3) t3 = Now();
     };
-    Dci(Gaussian(s.probe_pairs, C, 1), Gaussian(s.probe_pairs, 1, 2), {}, o);
-    const double per_tree = (t3 - t1) / 2;
+    double per_tree = std::numeric_limits<double>::quiet_NaN();
+    try {
+      Dci(Gaussian(s.probe_pairs, C, 1), Gaussian(s.probe_pairs, 1, 2), {}, o);
+      per_tree = (t3 - t1) / 2;
+    } catch (const UserError&) {  // the run itself reports it
+    }
     items.push_back({"DCI", fmt::format("{} seed(s) x {} factors x {} trees on {} x {}", seeds, K, e.dci().trees(),
                                         s.probe_pairs, C),
                      per_tree * seeds * K * e.dci().trees()});
@@ -82,7 +90,11 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
       KsgOptions o;
       o.k = e.ksg_k(), o.projection_dim = e.ksg_projection();
       const Matrix z = Gaussian(sub, C, 3), a = Gaussian(sub, A, 4);
-      const double t = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) Ksg(z, a, o); }, 1);
+      double t = std::numeric_limits<double>::quiet_NaN();
+      try {
+        t = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) Ksg(z, a, o); }, 1);
+      } catch (const UserError&) {  // the run itself reports it
+      }
       const double scale = double(s.mi_pairs) / double(sub);
       items.push_back({"KSG", fmt::format("{} seed(s) x 2 (with the shuffled control) on {} pairs", seeds, s.mi_pairs),
                        t * 2 * seeds * (std::min(C, e.ksg_projection()) + A > kKdTreeMaxDim ? scale * scale : scale)});
@@ -91,8 +103,8 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
       pb::NeuralMiConfig c = mine ? e.mine() : e.ba();
       const int steps = c.steps();
       c.set_steps(4), c.set_eval_every(1000);
-      const int64_t n = RowsFor(c.batch_size(), tr) ;
-      const Matrix z = Gaussian(n, C, 5), a = Gaussian(n, A, 6);
+      // The real row count: the estimators' batch is min(batch_size, train rows).
+      const Matrix z = Gaussian(s.mi_pairs, C, 5), a = Gaussian(s.mi_pairs, A, 6);
       const double per = PerStep([&](int k, const ProgressFn& f) {
         c.set_steps(k);
         if (mine) Mine(z, a, c, tr, va, 1, f);
@@ -111,8 +123,7 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
     const int G = s.cross_groups;
     std::vector<int> groups(size_t(G), C / G);
     groups.back() += C - (C / G) * G;
-    const Matrix z = Gaussian(std::max<int64_t>(s.cross_pairs, RowsFor(c.batch_size(), c.train_fraction() * 0.8)),
-                              C, 7);
+    const Matrix z = Gaussian(s.cross_pairs, C, 7);
     const double per = PerStep([&](int k, const ProgressFn& f) {
       c.set_steps(k);
       CrossR2(z, {groups[0], C - groups[0]}, c, 1, f);
@@ -128,8 +139,8 @@ void AnnouncePlan(const std::vector<PlanItem>& items) {
   spdlog::info("eval: plan (each cost measured just now on a few steps of random data of these shapes; trainable "
                "estimators may stop early):");
   for (const auto& it : items) {
-    spdlog::info("eval:   {:<28} {:>10}  {}", it.phase, Hms(it.seconds), it.work);
-    total += it.seconds;
+    spdlog::info("eval:   {:<28} {:>10}  {}", it.phase, std::isnan(it.seconds) ? "?" : Hms(it.seconds), it.work);
+    if (!std::isnan(it.seconds)) total += it.seconds;
   }
   spdlog::info("eval:   {:<28} {:>10}  (roughly; at most, for the trainable estimators)", "total", Hms(total));
 }
