@@ -2,34 +2,15 @@
 #include <CLI/CLI.hpp>
 
 #include <cstdio>
-#include <cstdlib>
 #include <exception>
 
 #include <c10/util/Exception.h>  // c10::Error
-
-#include <unistd.h>  // execv
 
 #include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddTrain, AddEval, AddEncode
 #include "common/error.h"   // UserError
 #include "common/log.h"     // InitLogging
 
-namespace {
-
-// OpenMP threads that wait by spinning make two jobs sharing the cores 4x slower each instead of
-// 2x (bench/bench_threads.sh, issue 9). libgomp reads OMP_WAIT_POLICY once, when it is loaded,
-// so the one way to default it to PASSIVE is to start again with it set. Any value already in
-// the environment is respected (OMP_WAIT_POLICY=ACTIVE on a dedicated node; an empty value
-// gives libgomp's own default).
-void DefaultToPassiveWait(char** argv) {
-  if (std::getenv("OMP_WAIT_POLICY")) return;
-  ::setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
-  ::execv("/proc/self/exe", argv);  // returns only if it failed: then go on as we are
-}
-
-}  // namespace
-
 int main(int argc, char** argv) {
-  DefaultToPassiveWait(argv);
   CLI::App app{"gdlam: train, evaluate and export GDLAM latent action models"};
   app.require_subcommand(1);
   app.fallthrough();  // --log-level also after the subcommand

@@ -19,6 +19,7 @@
 #include "common/error.h"            // UserError, GDLAM_CHECK
 #include "common/npy.h"              // WriteNpy
 #include "common/progress.h"         // Progress
+#include "common/threads.h"          // ChooseThreads
 #include "config/config.h"           // Load, LoadFromString, ToText
 #include "data/pair_loader.h"        // PairIndex, FillPairs
 #include "eval/barber_agakov.h"
@@ -141,8 +142,14 @@ pb::Config ResolveConfig(pb::Config cfg, const std::string& from, const EvalArgs
 }
 
 void SetThreads(const pb::EvalConfig& e, const Ranks& ranks) {
-  torch::set_num_threads(e.threads() > 0 ? e.threads()
-                                         : std::max(1, int(std::thread::hardware_concurrency()) / ranks.size));
+  ThreadChoice t = ChooseThreads(e.threads(), ranks.size);  // free cores over the ranks (common/threads.h)
+  std::vector<double> root_choice = {double(t.threads)};
+  BroadcastDoubles(ranks, &root_choice);  // every rank the same: rank 0's
+  t.threads = int(root_choice[0]);
+  torch::set_num_threads(t.threads);
+  if (e.threads() == 0 && ranks.root())
+    spdlog::info("eval: threads per rank: {} (eval.threads = 0: the free cores over {} rank(s))", t.Describe(),
+                 ranks.size);
 }
 
 json Conventions() {

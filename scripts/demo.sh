@@ -7,6 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
 ./scripts/build.sh
+# OpenMP threads sleep while they wait: several processes share these cores (README "Threads").
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY-PASSIVE}
 gdlam=build/bin/gdlam
 config=configs/smoke.pbtxt
 

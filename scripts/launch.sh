@@ -11,8 +11,8 @@ workers=${WORKERS:-2}
 # (bench_allreduce); the ring keeps overlapped gradient buckets near the blocking rate.
 export OMPI_MCA_coll_libnbc_iallreduce_algorithm=${OMPI_MCA_coll_libnbc_iallreduce_algorithm:-1}
 # OpenMP threads sleep while they wait instead of spinning: with spinning, two jobs on the same
-# cores ran 4x slower each instead of 2x (bench/bench_threads.sh). gdlam itself defaults to it;
-# set OMP_WAIT_POLICY=ACTIVE for a node the job has to itself.
+# cores ran 5x slower each instead of 1.2x (bench/bench_threads.sh). Set OMP_WAIT_POLICY=ACTIVE
+# for a node the job has to itself.
 export OMP_WAIT_POLICY=${OMP_WAIT_POLICY-PASSIVE}
 flags=(--oversubscribe --bind-to none)
 [ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)

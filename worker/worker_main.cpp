@@ -9,6 +9,7 @@
 #include <cstdlib>
 
 #include "common/error.h"          // UserError
+#include "common/threads.h"        // ChooseThreads
 #include "data/episode_store.h"    // EpisodeStore
 #include "proto/messages.pb.h"     // pb::StepPlan, pb::StepReport, pb::StartInfo
 #include "worker/communicator.h"   // MakeMpiCommunicator
@@ -37,10 +38,13 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
   auto comm = MakeMpiCommunicator(worker_comm);
   const int W = comm->size(), rank = comm->rank();
   const auto& cfg = args.cfg;
-  const int threads = cfg.train().intra_op_threads() > 0
-                          ? cfg.train().intra_op_threads()
-                          : std::max(1, int(::sysconf(_SC_NPROCESSORS_ONLN)) / W);
-  torch::set_num_threads(threads);
+  // The free cores shared among the W workers (common/threads.h); deterministic when given.
+  ThreadChoice threads = ChooseThreads(cfg.train().intra_op_threads(), W);
+  threads.threads = int(comm->AllreduceMin(double(threads.threads)));  // every worker the same
+  torch::set_num_threads(threads.threads);
+  if (rank == 0 && cfg.train().intra_op_threads() == 0)
+    spdlog::info("worker threads: {} each (train.intra_op_threads = 0: the free cores over {} worker(s))",
+                 threads.Describe(), W);
 
   pb::StartInfo start;
   BroadcastProto(&start);
