@@ -58,10 +58,6 @@ std::vector<double> GatherDoubles(const Ranks& r, const std::vector<double>& loc
   return Gather(r, local, MPI_DOUBLE);
 }
 
-void SumInPlace(const Ranks& r, std::vector<double>* values) {
-  if (r.mpi) MPI_Allreduce(MPI_IN_PLACE, values->data(), int(values->size()), MPI_DOUBLE, MPI_SUM, MPI_COMM_WORLD);
-}
-
 void BroadcastDoubles(const Ranks& r, std::vector<double>* values) {
   if (!r.mpi) return;
   int n = int(values->size());

@@ -29,8 +29,6 @@ void FinalizeRanks(const Ranks& r);
 std::vector<float> GatherFloats(const Ranks& r, const std::vector<float>& local);
 std::vector<int64_t> GatherInts(const Ranks& r, const std::vector<int64_t>& local);
 std::vector<double> GatherDoubles(const Ranks& r, const std::vector<double>& local);
-/// Element-wise sum over ranks, result on every rank.
-void SumInPlace(const Ranks& r, std::vector<double>* values);
 /// Rank 0's values to every rank.
 void BroadcastDoubles(const Ranks& r, std::vector<double>* values);
 /// Rank 0's flag to every rank (a rank-0 failure is announced so the others stop, not hang).

@@ -19,6 +19,7 @@
 #include "data/hdf5_util.h"     // h5::Handle, h5::WriteDataset
 #include "eval/codes_io.h"      // ReadMatrix, ParseGroups, WriteMatrixNpy
 #include "eval/dci.h"           // Dci, DisentanglementCompleteness
+#include "eval/distributed.h"   // Ranks
 #include "eval/histogram_mi.h"  // Discretize, Entropy, MutualInformation, CodeEntropy
 #include "eval/ksg.h"           // Ksg, KsgMutualInformation, KsgPrepare, Digamma
 #include "eval/linear_probe.h"  // LinearProbe, Nmse
@@ -604,6 +605,28 @@ TEST(LinearProbe, PcaKeepsMinOf128CodeWidthAndAQuarterOfTheTrainPairs) {
   EXPECT_LT((p.components.transpose() * p.components - Matrix::Identity(5, 5)).norm(), 1e-10);
   EXPECT_GT(std::fabs(p.components(3, 0)), 0.99);
   EXPECT_GT(std::fabs(p.components(1, 1)), 0.99);
+}
+
+// ---- MPI slices -----------------------------------------------------------------------------------
+
+// Issue 9: ranks take whole batches, so batch k holds items [k b, min(n, (k + 1) b)) on any number
+// of ranks and computes the bits one process computes.
+TEST(Ranks, BatchSliceCutsAtBatchBoundaries) {
+  auto slice = [](int rank, int size, int64_t n, int64_t batch) {
+    Ranks r;
+    r.rank = rank, r.size = size;
+    return r.BatchSlice(n, batch);
+  };
+  using P = std::pair<int64_t, int64_t>;
+  EXPECT_EQ(slice(0, 1, 136, 32), (P{0, 136}));
+  EXPECT_EQ(slice(0, 2, 136, 32), (P{0, 64}));  // 5 batches: 2 and 3 (not 68 and 68)
+  EXPECT_EQ(slice(1, 2, 136, 32), (P{64, 136}));
+  EXPECT_EQ(slice(0, 3, 20, 7), (P{0, 7}));
+  EXPECT_EQ(slice(1, 3, 20, 7), (P{7, 14}));
+  EXPECT_EQ(slice(2, 3, 20, 7), (P{14, 20}));
+  EXPECT_EQ(slice(0, 2, 16, 32), (P{0, 0}));  // one batch: one rank has it whole
+  EXPECT_EQ(slice(1, 2, 16, 32), (P{0, 16}));
+  EXPECT_EQ(slice(1, 4, 0, 8), (P{0, 0}));
 }
 
 // ---- reading inputs -----------------------------------------------------------------------------

@@ -85,12 +85,16 @@ flip)  # one flipped byte in the newest checkpoint: detected, the previous one i
 sigterm)  # SIGTERM to the coordinator: a checkpoint within one step, exit 0
   ( mpi 3 "${base[@]}" --set train.steps=100000 --set train.checkpoint_every=100000 --run-dir run ) & job=$!
   while [ "$(lines run)" -lt 3 ]; do kill -0 $job 2>/dev/null || fail "run ended early"; sleep 0.05; done
+  # The steps logged when the signal lands lie between the counts just before and just after
+  # `kill` (a smoke step can be shorter than the shell takes to send it). The step in flight
+  # finishes, the next one is planned with the checkpoint: at most 2 steps after the signal.
   n=$(lines run)
   kill -TERM "$(cat run/rank-0.pid)"
+  n_after=$(lines run)
   wait $job || fail "exit code $? after SIGTERM, expected 0"
   step=$(sed 's/step-0*//' run/latest)
-  echo "SIGTERM after $n steps: checkpoint at step $step"
-  [ "$step" -ge "$n" ] && [ "$step" -le $(( n + 2 )) ] || fail "checkpoint at $step, signal at $n"
+  echo "SIGTERM after $n-$n_after steps: checkpoint at step $step"
+  [ "$step" -ge "$n" ] && [ "$step" -le $(( n_after + 2 )) ] || fail "checkpoint at $step, signal at $n-$n_after"
   "$check" verify run
   ;;
 watchdog)  # a stalled worker is named and the job ends non-zero within the timeout
