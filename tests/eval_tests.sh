@@ -128,6 +128,14 @@ codes)  # codes from another system: CSV, NPY; groups given or one group (half s
   [ "$("$check" get $r causal.half_split)" = false ] || fail "half_split with --groups 2,2"
   [ "$("$check" get $r source.groups)" = "[2,2]" ] || fail "groups $("$check" get $r source.groups)"
   for h in Modularity MI-KSG; do grep -qF "$h" evc/report.md || fail "evc/report.md lacks '$h'"; done
+  # Before it starts, eval says what it will run and how long each phase takes (issue 9).
+  "$gdlam" eval --codes codes.csv --factors factors.csv --groups 2,2 --out evp --config "$smoke" "${small[@]}" \
+    --log-level info > plan.log 2>&1 || fail "eval at --log-level info: $(tail -3 plan.log)"
+  for p in "eval: plan" "eval:   DCI" "eval:   KSG" "eval:   MINE" "eval:   Barber-Agakov" "eval:   Cross-R^2" "eval:   total"; do
+    grep -qF "$p" plan.log || fail "no '$p' in the plan: $(head -12 plan.log)"
+  done
+  [ "$(grep -n 'eval:   total' plan.log | cut -d: -f1)" -lt "$(grep -n 'eval: DCI (factors) \.\.\.' plan.log | cut -d: -f1)" ] \
+    || fail "the plan is not printed before the work: $(head -12 plan.log)"
   ev log1 --codes codes.csv --factors factors.csv --out evc1 --config "$smoke"
   [ "$("$check" get evc1/report.json causal.half_split)" = true ] || fail "no half split with one group"
   [ "$("$check" get evc1/report.json source.groups)" = "[4]" ] || fail "groups $("$check" get evc1/report.json source.groups)"
