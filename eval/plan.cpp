@@ -7,7 +7,6 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
-#include <random>
 
 #include "common/error.h"     // UserError
 #include "common/progress.h"  // Hms
@@ -23,18 +22,9 @@ namespace {
 
 double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
-Matrix Gaussian(int64_t rows, int64_t cols, uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> n;
-  Matrix m(rows, cols);
-  for (int64_t i = 0; i < rows; ++i)
-    for (int64_t j = 0; j < cols; ++j) m(i, j) = n(rng);
-  return m;
-}
-
-// Seconds per training step of a trainable estimator: `fit` runs `steps` steps with a progress
-// callback after each; the clock runs from the end of step 1 to the end of step 3 (no
-// validation in between), so setup and the first step's allocations are left out.
+// Seconds per unit of an estimator's work (a training step, a tree): `fit` runs `units` units
+// with a callback after each; the clock runs from the end of unit 1 to the end of unit 3 (no
+// validation in between), so setup and the first unit's allocations are left out.
 // A calibration that fails (too few rows, say) gives NaN: the run itself reports the problem.
 double PerStep(const std::function<void(int steps, const ProgressFn&)>& fit) {
   double t1 = 0, t3 = 0;
@@ -65,19 +55,14 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
   for (size_t f = 0; f < s.factor_sets.size(); ++f) {
     const int K = s.factor_sets[f];
     DciOptions o;
-    o.trees = 3, o.max_depth = e.dci().max_depth(), o.learning_rate = e.dci().learning_rate();
+    o.max_depth = e.dci().max_depth(), o.learning_rate = e.dci().learning_rate();
     o.train_fraction = e.dci().train_fraction(), o.threads = e.dci().threads();
-    double t1 = 0, t3 = 0;
-    o.progress = [&](int done, int) {
-      if (done == 1) t1 = Now();
-      if (done == 3) t3 = Now();
-    };
-    double per_tree = std::numeric_limits<double>::quiet_NaN();
-    try {
-      Dci(Gaussian(s.probe_pairs, C, 1), Gaussian(s.probe_pairs, 1, 2), {}, o);
-      per_tree = (t3 - t1) / 2;
-    } catch (const UserError&) {  // the run itself reports it
-    }
+    const Matrix z = GaussianMatrix(s.probe_pairs, C, 1), y = GaussianMatrix(s.probe_pairs, 1, 2);
+    const double per_tree = PerStep([&](int trees, const ProgressFn& f) {
+      o.trees = trees;
+      o.progress = [&](int done, int) { f(done, 0); };
+      Dci(z, y, {}, o);
+    });
     items.push_back({"DCI", fmt::format("{} seed(s) x {} factors x {} trees on {} x {}", seeds, K, e.dci().trees(),
                                         s.probe_pairs, C),
                      per_tree * seeds * K * e.dci().trees()});
@@ -89,7 +74,7 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
       const int64_t sub = std::min<int64_t>(s.mi_pairs, 1000);
       KsgOptions o;
       o.k = e.ksg_k(), o.projection_dim = e.ksg_projection();
-      const Matrix z = Gaussian(sub, C, 3), a = Gaussian(sub, A, 4);
+      const Matrix z = GaussianMatrix(sub, C, 3), a = GaussianMatrix(sub, A, 4);
       double t = std::numeric_limits<double>::quiet_NaN();
       try {
         t = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) Ksg(z, a, o); }, 1);
@@ -104,7 +89,7 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
       const int steps = c.steps();
       c.set_steps(4), c.set_eval_every(1000);
       // The real row count: the estimators' batch is min(batch_size, train rows).
-      const Matrix z = Gaussian(s.mi_pairs, C, 5), a = Gaussian(s.mi_pairs, A, 6);
+      const Matrix z = GaussianMatrix(s.mi_pairs, C, 5), a = GaussianMatrix(s.mi_pairs, A, 6);
       const double per = PerStep([&](int k, const ProgressFn& f) {
         c.set_steps(k);
         if (mine) Mine(z, a, c, tr, va, 1, f);
@@ -121,12 +106,10 @@ std::vector<PlanItem> PlanEstimators(const pb::EvalConfig& e, const EvalShape& s
     const int steps = c.steps();
     c.set_eval_every(1000);
     const int G = s.cross_groups;
-    std::vector<int> groups(size_t(G), C / G);
-    groups.back() += C - (C / G) * G;
-    const Matrix z = Gaussian(s.cross_pairs, C, 7);
-    const double per = PerStep([&](int k, const ProgressFn& f) {
+    const Matrix z = GaussianMatrix(s.cross_pairs, C, 7);
+    const double per = PerStep([&](int k, const ProgressFn& f) {  // one regressor: a group of C / G units
       c.set_steps(k);
-      CrossR2(z, {groups[0], C - groups[0]}, c, 1, f);
+      CrossR2(z, {C / G, C - C / G}, c, 1, f);
     });
     items.push_back({"Cross-R^2", fmt::format("{} seed(s) x {} regressors x at most {} steps", seeds, G, steps),
                      per * seeds * G * steps});

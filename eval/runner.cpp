@@ -282,6 +282,8 @@ json Information(const Matrix& z, const Matrix& a, const Matrix* z_ood, const Ma
   const double tr = e.mi_train_fraction(), va = e.mi_val_fraction();
   GDLAM_CHECK(tr + va < 1, "eval.mi_train_fraction + eval.mi_val_fraction = {} leaves no test split", tr + va);
   std::vector<double> ksg, ksg_c, mine, mine_c, ba, ba_c, id, ood, gap, probe_c;
+  int pca_components = 0;
+  int64_t probe_train = 0;
   spdlog::info("eval: MINE {}x{}, {} steps; BA {}x{}, {} steps; {} seed(s), each with its shuffled control (the "
                "paper's 1024x4 / 8000 steps take hours per run on a CPU: configs/smoke.pbtxt has small settings)",
                e.mine().hidden(), e.mine().depth(), e.mine().steps(), e.ba().hidden(), e.ba().depth(), e.ba().steps(),
@@ -318,6 +320,7 @@ json Information(const Matrix& z, const Matrix& a, const Matrix* z_ood, const Ma
     clock->Time("linear probe", [&] {
       const auto s = RandomSplit(n, e.probe_train_fraction(), 0, seed, "linear probe");
       const auto probe = LinearProbe::Fit(Rows(z, s.train), Rows(a, s.train), e.probe_pca());
+      if (first) pca_components = probe.num_components(), probe_train = int64_t(s.train.size());
       id.push_back(Nmse(probe, Rows(z, s.test), Rows(a, s.test)));
       const auto probe_shuffled = LinearProbe::Fit(Rows(z, s.train), Rows(a_shuffled, s.train), e.probe_pca());
       probe_c.push_back(Nmse(probe_shuffled, Rows(z, s.test), Rows(a_shuffled, s.test)));
@@ -333,14 +336,11 @@ json Information(const Matrix& z, const Matrix& a, const Matrix* z_ood, const Ma
   j["ba"] = SeedStat(ba);
   j["control"] = {{"ksg", SeedStat(ksg_c)}, {"mine", SeedStat(mine_c)}, {"ba", SeedStat(ba_c)}, {"probe_nmse", SeedStat(probe_c)}};
   j["probe_nmse_id"] = SeedStat(id);
-  {  // Appendix B's PCA size, or the cap a small train split imposes (linear_probe.h)
-    const int64_t n_train = int64_t(RandomSplit(n, e.probe_train_fraction(), 0, e.seed(), "linear probe").train.size());
-    const int d = LinearProbe::Components(e.probe_pca(), n_train, z.cols());
-    j["probe_pca_components"] = d;
-    if (d < std::min<int64_t>(e.probe_pca(), z.cols()))
-      j["probe_pca_note"] = fmt::format("PCA capped at {} components (a quarter of the {} train pairs) instead of "
-                                        "eval.probe_pca = {}", d, n_train, e.probe_pca());
-  }
+  // Appendix B's PCA size, or the cap a small train split imposes (linear_probe.h).
+  j["probe_pca_components"] = pca_components;
+  if (pca_components < std::min<int64_t>(e.probe_pca(), z.cols()))
+    j["probe_pca_note"] = fmt::format("PCA capped at {} components (a quarter of the {} train pairs) instead of "
+                                      "eval.probe_pca = {}", pca_components, probe_train, e.probe_pca());
   if (z_ood) {
     j["probe_nmse_ood"] = SeedStat(ood);
     j["probe_gap"] = SeedStat(gap);

@@ -52,4 +52,19 @@ std::vector<float> Mask(int n, const std::vector<int>& idx) {
   return mask;
 }
 
+// N(0, 1) by Box-Muller over mt19937_64's raw bits, so a seed gives the same W with any standard
+// library (std::normal_distribution's algorithm is implementation-defined).
+Matrix GaussianMatrix(Eigen::Index rows, Eigen::Index cols, uint64_t seed) {
+  constexpr double kPi = 3.14159265358979323846;
+  std::mt19937_64 rng(seed);
+  auto uniform = [&] { return (double(rng() >> 11) + 0.5) * (1.0 / 9007199254740992.0); };  // (0, 1)
+  Matrix w(rows, cols);
+  for (Eigen::Index i = 0; i < w.size(); i += 2) {
+    const double r = std::sqrt(-2 * std::log(uniform())), t = 2 * kPi * uniform();
+    w.data()[i] = r * std::cos(t);
+    if (i + 1 < w.size()) w.data()[i + 1] = r * std::sin(t);
+  }
+  return w;
+}
+
 }  // namespace gdlam::eval

@@ -29,6 +29,10 @@ Split RandomSplit(int n, double train_fraction, double val_fraction, uint64_t se
 /// The rows `idx` of m.
 Matrix Rows(const Matrix& m, const std::vector<int>& idx);
 
+/// [rows, cols] of N(0, 1) from `seed`, the same with any standard library (Box-Muller over
+/// mt19937_64's raw bits).
+Matrix GaussianMatrix(Eigen::Index rows, Eigen::Index cols, uint64_t seed);
+
 /// A 0/1 mask [n] of the rows in `idx` (for report files that let others reproduce a split).
 std::vector<float> Mask(int n, const std::vector<int>& idx);
 
