@@ -1,7 +1,11 @@
 // Evaluation subcommands (DESIGN 8): eval (a checkpoint, or another system's codes, into the
 // paper's tables) and encode (latent actions for downstream pretraining).
 #include "apps/commands.h"
-#include "eval/runner.h"  // RunEval, RunEncode
+#include "eval/diagnose.h"  // RunDiagnose
+#include "eval/runner.h"    // RunEval, RunEncode
+#include "eval/study_tables.h"  // WriteStudyTables
+
+#include <cstdio>
 
 namespace gdlam::apps {
 
@@ -43,6 +47,37 @@ void AddEncode(CLI::App* app, const std::string* level, int* exit_code) {
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
   cmd->callback([=] {
     *exit_code = eval::RunEncode(*a);
+  });
+}
+
+void AddDiagnose(CLI::App* app, int* exit_code) {
+  auto* cmd = app->add_subcommand("diagnose", "does a checkpoint use its latent action? prediction error against copying "
+                                              "the current frame and against the true future, with its own code and another "
+                                              "pair's");
+  auto a = std::make_shared<eval::DiagnoseArgs>();
+  cmd->add_option("--checkpoint", a->checkpoint, "checkpoint directory, run directory (newest good) or a run's latest")
+      ->required();
+  cmd->add_option("--data", a->data, "episodes to measure on")->required();
+  cmd->add_option("--weights", a->weights, "tokenizer model.safetensors the run trained with");
+  cmd->add_option("--out", a->out, "also write the numbers as JSON to this file");
+  cmd->add_option("--pairs", a->pairs, "pairs measured")->capture_default_str()->check(CLI::Range(2, 100000000));
+  cmd->add_option("--batch-size", a->batch_size, "pairs per forward (default eval.batch_size)")->check(CLI::Range(2, 1 << 20));
+  cmd->add_option("--set", a->overrides, "override a config field (repeatable)")
+      ->expected(1)
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+  cmd->callback([=] { *exit_code = eval::RunDiagnose(*a); });
+}
+
+void AddStudyTables(CLI::App* app) {
+  auto* cmd = app->add_subcommand("study-tables", "the study's tables (docs/results.md) from saved reports "
+                                                  "<dir>/<variant>/seed<k>/report.json");
+  auto dir = std::make_shared<std::string>("docs/study");
+  auto out = std::make_shared<std::string>();
+  cmd->add_option("--dir", *dir, "the study's report directory")->capture_default_str();
+  cmd->add_option("--out", *out, "markdown file to write")->required();
+  cmd->callback([=] {
+    const int n = eval::WriteStudyTables(*dir, *out);
+    std::printf("study-tables: %d report(s) from %s -> %s\n", n, dir->c_str(), out->c_str());
   });
 }
 

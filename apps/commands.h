@@ -31,5 +31,7 @@ void AddTrain(CLI::App* app, const std::string* level, int* exit_code);
 /// `eval` and `encode` set *exit_code too (they may run under mpirun).
 void AddEval(CLI::App* app, const std::string* level, int* exit_code);
 void AddEncode(CLI::App* app, const std::string* level, int* exit_code);
+void AddDiagnose(CLI::App* app, int* exit_code);
+void AddStudyTables(CLI::App* app);
 
 }  // namespace gdlam::apps

@@ -6,7 +6,7 @@
 
 #include <c10/util/Exception.h>  // c10::Error
 
-#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddTrain, AddEval, AddEncode
+#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddTrain, AddEval, AddEncode, AddDiagnose, AddStudyTables
 #include "common/error.h"   // UserError
 #include "common/log.h"     // InitLogging
 
@@ -26,6 +26,8 @@ int main(int argc, char** argv) {
   gdlam::apps::AddTrain(&app, &level, &exit_code);
   gdlam::apps::AddEval(&app, &level, &exit_code);
   gdlam::apps::AddEncode(&app, &level, &exit_code);
+  gdlam::apps::AddDiagnose(&app, &exit_code);
+  gdlam::apps::AddStudyTables(&app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

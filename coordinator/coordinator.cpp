@@ -103,6 +103,7 @@ std::map<std::string, double> Aggregate(const std::vector<pb::StepReport>& repor
     m["loss/ge"] += r.ge() / W;
     m["loss/orth"] += r.orth() / W;
     for (int g = 0; g < r.kl_per_group_size(); ++g) m[fmt::format("loss/kl_group{}", g)] += r.kl_per_group(g) / W;
+    for (const auto& [name, v] : r.diagnostics()) m["diag/" + name] += v / W;
     m["time/data_s"] = std::max(m["time/data_s"], r.data_s());
     m["time/forward_s"] = std::max(m["time/forward_s"], r.forward_s());
     m["time/backward_s"] = std::max(m["time/backward_s"], r.backward_s());

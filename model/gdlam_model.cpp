@@ -2,6 +2,9 @@
 
 #include <spdlog/spdlog.h>
 
+#include <cmath>
+#include <limits>
+
 #include "common/error.h"  // GDLAM_CHECK
 
 namespace gdlam::model {
@@ -11,6 +14,24 @@ torch::Tensor ToSignedUnit(const torch::Tensor& x, bool imagenet) {
   const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({1, 3, 1, 1});
   const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}).view({1, 3, 1, 1});
   return 2 * (x * sd + mean) - 1;
+}
+
+torch::Tensor OracleCode(const torch::Tensor& values, int64_t N, int64_t T, int64_t d) {
+  const int64_t B = values.size(0), K = values.size(1);
+  auto v = values - values.mean(0, true);
+  v = v / (v.pow(2).mean(0, true).sqrt() + 1e-6);  // a constant factor (std 0) stays 0
+  auto gen = at::detail::createCPUGenerator(0x0AC1E);  // the same projection in every run
+  const auto proj = at::normal(0.0, 1.0, {K, N * T * d}, gen) / std::sqrt(double(K));
+  auto a = torch::matmul(v, proj).view({B, N, T, d});
+  return torch::nn::functional::normalize(a, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
+}
+
+std::vector<std::pair<std::string, double>> CodeDiagnostics(const GroupLatents& l) {
+  torch::NoGradGuard g;
+  const double spread = (1 - l.a.mean(0).pow(2).sum(-1)).mean().item<double>();  // a is unit per token
+  return {{"code_spread", spread},
+          {"mu_norm", l.mu.pow(2).sum({2, 3}).sqrt().mean().item<double>()},
+          {"sigma", (0.5 * l.logvar).exp().mean().item<double>()}};
 }
 
 GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights_arg) : cfg_(cfg) {
@@ -42,6 +63,8 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
                                                                           .mlp_ratio(ge.mlp_ratio())
                                                                           .logvar_min(ge.logvar_min())
                                                                           .logvar_max(ge.logvar_max())
+                                                                          .difference_memory(ge.memory() == pb::GroupedEncoderConfig::PAIR_AND_DIFFERENCE)
+                                                                          .logvar_init(ge.has_logvar_init() ? ge.logvar_init() : std::numeric_limits<double>::quiet_NaN())
                                                                           .shared_bottleneck(m.ablation().shared_bottleneck())));
   const auto& p = m.predictor();
   predictor = register_module("predictor", GroupedPredictor(GroupedPredictorOptions(d, N, G)
@@ -100,6 +123,10 @@ StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tenso
   out.c_t = e_t.c;
   out.c_t1 = e_t1.c;
   out.latents = grouped_encoder(e_t.c, e_t1.c, noise.eps);  // the action is always inferred from (z_t, z_{t+1})
+  if (noise.oracle.defined()) {  // diagnostic: the true action in the code's place (train.oracle_code)
+    const auto& a = out.latents.a;
+    out.latents.a = OracleCode(noise.oracle, a.size(1), a.size(2), a.size(3));
+  }
   const auto target = e_t1.c.detach();           // sg[z_{t+1}]
   // Anti-leak (DESIGN 5): with probability p the predictor is fed sg[z_{t+1}] instead of z_t.
   out.anti_leak = (noise.anti_leak.defined() ? noise.anti_leak : torch::rand({B})) < anti_leak_p;

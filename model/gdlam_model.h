@@ -28,13 +28,22 @@ struct StepOutputs {
   torch::Tensor anti_leak;            // [B] bool: samples whose predictor input was sg[c_t1]
 };
 
+/// Scalars that say whether the code collapses (no gradient): code spread 1 - |E_batch a|^2 per
+/// group averaged (0 = one code for the whole batch), mean |mu| and sigma. Batch means.
+std::vector<std::pair<std::string, double>> CodeDiagnostics(const GroupLatents& l);
+
 /// The randomness of one step, drawn per sample by the caller so that a sample's noise does not
 /// depend on which worker or micro-batch it lands in (data-parallel runs then match a single
 /// process). Undefined tensors: drawn from LibTorch's global generator.
 struct StepNoise {
   torch::Tensor eps;        // [B, N, tau, d] standard normal, the reparameterisation noise
   torch::Tensor anti_leak;  // [B] uniform in [0, 1): sample b is anti-leaked when below p
+  torch::Tensor oracle;     // [B, K] diagnostic (train.oracle_code): replaces the code a
 };
+
+/// The oracle code (train.oracle_code): values [B, K] (true actions or factors) standardised
+/// over the batch, times a fixed random [K, N * tau * d] matrix, renormalised per group token.
+torch::Tensor OracleCode(const torch::Tensor& values, int64_t groups, int64_t tokens_per_group, int64_t latent_dim);
 
 class GdlamModelImpl : public torch::nn::Module {
  public:

@@ -24,7 +24,7 @@ GroupedEncoderImpl::GroupedEncoderImpl(const GroupedEncoderOptions& o) : options
   const int64_t W = o.width(), d = o.latent_dim(), N = o.groups(), T = o.tokens_per_group();
   in_proj = register_module("in_proj", torch::nn::Linear(d, W));
   pos2d = register_buffer("pos2d", Sinusoidal2d(o.grid(), o.grid(), W));
-  temporal = register_parameter("temporal", torch::randn({2, W}) * 0.02);
+  temporal = register_parameter("temporal", torch::randn({o.difference_memory() ? 3 : 2, W}) * 0.02);
   queries = register_parameter("queries", torch::randn({N * T, W}) * 0.02);
   prefix = register_parameter("prefix", torch::randn({N, W}) * 0.02);
   memory_norm = register_module("memory_norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({W})));
@@ -40,6 +40,14 @@ GroupedEncoderImpl::GroupedEncoderImpl(const GroupedEncoderOptions& o) : options
     head_weight = register_parameter("head_weight", torch::empty({N, W, 2 * d}).uniform_(-bound, bound));
     head_bias = register_parameter("head_bias", torch::empty({N, 2 * d}).uniform_(-bound, bound));
   }
+  if (!std::isnan(o.logvar_init())) {  // the logvar half [d, 2d) of every head starts constant
+    torch::NoGradGuard g;
+    auto w = o.shared_bottleneck() ? shared_head->weight.view({N * T, 2 * d, N * T * W}).narrow(1, d, d)
+                                   : head_weight.narrow(2, d, d);
+    auto b = o.shared_bottleneck() ? shared_head->bias.view({N * T, 2 * d}).narrow(1, d, d) : head_bias.narrow(1, d, d);
+    w.zero_();
+    b.fill_(o.logvar_init());
+  }
 }
 
 torch::Tensor GroupedEncoderImpl::Trunk(const torch::Tensor& c_t, const torch::Tensor& c_t1) {
@@ -47,7 +55,13 @@ torch::Tensor GroupedEncoderImpl::Trunk(const torch::Tensor& c_t, const torch::T
   const int64_t B = c_t.size(0), N = options.groups(), T = options.tokens_per_group(), W = options.width();
   auto m0 = in_proj(c_t) + pos2d + temporal[0];
   auto m1 = in_proj(c_t1) + pos2d + temporal[1];
-  auto memory = memory_norm(torch::cat({m0, m1}, 1));  // [B, 2P, W]
+  std::vector<torch::Tensor> parts = {m0, m1};
+  // The difference tokens carry neither position nor the projection's bias: added to those, a
+  // change of norm ~0.2 would be a small part of each token after the memory LayerNorm; alone,
+  // the LayerNorm scales it up, so the queries see the change from the first step.
+  if (options.difference_memory())
+    parts.push_back(torch::nn::functional::linear(c_t1 - c_t, in_proj->weight) + temporal[2]);
+  auto memory = memory_norm(torch::cat(parts, 1));  // [B, 2P or 3P, W]
   auto seed = queries.view({N, T, W}) + prefix.view({N, 1, W});  // group prefix seeds its queries
   auto q = seed.view({1, N * T, W}).expand({B, N * T, W});
   for (const auto& layer : *layers) q = layer->as<PerceiverLayer>()->forward(q, memory);

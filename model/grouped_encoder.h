@@ -8,6 +8,8 @@
 
 #include <torch/torch.h>
 
+#include <limits>
+
 #include "model/layers.h"  // Attention, Mlp
 
 namespace gdlam::model {
@@ -26,6 +28,8 @@ struct GroupedEncoderOptions {
   TORCH_ARG(double, logvar_min) = -8;
   TORCH_ARG(double, logvar_max) = 4;
   TORCH_ARG(bool, shared_bottleneck) = false;  // ablation: one head for all groups, split post hoc
+  TORCH_ARG(bool, difference_memory) = false;  // the memory also holds c_{t+1} - c_t
+  TORCH_ARG(double, logvar_init) = std::numeric_limits<double>::quiet_NaN();  // NaN: default init
 };
 
 /// LN + SA among the queries, LN + CA into the memory, LN + MLP.
@@ -57,7 +61,7 @@ class GroupedEncoderImpl : public torch::nn::Module {
   GroupedEncoderOptions options;
   torch::nn::Linear in_proj{nullptr};
   torch::Tensor pos2d;      // buffer [P, width]
-  torch::Tensor temporal;   // [2, width] learned temporal embedding
+  torch::Tensor temporal;   // [2 or 3, width] learned embedding of frame t, t+1 (and the difference)
   torch::Tensor queries;    // [N*tau, width]
   torch::Tensor prefix;     // [N, width] per-group prefix embedding
   torch::nn::LayerNorm memory_norm{nullptr}, out_norm{nullptr};

@@ -2,7 +2,8 @@
 # One row of docs/results.md "Making it learn" (issue 10; the protocol of
 # shared/notes/learning-diagnostics.md): train the smoke widths for 1500 steps on 96 synthetic
 # episodes, evaluate on held-out and OOD episodes, print the table row.
-# Usage: scripts/learn_row.sh NAME [--set field=value ...]   (STEPS=1500, LEARN_DIR=/tmp/learn)
+# Usage: scripts/learn_row.sh NAME [--set field=value ...]   (STEPS=1500, LEARN_DIR=/tmp/learn;
+#        SYNTH_SET="--set synth.pan_speed=0 ..." changes the world: use a LEARN_DIR of its own)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${LEARN_DIR:-/tmp/learn}; mkdir -p "$W"
@@ -10,9 +11,10 @@ G=build/bin/gdlam
 F=(--oversubscribe --bind-to none)
 [ "$(id -u)" -eq 0 ] && F+=(--allow-run-as-root)
 export OMP_WAIT_POLICY=PASSIVE
-[ -d "$W"/train ] || $G synth --config configs/smoke.pbtxt --out "$W"/train --set synth.num_episodes=96 --log-level warn >/dev/null
-[ -d "$W"/held ] || $G synth --config configs/smoke.pbtxt --out "$W"/held --set synth.num_episodes=32 --set synth.seed=2 --log-level warn >/dev/null
-[ -d "$W"/ood ] || $G synth --config configs/smoke.pbtxt --out "$W"/ood --split ood --set synth.num_episodes=32 --set synth.seed=3 --log-level warn >/dev/null
+read -r -a S <<< "${SYNTH_SET:-}"
+[ -d "$W"/train ] || $G synth --config configs/smoke.pbtxt --out "$W"/train --set synth.num_episodes=96 "${S[@]}" --log-level warn >/dev/null
+[ -d "$W"/held ] || $G synth --config configs/smoke.pbtxt --out "$W"/held --set synth.num_episodes=32 --set synth.seed=2 "${S[@]}" --log-level warn >/dev/null
+[ -d "$W"/ood ] || $G synth --config configs/smoke.pbtxt --out "$W"/ood --split ood --set synth.num_episodes=32 --set synth.seed=3 "${S[@]}" --log-level warn >/dev/null
 name=$1; shift
 steps=${STEPS:-1500}
 t0=$(date +%s)

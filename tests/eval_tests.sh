@@ -251,6 +251,57 @@ badinput)  # one clear error each, never a crash or a report; data without actio
   reject "--out is a file" "a-file" a-file "${e[@]}" --codes codes.csv --factors factors.csv --out a-file
   reject "--out is a file (checkpoint)" "a-file" a-file "${e[@]}" "${ck[@]}" --out a-file
   ;;
+diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle run, bad input
+  prepare
+  "$gdlam" diagnose --checkpoint run --data data --pairs 64 --batch-size 16 --out d.json --set eval.threads=1 \
+    --log-level warn > d.log 2>&1 || fail "diagnose: $(cat d.log)"
+  for h in "token space" "pixels (MSE)" "gap closed" "gradient on the code" "linear probe NMSE" "mean gate"; do
+    grep -qF "$h" d.log || fail "diagnose output lacks '$h': $(cat d.log)"
+  done
+  [ "$("$check" get d.json pairs)" = 64.0 ] || fail "diagnose measured $("$check" get d.json pairs) pairs, expected 64"
+  for k in latent/copy latent/pred latent/pred_other_code pixel/copy pixel/floor pixel/pred pixel/anchor grad/rec; do
+    "$check" range d.json $k 1e-12 1e3
+  done
+  "$check" range d.json latent/action_effect 0 1e3
+  "$check" range d.json grad/regularisers 0 1e3
+  "$check" range d.json latent/token_variance 1e-9 1
+  "$check" has d.json code/spread gate_mean probe/code.nmse probe/token_difference.nmse_per_dim \
+    probe/frozen_token_difference.nmse latent/group_effect0 latent/group_effect3
+  # The same pairs, batched otherwise: the same numbers up to float rounding of the batch shape.
+  "$gdlam" diagnose --checkpoint run --data data --pairs 64 --batch-size 32 --out d32.json --set eval.threads=1 \
+    --log-level warn > d32.log 2>&1 || fail "diagnose --batch-size 32: $(cat d32.log)"
+  "$check" same d.json d32.json 1e-4 latent/copy pixel/copy pixel/floor
+  # Oracle: the predictor trained on the true factors is measured with them.
+  mpirun "${flags[@]}" -np 2 "$gdlam" train --config "$smoke" --set data.path="$work/data" --set train.steps=4 \
+    --set train.checkpoint_every=4 --set train.oracle_code=FACTORS --run-dir oracle --log-level warn
+  grep -q '"diag/code_spread"' oracle/metrics.jsonl || fail "no diag/code_spread in the oracle run's metrics"
+  "$gdlam" diagnose --checkpoint oracle --data data --pairs 32 --out o.json --log-level warn > o.log 2>&1 || fail "oracle diagnose: $(cat o.log)"
+  "$check" range o.json code/mu_norm 0 1e6
+  e=("$gdlam" diagnose --log-level warn)
+  reject "missing checkpoint" "no-such-run" none "${e[@]}" --checkpoint no-such-run --data data
+  reject "missing data" "no-such-data" none "${e[@]}" --checkpoint run --data no-such-data
+  ;;
+study)  # the CI miniature of scripts/study.sh: two variants, a few steps, tables from the reports
+  export GDLAM=$gdlam STUDY_OUT=$work/study STUDY_RUNS=$work/runs STUDY_SEEDS=1 STUDY_EVAL_SET="${small[*]}"
+  export STUDY_SET="--set train.steps=6 --set train.checkpoint_every=3"
+  for d in train held ood; do  # small data in place of the study's (study.sh keeps what exists)
+    synth "$STUDY_RUNS/data/$d" $([ $d = ood ] && echo --split ood) --set synth.seed=$([ $d = held ] && echo 2 || echo 1)
+  done
+  bash "$src/scripts/study.sh" --only n4,no-mx > study.log 2>&1 || fail "study.sh: $(cat study.log)"
+  for v in n4 no-mx; do
+    "$check" stat "$STUDY_OUT/$v/seed1/report.json" information.ksg causal.noise.leakage disentanglement.net_action.dci_d_group
+    [ -s "$STUDY_OUT/$v/seed1/config.pbtxt" ] || fail "no config beside $v's report"
+    grep -q "^| $v | 1 | [0-9]" "$STUDY_OUT/tables.md" || fail "tables.md has no numbers for $v: $(cat "$STUDY_OUT/tables.md")"
+  done
+  grep -q "Not run yet: n1, n1-wide" "$STUDY_OUT/tables.md" || fail "tables.md does not list the variants not run"
+  # Resumable: a second call skips the finished runs; the tables come from the reports alone.
+  bash "$src/scripts/study.sh" --only n4,no-mx > study2.log 2>&1 || fail "study.sh again: $(cat study2.log)"
+  [ "$(grep -c 'done, skipped' study2.log)" = 2 ] || fail "finished runs were not skipped: $(cat study2.log)"
+  cp "$STUDY_OUT/tables.md" tables-1.md
+  rm -rf "$STUDY_RUNS"
+  bash "$src/scripts/study.sh" --tables-only > study3.log 2>&1 || fail "study.sh --tables-only: $(cat study3.log)"
+  diff <(tail -n +2 tables-1.md) <(tail -n +2 "$STUDY_OUT/tables.md") || fail "the tables changed without the runs"
+  ;;
 flip)  # a run whose newest checkpoint is damaged: eval and encode use the previous one, with a warning
   prepare
   flip run/step-000000006/model.h5

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <map>
 
 #include "common/error.h"        // UserError
 #include "config/config.h"       // config::Load, config::LoadFromString
@@ -232,6 +233,84 @@ TEST(Model, TrainingStepLowersTheLossAndReachesEveryParameter) {
   for (const auto& n : never) std::printf("never reached: %s\n", n.c_str());
   EXPECT_TRUE(never.empty()) << never.size() << " parameters never got a gradient, e.g. " << (never.empty() ? "" : never[0]);
   for (auto& item : m->tokenizer->named_parameters()) EXPECT_FALSE(item.value().requires_grad()) << item.key();
+}
+
+TEST(Model, DifferenceMemoryAndLogvarInitReachEveryParameter) {
+  // Issue 10's encoder switches: the difference tokens join the memory (a third temporal
+  // embedding), the logvar half of each head starts constant, and gradient still reaches every
+  // parameter, the shared-bottleneck head included.
+  for (bool shared : {false, true}) {
+    SCOPED_TRACE(shared ? "shared bottleneck" : "isolated heads");
+    torch::manual_seed(6);
+    GdlamModel m(Smoke({"model.grouped_encoder.memory=PAIR_AND_DIFFERENCE", "model.grouped_encoder.logvar_init=-4",
+                        std::string("model.ablation.shared_bottleneck=") + (shared ? "true" : "false")}));
+    EXPECT_EQ(m->grouped_encoder->temporal.size(0), 3);
+    m->train();
+    auto x_t = Images(3, 64, 20), x_t1 = Images(3, 64, 21);
+    auto lat = m->Encode(x_t, x_t1);
+    EXPECT_TRUE(torch::allclose(lat.logvar, torch::full_like(lat.logvar, -4.0))) << "logvar does not start at logvar_init";
+    auto out = m->Forward(x_t, x_t1, AllTermsOn(), 0.0);
+    out.loss.total.backward();
+    for (auto& item : m->grouped_encoder->named_parameters()) {
+      const auto& g = item.value().grad();
+      EXPECT_TRUE(g.defined() && g.abs().sum().item<float>() > 0) << item.key() << " got no gradient";
+    }
+  }
+  // Without the switch the memory is the pair only and the head starts at its random init.
+  GdlamModel plain(Smoke());
+  EXPECT_EQ(plain->grouped_encoder->temporal.size(0), 2);
+  EXPECT_GT(plain->grouped_encoder->head_weight.narrow(2, 32, 32).abs().sum().item<float>(), 0);
+}
+
+TEST(Model, DifferenceMemoryCodeRespondsToOneChangedToken) {
+  // One token of pair 0 changes between the frames: pair 0's trunk output moves, pair 1's
+  // (both frames identical, in the same batch) is untouched.
+  torch::manual_seed(7);
+  GdlamModel m(Smoke({"model.grouped_encoder.memory=PAIR_AND_DIFFERENCE"}));
+  m->eval();
+  auto c = torch::nn::functional::normalize(torch::randn({2, 64, 32}), torch::nn::functional::NormalizeFuncOptions().dim(-1));
+  auto q_same = m->grouped_encoder->Trunk(c, c);
+  auto c2 = c.clone();
+  c2[0][5] = -c2[0][5];  // one token of pair 0 changes
+  auto q_moved = m->grouped_encoder->Trunk(c, c2);
+  EXPECT_TRUE(torch::allclose(q_same[1], q_moved[1])) << "pair 1 did not change but its code did";
+  EXPECT_FALSE(torch::allclose(q_same[0], q_moved[0], 1e-4, 1e-5)) << "pair 0 changed but its code did not";
+}
+
+TEST(Model, OracleCodeIsAFixedProjectionOfTheStandardisedValues) {
+  torch::manual_seed(8);
+  auto v = torch::randn({6, 15});
+  auto a = OracleCode(v, 4, 1, 32);
+  EXPECT_EQ(a.sizes(), (std::vector<int64_t>{6, 4, 1, 32}));
+  EXPECT_TRUE(torch::allclose(a.norm(2, -1), torch::ones({6, 4, 1}), 1e-5, 1e-5));
+  // Standardised over the batch: an affine change of every column gives the same code.
+  EXPECT_TRUE(torch::allclose(OracleCode(v * 3 + 7, 4, 1, 32), a, 1e-4, 1e-5));
+  // The projection is fixed: the same values give the same code; other values another.
+  EXPECT_TRUE(torch::equal(OracleCode(v, 4, 1, 32), a));
+  EXPECT_FALSE(torch::allclose(OracleCode(torch::randn({6, 15}), 4, 1, 32), a));
+  // In Forward the oracle replaces the encoder's sample; mu and logvar stay the encoder's.
+  GdlamModel m(Smoke());
+  m->train();
+  StepNoise noise;
+  noise.oracle = v.narrow(0, 0, 2);
+  auto out = m->Forward(Images(2, 64, 1), Images(2, 64, 2), AllTermsOn(), 0.0, noise);
+  EXPECT_TRUE(torch::allclose(out.latents.a, OracleCode(noise.oracle, 4, 1, 32)));
+}
+
+TEST(Model, CodeDiagnosticsSpreadIsZeroForOneCodeAndNearOneForRandomCodes) {
+  GroupLatents same{torch::nn::functional::normalize(torch::ones({8, 4, 1, 32}), torch::nn::functional::NormalizeFuncOptions().dim(-1)),
+                    torch::full({8, 4, 1, 32}, 2.0), torch::full({8, 4, 1, 32}, std::log(0.25))};
+  auto d = CodeDiagnostics(same);
+  std::map<std::string, double> m(d.begin(), d.end());
+  EXPECT_NEAR(m["code_spread"], 0.0, 1e-6);
+  EXPECT_NEAR(m["mu_norm"], 2.0 * std::sqrt(32.0), 1e-4);  // |mu| of a group latent, tau x d values
+  EXPECT_NEAR(m["sigma"], 0.5, 1e-6);
+  torch::manual_seed(9);
+  GroupLatents random{torch::nn::functional::normalize(torch::randn({4096, 4, 1, 32}), torch::nn::functional::NormalizeFuncOptions().dim(-1)),
+                      torch::zeros({4096, 4, 1, 32}), torch::zeros({4096, 4, 1, 32})};
+  d = CodeDiagnostics(random);
+  m = std::map<std::string, double>(d.begin(), d.end());
+  EXPECT_NEAR(m["code_spread"], 1.0, 0.01);  // E|mean of n unit vectors|^2 = 1/n
 }
 
 TEST(Model, TwoHalfBatchesGiveTheGradientOfTheWholeBatch) {

@@ -97,7 +97,18 @@ model::StepNoise Trainer::Noise(const data::Batch& b) const {
     eps.push_back(at::randn({N, T, d}, gen, torch::TensorOptions().dtype(torch::kFloat)));
     u.push_back(at::rand({1}, gen, torch::TensorOptions().dtype(torch::kFloat)));
   }
-  return {torch::stack(eps), torch::cat(u)};
+  model::StepNoise noise{torch::stack(eps), torch::cat(u), {}};
+  // train.oracle_code: the pair's true action or factors (a diagnostic, config.proto).
+  const auto oracle = cfg_.train().oracle_code();
+  if (oracle != pb::TrainConfig::OFF) {
+    const bool action = oracle == pb::TrainConfig::ACTION;
+    const auto& v = action ? b.net_action : b.factors;
+    GDLAM_CHECK(!v.empty() && v.size() % size_t(b.size) == 0,
+                "train.oracle_code = {}: data.path {} has no {} per pair", action ? "ACTION" : "FACTORS",
+                cfg_.data().path(), action ? "actions" : "ground-truth factors (synthetic data only)");
+    noise.oracle = torch::from_blob(const_cast<float*>(v.data()), {b.size, int64_t(v.size()) / b.size}, torch::kFloat).clone();
+  }
+  return noise;
 }
 
 pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
@@ -127,12 +138,14 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
     else p.mutable_grad() = torch::zeros_like(p);
   }
   double fwd = 0, bwd = 0;
-  std::map<std::string, double> sums;
+  std::map<std::string, double> sums, diag;
   std::vector<double> kl_groups(size_t(cfg_.model().num_groups()), 0.0);
   for (int64_t k = 0; k < accum; ++k) {
     auto t = Clock::now();
     const auto sl = [&](const torch::Tensor& x) { return x.narrow(0, k * micro, micro); };
-    auto out = model_->Forward(sl(x_t), sl(x_t1), w, plan.anti_leak_p(), {sl(noise.eps), sl(noise.anti_leak)});
+    auto out = model_->Forward(sl(x_t), sl(x_t1), w, plan.anti_leak_p(),
+                               {sl(noise.eps), sl(noise.anti_leak), noise.oracle.defined() ? sl(noise.oracle) : torch::Tensor()});
+    for (const auto& [name, v] : model::CodeDiagnostics(out.latents)) diag[name] += v / double(accum);
     fwd += Since(t);
     const auto& L = out.loss;
     for (const auto& [name, v] : std::vector<std::pair<const char*, torch::Tensor>>{
@@ -183,6 +196,7 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
       r.set_latent_cos(sums["latent_cos"]), r.set_kl(sums["kl"]), r.set_mx(sums["mx"]), r.set_gs(sums["gs"]),
       r.set_ge(sums["ge"]), r.set_orth(sums["orth"]);
   for (double v : kl_groups) r.add_kl_per_group(v);
+  for (const auto& [name, v] : diag) (*r.mutable_diagnostics())[name] = v;
   return r;
 }
 

@@ -1,0 +1,218 @@
+#include "eval/study_tables.h"
+
+#include <fmt/format.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <vector>
+
+#include "common/atomic_file.h"  // WriteFileAtomic
+#include "common/error.h"        // GDLAM_CHECK, UserError
+
+namespace gdlam::eval {
+
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+// Every variant of configs/study/, in the order of the tables, with the paper's numbers where it
+// has the same cell: DCI, Leakage, MI-KSG (Table "ablation", else Tables "group-count",
+// "arch-abl", "sens"; NaN where the paper gives none).
+struct Variant {
+  const char* name;
+  const char* what;
+  double dci, leakage, ksg;
+};
+constexpr double kNone = std::numeric_limits<double>::quiet_NaN();
+const std::vector<Variant>& Variants() {
+  static const std::vector<Variant> v = {
+      {"n4", "GDLAM, N = 4", 0.88, 0.05, 1.22},
+      {"n1", "single code, N = 1, d = 32", 0.48, kNone, 0.94},
+      {"n1-wide", "single code, N = 1, d = 128", kNone, kNone, kNone},
+      {"n2", "N = 2", 0.69, kNone, 1.10},
+      {"n8", "N = 8", 0.85, kNone, 1.22},
+      {"shared-bottleneck", "shared bottleneck", 0.57, 0.22, 1.10},
+      {"uniform-gate", "uniform gate", 0.71, kNone, 1.22},
+      {"nonzero-gate-init", "non-zero gate init", 0.66, 0.16, 1.16},
+      {"no-mx", "without L_mx", 0.61, 0.19, 1.14},
+      {"no-gs", "without L_gs", 0.72, 0.13, 1.18},
+      {"no-ge", "without L_ge", 0.70, 0.15, 1.17},
+      {"no-orth", "without L_orth", 0.64, 0.17, 1.15},
+      {"no-static", "no static group", 0.86, kNone, 1.23},
+      {"no-antileak", "without anti-leak", 0.82, kNone, 1.06},
+      {"weights-x0.5", "disentanglement weights x 0.5", 0.85, kNone, 1.23},
+      {"weights-x2", "disentanglement weights x 2", 0.86, kNone, 1.19},
+  };
+  return v;
+}
+
+struct Stat {
+  double mean = kNone, std = kNone;
+  int n = 0;
+};
+
+// A number of a report: a seed statistic's mean, or a plain number; NaN when absent (a dataset
+// without actions skips the metrics that need them).
+double Number(const json& r, const std::string& dotted) {
+  const json* p = &r;
+  size_t b = 0;
+  while (b <= dotted.size()) {
+    const size_t e = std::min(dotted.find('.', b), dotted.size());
+    const std::string key = dotted.substr(b, e - b);
+    if (!p->is_object() || !p->contains(key)) return kNone;
+    p = &(*p)[key];
+    b = e + 1;
+  }
+  if (p->is_object() && p->contains("mean")) p = &(*p)["mean"];
+  return p->is_number() ? p->get<double>() : kNone;
+}
+
+class Reports {
+ public:
+  explicit Reports(const std::string& dir) {
+    if (!fs::is_directory(dir)) return;
+    for (const auto& v : Variants()) {
+      const fs::path vd = fs::path(dir) / v.name;
+      if (!fs::is_directory(vd)) continue;
+      std::vector<fs::path> seeds;
+      for (const auto& e : fs::directory_iterator(vd))
+        if (e.is_directory() && e.path().filename().string().rfind("seed", 0) == 0 && fs::exists(e.path() / "report.json"))
+          seeds.push_back(e.path() / "report.json");
+      std::sort(seeds.begin(), seeds.end());
+      for (const auto& p : seeds) {
+        std::ifstream f(p);
+        json r = json::parse(f, nullptr, false);
+        GDLAM_CHECK(!r.is_discarded() && r.is_object(), "{}: not a JSON report (damaged? rerun that run's eval)", p.string());
+        by_variant_[v.name].push_back(std::move(r));
+        ++count_;
+      }
+    }
+  }
+  Stat Get(const std::string& variant, const std::string& path) const {
+    Stat s;
+    auto it = by_variant_.find(variant);
+    if (it == by_variant_.end()) return s;
+    std::vector<double> x;
+    for (const auto& r : it->second)
+      if (double v = Number(r, path); std::isfinite(v)) x.push_back(v);
+    s.n = int(x.size());
+    if (x.empty()) return s;
+    double m = 0;
+    for (double v : x) m += v;
+    s.mean = m / double(x.size());
+    if (x.size() > 1) {
+      double q = 0;
+      for (double v : x) q += (v - s.mean) * (v - s.mean);
+      s.std = std::sqrt(q / double(x.size() - 1));  // sample std over training seeds
+    }
+    return s;
+  }
+  int seeds(const std::string& variant) const {
+    auto it = by_variant_.find(variant);
+    return it == by_variant_.end() ? 0 : int(it->second.size());
+  }
+  int count() const { return count_; }
+
+ private:
+  std::map<std::string, std::vector<json>> by_variant_;
+  int count_ = 0;
+};
+
+std::string Cell(const Stat& s) {
+  if (s.n == 0 || !std::isfinite(s.mean)) return "-";
+  const bool small = std::fabs(s.mean) < 0.01 && s.mean != 0;
+  const std::string m = small ? fmt::format("{:.2e}", s.mean) : fmt::format("{:.3f}", s.mean);
+  if (s.n < 2) return m;
+  return m + " ± " + (small ? fmt::format("{:.1e}", s.std) : fmt::format("{:.3f}", s.std));
+}
+std::string Paper(double v) { return std::isfinite(v) ? fmt::format("{:.2f}", v) : "-"; }
+
+// "higher" (or lower) than the other by more than the larger seed std.
+std::string Ordering(const Stat& a, const Stat& b, bool higher, const char* metric) {
+  if (a.n == 0 || b.n == 0) return fmt::format("{}: not run yet", metric);
+  const double margin = std::max(std::isfinite(a.std) ? a.std : 0.0, std::isfinite(b.std) ? b.std : 0.0);
+  const double d = higher ? a.mean - b.mean : b.mean - a.mean;
+  const char* verdict = d > margin ? "holds" : (d > 0 ? "same direction, within the seed std" : "does not hold");
+  return fmt::format("{} {} ({} vs {})", metric, verdict, Cell(a), Cell(b));
+}
+
+void Table(std::string* md, const Reports& r, const std::string& title, const std::vector<std::string>& rows,
+           const std::vector<std::pair<std::string, std::string>>& cols, const std::map<std::string, std::vector<double>>& paper) {
+  *md += "### " + title + "\n\n| variant | seeds |";
+  for (const auto& [name, path] : cols) *md += " " + name + " | paper |";
+  *md += "\n|---|---|";
+  for (size_t i = 0; i < cols.size(); ++i) *md += "---|---|";
+  *md += "\n";
+  for (const auto& v : rows) {
+    *md += fmt::format("| {} | {} |", v, r.seeds(v));
+    auto p = paper.find(v);
+    for (size_t i = 0; i < cols.size(); ++i)
+      *md += " " + Cell(r.Get(v, cols[i].second)) + " | " + (p != paper.end() ? Paper(p->second[i]) : "-") + " |";
+    *md += "\n";
+  }
+  *md += "\n";
+}
+
+}  // namespace
+
+int WriteStudyTables(const std::string& dir, const std::string& out) {
+  const Reports r(dir);
+  std::string md = fmt::format(
+      "# The study: tables (written by `gdlam study-tables --dir {}`, from {} saved reports)\n\n"
+      "Each cell: mean ± sample std over training seeds (one seed: the value). Paper: the paper's number for the "
+      "same cell where it gives one. Regenerate with `scripts/study.sh --tables-only`.\n\n",
+      dir, r.count());
+  const std::vector<std::string> main = {"n4", "n1", "n1-wide"};
+  for (const char* target : {"net_action", "synthetic_factors"}) {
+    const std::string t = std::string("disentanglement.") + target + ".";
+    Table(&md, r, fmt::format("Table 1 analogue: disentanglement against {}", target == std::string("net_action") ? "the 7-D net action" : "the 15 ground-truth factors"),
+          main, {{"Modularity", t + "modularity_group"}, {"MIG", t + "mig"}, {"DCI", t + "dci_d_group"}},
+          {{"n4", {0.86, 0.68, 0.88}}, {"n1", {kNone, kNone, 0.48}}});
+    md += "Paper's ordering (N = 4 above N = 1): " +
+          Ordering(r.Get("n4", t + "modularity_group"), r.Get("n1", t + "modularity_group"), true, "Modularity") + "; " +
+          Ordering(r.Get("n4", t + "mig"), r.Get("n1", t + "mig"), true, "MIG") + "; " +
+          Ordering(r.Get("n4", t + "dci_d_group"), r.Get("n1", t + "dci_d_group"), true, "DCI") + ".\n\n";
+  }
+  Table(&md, r, "Table 2 analogue: causal separation (noise interventions)", main,
+        {{"Diag", "causal.noise.diag"}, {"Leakage", "causal.noise.leakage"}, {"Cross-R^2", "causal.cross_r2"}},
+        {{"n4", {0.91, 0.05, 0.14}}});
+  md += "Paper's ordering (Leakage of N = 4 below N = 1): " +
+        Ordering(r.Get("n4", "causal.noise.leakage"), r.Get("n1", "causal.noise.leakage"), false, "Leakage") + "; Diag / Leakage of n4: " +
+        [&] {
+          const Stat d = r.Get("n4", "causal.noise.diag"), l = r.Get("n4", "causal.noise.leakage");
+          return d.n && l.n && l.mean > 0 ? fmt::format("{:.2f}", d.mean / l.mean) : std::string("-");
+        }() + ".\n\n";
+  Table(&md, r, "Information: MI (bits) and linear probe NMSE against the 7-D net action", main,
+        {{"KSG", "information.ksg"}, {"KSG control", "information.control.ksg"}, {"MINE", "information.mine"},
+         {"BA", "information.ba"}, {"probe ID", "information.probe_nmse_id"}, {"probe OOD", "information.probe_nmse_ood"}},
+        {{"n4", {1.24, kNone, kNone, kNone, kNone, kNone}}, {"n1", {0.94, kNone, kNone, kNone, kNone, kNone}}});
+  {
+    const Stat a = r.Get("n4", "information.ksg"), b = r.Get("n1", "information.ksg");
+    md += "Paper's claim (MI of N = 4 within 10% of N = 1, or above): ";
+    md += a.n && b.n ? fmt::format("KSG {} vs {}: {}.\n\n", Cell(a), Cell(b),
+                                   a.mean >= 0.9 * b.mean ? "holds" : "does not hold")
+                     : std::string("not run yet.\n\n");
+  }
+  std::vector<std::string> all;
+  std::map<std::string, std::vector<double>> paper;
+  for (const auto& v : Variants()) {
+    all.push_back(v.name);
+    paper[v.name] = {v.dci, v.leakage, v.ksg};
+  }
+  Table(&md, r, "Ablations: DCI (net action), Leakage, MI-KSG", all,
+        {{"DCI", "disentanglement.net_action.dci_d_group"}, {"Leakage", "causal.noise.leakage"}, {"KSG", "information.ksg"}},
+        paper);
+  std::vector<std::string> missing;
+  for (const auto& v : Variants())
+    if (r.seeds(v.name) == 0) missing.push_back(v.name);
+  if (!missing.empty()) md += fmt::format("Not run yet: {}.\n", fmt::join(missing, ", "));
+  WriteFileAtomic(out, md);
+  return r.count();
+}
+
+}  // namespace gdlam::eval

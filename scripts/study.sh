@@ -1,0 +1,81 @@
+#!/usr/bin/env bash
+# The study of issue 10 (docs/results.md "The study"): every variant of configs/study/ trained
+# and evaluated with the same budget, two runs at a time on two cores, one thread each; then the
+# tables rebuilt from the saved reports.
+#
+#   scripts/study.sh                 run what is missing, then rebuild the tables
+#   scripts/study.sh --tables-only   rebuild docs/study/tables.md from the saved reports
+#   scripts/study.sh --only n4,n1    these variants only
+#
+# Resumable: a run whose report exists is skipped, an interrupted one continues from its newest
+# good checkpoint (--resume auto), so the study can span several sittings. Reports (report.json,
+# report.md, pictures) go to $STUDY_OUT/<variant>/seed<k>/ (default docs/study), runs and data to
+# $STUDY_RUNS (default runs/study). For the CI miniature: STUDY_SET="--set train.steps=6 ..." applies
+# to every training run, STUDY_EVAL_SET to every eval, STUDY_SEEDS=1 gives every variant one
+# seed; STUDY_JOBS runs at a time (default 2), GDLAM the binary (default build/bin/gdlam).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+G=${GDLAM:-build/bin/gdlam}
+OUT=${STUDY_OUT:-docs/study}
+RUNS=${STUDY_RUNS:-runs/study}
+JOBS=${STUDY_JOBS:-2}
+read -r -a EXTRA <<< "${STUDY_SET:-}"
+read -r -a EVAL_EXTRA <<< "${STUDY_EVAL_SET:-}"
+VARIANTS=(n4 n1 n1-wide n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
+          no-antileak weights-x0.5 weights-x2)
+tables_only=0
+while [ $# -gt 0 ]; do
+  case $1 in
+    --tables-only) tables_only=1 ;;
+    --only) shift; IFS=, read -r -a VARIANTS <<< "$1" ;;
+    *) echo "study.sh: unknown argument $1 (see the header of $0)" >&2; exit 2 ;;
+  esac
+  shift
+done
+for v in "${VARIANTS[@]}"; do
+  [ -f configs/study/$v.pbtxt ] || { echo "study.sh: no configs/study/$v.pbtxt" >&2; exit 2; }
+done
+[ -x $G ] || { echo "study.sh: $G not built (./scripts/build.sh)" >&2; exit 2; }
+seeds() {
+  if [ -n "${STUDY_SEEDS:-}" ]; then seq 1 "$STUDY_SEEDS"; return; fi
+  case $1 in n4 | n1 | n1-wide) echo 1 2 3 ;; *) echo 1 ;; esac
+}
+export OMP_WAIT_POLICY=PASSIVE
+F=(--oversubscribe --bind-to none)
+[ "$(id -u)" -eq 0 ] && F+=(--allow-run-as-root)
+
+one() {  # VARIANT SEED: train (or continue) and evaluate one run
+  local v=$1 k=$2 out=$OUT/$1/seed$2 run=$RUNS/$1/seed$2
+  [ -f "$out/report.json" ] && { echo "study: $v seed $k: done, skipped"; return 0; }
+  mkdir -p "$run" "$(dirname "$out")"
+  local t0=$SECONDS
+  mpirun "${F[@]}" -np 2 $G train --config configs/study/$v.pbtxt --set data.path="$RUNS/data/train" \
+    --set train.seed="$k" "${EXTRA[@]}" --run-dir "$run" --resume auto --log-level warn > "$run/train.log" 2>&1 ||
+    { echo "study: $v seed $k: training failed, see $run/train.log" >&2; return 1; }
+  rm -rf "$out.partial"
+  $G eval --checkpoint "$run" --data "$RUNS/data/held" --ood "$RUNS/data/ood" --out "$out.partial" --name "$v" \
+    "${EVAL_EXTRA[@]}" --log-level warn > "$run/eval.log" 2>&1 || { echo "study: $v seed $k: eval failed, see $run/eval.log" >&2; return 1; }
+  cp "$run/config.pbtxt" "$out.partial/config.pbtxt"
+  rm -rf "$out" && mv "$out.partial" "$out"  # the report appears whole or not at all
+  echo "study: $v seed $k: $((SECONDS - t0)) s"
+}
+
+if [ $tables_only -eq 0 ]; then
+  mkdir -p "$RUNS/data"
+  base=(--config configs/study/base.pbtxt --log-level warn)
+  [ -d "$RUNS/data/train" ] || $G synth "${base[@]}" --out "$RUNS/data/train" >/dev/null
+  [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=32 --set synth.seed=2 >/dev/null
+  [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null
+  failed=0 running=0
+  for v in "${VARIANTS[@]}"; do
+    for k in $(seeds "$v"); do
+      if [ $running -ge "$JOBS" ]; then wait -n || failed=1; running=$((running - 1)); fi
+      one "$v" "$k" &
+      running=$((running + 1))
+    done
+  done
+  while [ $running -gt 0 ]; do wait -n || failed=1; running=$((running - 1)); done
+  [ $failed -eq 0 ] || { echo "study: some runs failed (above); the tables use the reports that exist" >&2; }
+fi
+$G study-tables --dir "$OUT" --out "$OUT/tables.md"
+[ "${failed:-0}" -eq 0 ]
