@@ -64,7 +64,7 @@ if [ $tables_only -eq 0 ]; then
   mkdir -p "$RUNS/data"
   base=(--config configs/study/base.pbtxt --log-level warn)
   [ -d "$RUNS/data/train" ] || $G synth "${base[@]}" --out "$RUNS/data/train" >/dev/null
-  [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=32 --set synth.seed=2 >/dev/null
+  [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2 >/dev/null
   [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null
   failed=0 running=0
   for v in "${VARIANTS[@]}"; do
