@@ -171,12 +171,14 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   for (const char* target : {"net_action", "synthetic_factors"}) {
     const std::string t = std::string("disentanglement.") + target + ".";
     Table(&md, r, fmt::format("Table 1 analogue: disentanglement against {}", target == std::string("net_action") ? "the 7-D net action" : "the 15 ground-truth factors"),
-          main, {{"Modularity", t + "modularity_group"}, {"MIG", t + "mig"}, {"DCI", t + "dci_d_group"}},
-          {{"n4", {0.86, 0.68, 0.88}}, {"n1", {kNone, kNone, 0.48}}});
+          main, {{"Modularity", t + "modularity_group"}, {"MIG", t + "mig"}, {"DCI", t + "dci_d_group"},
+                 {"DCI (units)", t + "dci_d_unit"}},
+          {{"n4", {0.86, 0.68, 0.88, kNone}}, {"n1", {kNone, kNone, 0.48, kNone}}});
     md += "Paper's ordering (N = 4 above N = 1): " +
           Ordering(r.Get("n4", t + "modularity_group"), r.Get("n1", t + "modularity_group"), true, "Modularity") + "; " +
           Ordering(r.Get("n4", t + "mig"), r.Get("n1", t + "mig"), true, "MIG") + "; " +
-          Ordering(r.Get("n4", t + "dci_d_group"), r.Get("n1", t + "dci_d_group"), true, "DCI") + ".\n\n";
+          Ordering(r.Get("n4", t + "dci_d_unit"), r.Get("n1", t + "dci_d_unit"), true, "DCI over code units") +
+          " (the group-level D of a one-group code is 0 by construction, so N = 1 is compared on units).\n\n";
   }
   Table(&md, r, "Table 2 analogue: causal separation (noise interventions)", main,
         {{"Diag", "causal.noise.diag"}, {"Leakage", "causal.noise.leakage"}, {"Cross-R^2", "causal.cross_r2"}},
