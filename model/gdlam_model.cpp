@@ -26,6 +26,17 @@ torch::Tensor OracleCode(const torch::Tensor& values, int64_t N, int64_t T, int6
   return torch::nn::functional::normalize(a, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
 }
 
+namespace {
+GroupedPredictorOptions::GlobalCondition GlobalConditionOf(const pb::PredictorConfig& p) {
+  using GC = GroupedPredictorOptions::GlobalCondition;
+  switch (p.global_condition()) {
+    case pb::PredictorConfig::MEAN: return GC::kMean;
+    case pb::PredictorConfig::CODE_FREE: return GC::kCodeFree;
+    default: return GC::kConcat;
+  }
+}
+}  // namespace
+
 std::vector<std::pair<std::string, double>> CodeDiagnostics(const GroupLatents& l) {
   torch::NoGradGuard g;
   const double spread = (1 - l.a.mean(0).pow(2).sum(-1)).mean().item<double>();  // a is unit per token
@@ -73,6 +84,7 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
                                                                 .depth(p.depth())
                                                                 .heads(p.num_heads())
                                                                 .mlp_ratio(p.mlp_ratio())
+                                                                .global_condition(GlobalConditionOf(p))
                                                                 .gate(SpatialGateOptions(N, d, G)
                                                                           .gate_grid(p.gate_grid())
                                                                           .hidden(p.gate_hidden())

@@ -71,7 +71,11 @@ GroupedPredictorImpl::GroupedPredictorImpl(const GroupedPredictorOptions& o) : o
   const int64_t W = o.width(), d = o.latent_dim(), N = o.groups(), T = o.tokens_per_group();
   in_proj = register_module("in_proj", torch::nn::Linear(d, W));
   pos2d = register_buffer("pos2d", Sinusoidal2d(o.grid(), o.grid(), W));
-  agc_proj = register_module("agc_proj", torch::nn::Linear(N * T * d, W));  // a_gc pooled from [a^1 ... a^N]
+  using GC = GroupedPredictorOptions::GlobalCondition;
+  if (o.global_condition() == GC::kCodeFree)  // a_gc reads no code: initialised like a Linear bias
+    agc_const = register_parameter("agc_const", UniformInit({W}, N * T * d));
+  else  // a_gc pooled from [a^1 ... a^N]: their concatenation, or their mean over the groups
+    agc_proj = register_module("agc_proj", torch::nn::Linear(o.global_condition() == GC::kMean ? T * d : N * T * d, W));
   blocks = register_module("blocks", torch::nn::ModuleList());
   for (int64_t i = 0; i < o.depth(); ++i) blocks->push_back(GroupedDiTBlock(W, o.heads(), o.mlp_ratio(), N, d, T));
   out_norm = register_module("out_norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({W})));
@@ -87,7 +91,13 @@ GroupedPredictorImpl::GroupedPredictorImpl(const GroupedPredictorOptions& o) : o
 Prediction GroupedPredictorImpl::forward(const torch::Tensor& z, const torch::Tensor& a) {
   // z: [B, P, d], a: [B, N, tau, d]
   auto x = in_proj(z) + pos2d;
-  auto a_gc = agc_proj(a.flatten(1));
+  using GC = GroupedPredictorOptions::GlobalCondition;
+  torch::Tensor a_gc;  // [B, W]
+  switch (options.global_condition()) {
+    case GC::kConcat: a_gc = agc_proj(a.flatten(1)); break;
+    case GC::kMean: a_gc = agc_proj(a.mean(1).flatten(1)); break;
+    case GC::kCodeFree: a_gc = agc_const.unsqueeze(0).expand({z.size(0), -1}); break;
+  }
   auto gates = gate(a);  // [B, N, P], shared by every block
   for (const auto& block : *blocks) x = block->as<GroupedDiTBlock>()->forward(x, a_gc, a, gates);
   auto delta = out_proj(out_norm(x));

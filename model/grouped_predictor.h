@@ -14,6 +14,9 @@
 namespace gdlam::model {
 
 struct GroupedPredictorOptions {
+  /// What a_gc reads (model.predictor.global_condition): the concatenated groups, their mean,
+  /// or nothing (a learned vector).
+  enum class GlobalCondition { kConcat, kMean, kCodeFree };
   GroupedPredictorOptions(int64_t latent_dim, int64_t groups, int64_t grid)
       : latent_dim_(latent_dim), groups_(groups), grid_(grid) {}
   TORCH_ARG(int64_t, latent_dim);
@@ -24,6 +27,7 @@ struct GroupedPredictorOptions {
   TORCH_ARG(int64_t, depth) = 12;
   TORCH_ARG(int64_t, heads) = 8;
   TORCH_ARG(double, mlp_ratio) = 4;
+  TORCH_ARG(GlobalCondition, global_condition) = GlobalCondition::kConcat;
   TORCH_ARG(SpatialGateOptions, gate) = SpatialGateOptions(1, 1, 1);
 };
 
@@ -71,6 +75,7 @@ class GroupedPredictorImpl : public torch::nn::Module {
   GroupedPredictorOptions options;
   torch::nn::Linear in_proj{nullptr}, agc_proj{nullptr}, out_proj{nullptr};
   torch::Tensor pos2d;  // buffer [P, W]
+  torch::Tensor agc_const;  // [W]: a_gc when global_condition is kCodeFree (no agc_proj then)
   torch::nn::ModuleList blocks{nullptr};
   torch::nn::LayerNorm out_norm{nullptr};
   SpatialGate gate{nullptr};

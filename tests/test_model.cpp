@@ -83,6 +83,35 @@ TEST(Model, PredictorStartsAsTheIdentityWithClosedGates) {
   EXPECT_EQ(out.gates.sizes(), (std::vector<int64_t>{3, 4, 64}));
 }
 
+TEST(Model, CodeFreeGlobalConditionRoutesEveryGroupThroughItsGate) {
+  // model.predictor.global_condition: with every gate shut exactly (final bias -1e4, sigmoid 0),
+  // a CODE_FREE predictor's output cannot depend on the code; with CONCAT (the default) and MEAN
+  // the AdaLN path reaches every token ungated and it does. With open gates CODE_FREE does too.
+  using GC = GroupedPredictorOptions::GlobalCondition;
+  auto unit = [](torch::Tensor t) {
+    return torch::nn::functional::normalize(t, torch::nn::functional::NormalizeFuncOptions().dim(-1));
+  };
+  auto z = unit(torch::randn({3, 64, 32}));
+  auto a1 = unit(torch::randn({3, 4, 1, 32})), a2 = unit(torch::randn({3, 4, 1, 32}));
+  auto responds = [&](GC gc, double gate_bias) {
+    torch::manual_seed(3);
+    GroupedPredictor pred(GroupedPredictorOptions(32, 4, 8).width(64).depth(2).heads(2).global_condition(gc).gate(
+        SpatialGateOptions(4, 32, 8).hidden(16).init_bias(gate_bias)));
+    EXPECT_EQ(pred->agc_proj.is_empty(), gc == GC::kCodeFree);
+    torch::NoGradGuard g;
+    pred->out_proj->weight.normal_(0, 0.1);  // leave the identity, so the stream is seen
+    return !torch::allclose(pred(z, a1).z, pred(z, a2).z, 1e-5, 1e-6);
+  };
+  EXPECT_TRUE(responds(GC::kConcat, -1e4)) << "CONCAT: the AdaLN path should reach the tokens";
+  EXPECT_TRUE(responds(GC::kMean, -1e4)) << "MEAN: the AdaLN path should reach the tokens";
+  EXPECT_FALSE(responds(GC::kCodeFree, -1e4)) << "CODE_FREE: shut gates must block the code";
+  EXPECT_TRUE(responds(GC::kCodeFree, 0)) << "CODE_FREE: open gates must pass the code";
+  // The config switch reaches the model.
+  GdlamModel m(Smoke({"model.predictor.global_condition=CODE_FREE"}));
+  EXPECT_TRUE(m->predictor->agc_proj.is_empty());
+  EXPECT_EQ(m->predictor->agc_const.size(0), m->predictor->options.width());
+}
+
 TEST(Losses, KlOfKnownGaussians) {
   // mu = (1, 0), logvar = (0, ln 2): 0.5 [(1 + 1 - 1 - 0) + (0 + 2 - 1 - ln 2)] = 1 - 0.5 ln 2
   auto mu = torch::tensor({1.0f, 0.0f}).view({1, 1, 1, 2});
