@@ -12,6 +12,7 @@
 
 #include "common/atomic_file.h"  // WriteFileAtomic
 #include "common/error.h"        // GDLAM_CHECK, UserError
+#include "eval/pictures.h"       // WriteLinePlot, Series
 
 namespace gdlam::eval {
 
@@ -72,6 +73,13 @@ double Number(const json& r, const std::string& dotted) {
   return p->is_number() ? p->get<double>() : kNone;
 }
 
+json ReadReport(const fs::path& p) {
+  std::ifstream f(p);
+  json r = json::parse(f, nullptr, false);
+  GDLAM_CHECK(!r.is_discarded() && r.is_object(), "{}: not a JSON report (damaged? rerun that run's eval)", p.string());
+  return r;
+}
+
 class Reports {
  public:
   explicit Reports(const std::string& dir) {
@@ -85,10 +93,7 @@ class Reports {
           seeds.push_back(e.path() / "report.json");
       std::sort(seeds.begin(), seeds.end());
       for (const auto& p : seeds) {
-        std::ifstream f(p);
-        json r = json::parse(f, nullptr, false);
-        GDLAM_CHECK(!r.is_discarded() && r.is_object(), "{}: not a JSON report (damaged? rerun that run's eval)", p.string());
-        by_variant_[v.name].push_back(std::move(r));
+        by_variant_[v.name].push_back(ReadReport(p));
         ++count_;
       }
     }
@@ -158,6 +163,42 @@ void Table(std::string* md, const Reports& r, const std::string& title, const st
   *md += "\n";
 }
 
+// The picture of one run's learning: the reports of its kept checkpoints
+// (<seed dir>/over_training/step-<N>/report.json, scripts/study.sh --over-training) as a table and
+// over_training.png beside them. Returns the number of reports read.
+int OverTraining(std::string* md, const fs::path& seed_dir, const std::string& label, const fs::path& md_dir) {
+  const fs::path od = seed_dir / "over_training";
+  if (!fs::is_directory(od)) return 0;
+  std::vector<std::pair<double, json>> steps;
+  for (const auto& e : fs::directory_iterator(od))
+    if (e.is_directory() && fs::exists(e.path() / "report.json")) {
+      json r = ReadReport(e.path() / "report.json");
+      const double step = Number(r, "source.step");
+      GDLAM_CHECK(std::isfinite(step), "{}: no source.step", (e.path() / "report.json").string());
+      steps.emplace_back(step, std::move(r));
+    }
+  if (steps.empty()) return 0;
+  std::sort(steps.begin(), steps.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  Series probe{"probe NMSE ID", {}, {}}, ksg{"KSG (bits)", {}, {}}, ratio{"Diag / Leakage", {}, {}};
+  *md += fmt::format("### Over training: {}\n\n| step | probe NMSE ID | probe OOD | KSG (bits) | Diag | Leakage | Diag / Leakage | Cross-R^2 |\n"
+                     "|---|---|---|---|---|---|---|---|\n", label);
+  for (const auto& [step, r] : steps) {
+    const double d = Number(r, "causal.noise.diag"), l = Number(r, "causal.noise.leakage");
+    const double q = l > 0 ? d / l : kNone;
+    auto c = [](double v) { return Cell(Stat{v, kNone, std::isfinite(v) ? 1 : 0}); };
+    *md += fmt::format("| {} | {} | {} | {} | {} | {} | {} | {} |\n", int64_t(step), c(Number(r, "information.probe_nmse_id")),
+                       c(Number(r, "information.probe_nmse_ood")), c(Number(r, "information.ksg")), c(d), c(l), c(q),
+                       c(Number(r, "causal.cross_r2")));
+    for (auto [series, v] : {std::pair{&probe, Number(r, "information.probe_nmse_id")},
+                             std::pair{&ksg, Number(r, "information.ksg")}, std::pair{&ratio, q}})
+      if (std::isfinite(v)) series->x.push_back(step), series->y.push_back(v);
+  }
+  const fs::path picture = seed_dir / "over_training.png";
+  WriteLinePlot(picture.string(), "over training: " + label, "step", "value", {probe, ksg, ratio});
+  *md += fmt::format("\n![over training: {}]({})\n\n", label, fs::relative(picture, md_dir).generic_string());
+  return int(steps.size());
+}
+
 }  // namespace
 
 int WriteStudyTables(const std::string& dir, const std::string& out) {
@@ -212,7 +253,18 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   std::vector<std::string> missing;
   for (const auto& v : Variants())
     if (r.seeds(v.name) == 0) missing.push_back(v.name);
-  if (!missing.empty()) md += fmt::format("Not run yet: {}.\n", fmt::join(missing, ", "));
+  if (!missing.empty()) md += fmt::format("Not run yet: {}.\n\n", fmt::join(missing, ", "));
+  // Learning over one run's checkpoints, for every run that has them.
+  const fs::path md_dir = fs::absolute(fs::path(out)).parent_path();
+  for (const auto& v : Variants()) {
+    const fs::path vd = fs::path(dir) / v.name;
+    if (!fs::is_directory(vd)) continue;
+    std::vector<fs::path> seeds;
+    for (const auto& e : fs::directory_iterator(vd))
+      if (e.is_directory() && e.path().filename().string().rfind("seed", 0) == 0) seeds.push_back(e.path());
+    std::sort(seeds.begin(), seeds.end());
+    for (const auto& sd : seeds) OverTraining(&md, fs::absolute(sd), std::string(v.name) + " " + sd.filename().string(), md_dir);
+  }
   WriteFileAtomic(out, md);
   return r.count();
 }

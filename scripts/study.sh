@@ -6,6 +6,10 @@
 #   scripts/study.sh                 run what is missing, then rebuild the tables
 #   scripts/study.sh --tables-only   rebuild docs/study/tables.md from the saved reports
 #   scripts/study.sh --only n4,n1    these variants only
+#   scripts/study.sh --over-training n4
+#                                    evaluate every kept checkpoint of these variants' runs
+#                                    (no training) into <variant>/seed<k>/over_training/, then
+#                                    the tables, which add probe NMSE and Diag/Leakage per step
 #
 # Resumable: a run whose report exists is skipped, an interrupted one continues from its newest
 # good checkpoint (--resume auto), so the study can span several sittings. Reports (report.json,
@@ -23,11 +27,12 @@ read -r -a EXTRA <<< "${STUDY_SET:-}"
 read -r -a EVAL_EXTRA <<< "${STUDY_EVAL_SET:-}"
 VARIANTS=(n4 n1 n1-wide n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
           no-antileak weights-x0.5 weights-x2)
-tables_only=0
+tables_only=0 over=0
 while [ $# -gt 0 ]; do
   case $1 in
     --tables-only) tables_only=1 ;;
     --only) shift; IFS=, read -r -a VARIANTS <<< "$1" ;;
+    --over-training) shift; over=1; IFS=, read -r -a VARIANTS <<< "$1" ;;
     *) echo "study.sh: unknown argument $1 (see the header of $0)" >&2; exit 2 ;;
   esac
   shift
@@ -60,6 +65,32 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
   echo "study: $v seed $k: $((SECONDS - t0)) s"
 }
 
+one_checkpoint() {  # VARIANT SEED CHECKPOINT: the report of one kept checkpoint (no pictures)
+  local out=$OUT/$1/seed$2/over_training/$(basename "$3")
+  [ -f "$out/report.json" ] && { echo "study: $1 seed $2 $(basename "$3"): done, skipped"; return 0; }
+  rm -rf "$out.partial" && mkdir -p "$(dirname "$out")"
+  $G eval --checkpoint "$3" --data "$RUNS/data/held" --ood "$RUNS/data/ood" --out "$out.partial" --name "$1 $(basename "$3")" \
+    "${EVAL_EXTRA[@]}" --log-level warn > "$out.log" 2>&1 || { echo "study: eval of $3 failed, see $out.log" >&2; return 1; }
+  find "$out.partial" -type f ! -name report.json ! -name report.md -delete  # ~1 MB of pictures and pairs each
+  rm -rf "$out" "$out.log" && mv "$out.partial" "$out"
+  echo "study: $1 seed $2 $(basename "$3")"
+}
+
+if [ $over -eq 1 ]; then
+  failed=0 running=0
+  for v in "${VARIANTS[@]}"; do
+    for k in $(seeds "$v"); do
+      for c in "$RUNS/$v/seed$k"/step-*; do
+        [ -f "$c/manifest.pb" ] || continue
+        if [ $running -ge "$JOBS" ]; then wait -n || failed=1; running=$((running - 1)); fi
+        one_checkpoint "$v" "$k" "$c" &
+        running=$((running + 1))
+      done
+    done
+  done
+  while [ $running -gt 0 ]; do wait -n || failed=1; running=$((running - 1)); done
+  tables_only=1
+fi
 if [ $tables_only -eq 0 ]; then
   mkdir -p "$RUNS/data"
   base=(--config configs/study/base.pbtxt --log-level warn)

@@ -297,6 +297,19 @@ study)  # the CI miniature of scripts/study.sh: two variants, a few steps, table
   # Resumable: a second call skips the finished runs; the tables come from the reports alone.
   bash "$src/scripts/study.sh" --only n4,no-mx > study2.log 2>&1 || fail "study.sh again: $(cat study2.log)"
   [ "$(grep -c 'done, skipped' study2.log)" = 2 ] || fail "finished runs were not skipped: $(cat study2.log)"
+  # One run's learning over its kept checkpoints (steps 3 and 6): a report each, a table, a picture.
+  bash "$src/scripts/study.sh" --over-training n4 > study-over.log 2>&1 || fail "study.sh --over-training: $(cat study-over.log)"
+  for c in 3 6; do
+    r=$STUDY_OUT/n4/seed1/over_training/step-00000000$c
+    "$check" stat "$r/report.json" information.probe_nmse_id causal.noise.diag causal.noise.leakage
+    [ "$("$check" get "$r/report.json" source.step)" = $c ] || fail "$r evaluated another step"
+    [ ! -e "$r/gates.png" ] || fail "the pictures of $r were kept"
+    grep -q "^| $c | [0-9]" "$STUDY_OUT/tables.md" || fail "no row for step $c: $(cat "$STUDY_OUT/tables.md")"
+  done
+  grep -q "^### Over training: n4 seed1" "$STUDY_OUT/tables.md" || fail "no over-training table"
+  png "$STUDY_OUT/n4/seed1/over_training.png"
+  bash "$src/scripts/study.sh" --over-training n4 > study-over2.log 2>&1 || fail "study.sh --over-training again"
+  [ "$(grep -c 'done, skipped' study-over2.log)" = 2 ] || fail "evaluated checkpoints were not skipped: $(cat study-over2.log)"
   cp "$STUDY_OUT/tables.md" tables-1.md
   rm -rf "$STUDY_RUNS"
   bash "$src/scripts/study.sh" --tables-only > study3.log 2>&1 || fail "study.sh --tables-only: $(cat study3.log)"
