@@ -245,10 +245,11 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   std::map<std::string, std::vector<double>> paper;
   for (const auto& v : Variants()) {
     all.push_back(v.name);
-    paper[v.name] = {v.dci, v.leakage, v.ksg};
+    paper[v.name] = {v.dci, kNone, v.leakage, v.ksg};
   }
   Table(&md, r, "Ablations: DCI (net action), Leakage, MI-KSG", all,
-        {{"DCI", "disentanglement.net_action.dci_d_group"}, {"Leakage", "causal.noise.leakage"}, {"KSG", "information.ksg"}},
+        {{"DCI", "disentanglement.net_action.dci_d_group"}, {"DCI (units)", "disentanglement.net_action.dci_d_unit"},
+         {"Leakage", "causal.noise.leakage"}, {"KSG", "information.ksg"}},
         paper);
   std::vector<std::string> missing;
   for (const auto& v : Variants())

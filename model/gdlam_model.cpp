@@ -89,6 +89,7 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
                                                                           .gate_grid(p.gate_grid())
                                                                           .hidden(p.gate_hidden())
                                                                           .init_bias(p.gate_init_bias())
+                                                                          .compete(p.gate_competition())
                                                                           .nonzero_init(m.ablation().nonzero_gate_init())
                                                                           .uniform(m.ablation().uniform_gate()))));
   pixel_decoder = register_module("pixel_decoder", PixelDecoder(d, m.pixel_decoder().width(), G, arch_.patch));

@@ -31,7 +31,13 @@ torch::Tensor SpatialGateImpl::forward(const torch::Tensor& a) {
   auto h = torch::gelu(torch::einsum("bnd,ndh->bnh", {pooled, w1}) + b1);
   h = torch::gelu(torch::einsum("bnh,nhk->bnk", {h, w2}) + b2);
   auto logits = torch::einsum("bnh,nhk->bnk", {h, w3}) + b3;  // [B, N, g*g]
-  auto mask = torch::sigmoid(logits).reshape({B * N, 1, g, g});
+  torch::Tensor mask;
+  if (options.compete()) {  // softmax over [logit_1 .. logit_N, 0]: groups compete for each cell
+    auto with_none = torch::cat({logits, torch::zeros({B, 1, g * g}, logits.options())}, 1);
+    mask = torch::softmax(with_none, 1).narrow(1, 0, N).reshape({B * N, 1, g, g});
+  } else {
+    mask = torch::sigmoid(logits).reshape({B * N, 1, g, g});
+  }
   namespace F = torch::nn::functional;
   if (g != G)
     mask = F::interpolate(mask, F::InterpolateFuncOptions()

@@ -19,6 +19,10 @@ struct SpatialGateOptions {
   TORCH_ARG(double, init_bias) = -4;
   TORCH_ARG(bool, nonzero_init) = false;  // ablation: random final layer, bias 0
   TORCH_ARG(bool, uniform) = false;       // ablation: every gate is exactly 1
+  // Not the paper (model.predictor.gate_competition): per mask cell, a softmax over the N groups'
+  // logits and one fixed "no group" logit 0 replaces the independent sigmoids, so the groups
+  // compete for each region; with the final bias -4 every gate still starts near closed.
+  TORCH_ARG(bool, compete) = false;
 };
 
 class SpatialGateImpl : public torch::nn::Module {

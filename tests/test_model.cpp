@@ -209,6 +209,30 @@ TEST(Model, UniformGateAblationGivesOnes) {
   EXPECT_GT(nz->predictor->gate->w3.abs().sum().item<float>(), 0);
 }
 
+TEST(Model, CompetingGatesAreASoftmaxOverGroupsAndNoGroup) {
+  // model.predictor.gate_competition: per cell softmax over [logit_1 .. logit_N, 0].
+  SpatialGate gate(SpatialGateOptions(4, 32, 8).gate_grid(8).hidden(16).compete(true));
+  auto a = torch::randn({2, 4, 1, 32});
+  // At the init (zero final weights, bias -4): e^-4 / (1 + 4 e^-4) = 0.017065 everywhere.
+  EXPECT_NEAR(gate(a).min().item<double>(), 0.017065, 1e-5);
+  EXPECT_NEAR(gate(a).max().item<double>(), 0.017065, 1e-5);
+  {
+    torch::NoGradGuard g;
+    gate->b3.zero_();
+    gate->b3[0].fill_(2.0);  // group 0 logit 2, the others 0: e^2 / (e^2 + 4) and 1 / (e^2 + 4)
+  }
+  auto m = gate(a);
+  EXPECT_NEAR(m.select(1, 0).mean().item<double>(), 0.648786, 1e-5);
+  EXPECT_NEAR(m.select(1, 2).mean().item<double>(), 0.087803, 1e-5);
+  {
+    torch::NoGradGuard g;
+    gate->w3.normal_(0, 3.0);  // any logits: the N gates of a cell never sum above 1
+  }
+  EXPECT_LT(gate(a).sum(1).max().item<double>(), 1.0);
+  GdlamModel model(Smoke({"model.predictor.gate_competition=true"}));
+  EXPECT_TRUE(model->predictor->gate->options.compete());
+}
+
 TEST(Model, ShapesForEveryGroupCountAndBothTokenizers) {
   for (const char* kind : {"DINOV2", "PATCH"})
     for (int N : {1, 2, 4, 8}) {
