@@ -80,6 +80,15 @@ json ReadReport(const fs::path& p) {
   return r;
 }
 
+// The seed<k> folders of one variant's folder, sorted.
+std::vector<fs::path> SeedDirs(const fs::path& variant_dir) {
+  std::vector<fs::path> seeds;
+  for (const auto& e : fs::directory_iterator(variant_dir))
+    if (e.is_directory() && e.path().filename().string().rfind("seed", 0) == 0) seeds.push_back(e.path());
+  std::sort(seeds.begin(), seeds.end());
+  return seeds;
+}
+
 class Reports {
  public:
   explicit Reports(const std::string& dir) {
@@ -87,13 +96,9 @@ class Reports {
     for (const auto& v : Variants()) {
       const fs::path vd = fs::path(dir) / v.name;
       if (!fs::is_directory(vd)) continue;
-      std::vector<fs::path> seeds;
-      for (const auto& e : fs::directory_iterator(vd))
-        if (e.is_directory() && e.path().filename().string().rfind("seed", 0) == 0 && fs::exists(e.path() / "report.json"))
-          seeds.push_back(e.path() / "report.json");
-      std::sort(seeds.begin(), seeds.end());
-      for (const auto& p : seeds) {
-        by_variant_[v.name].push_back(ReadReport(p));
+      for (const auto& sd : SeedDirs(vd)) {
+        if (!fs::exists(sd / "report.json")) continue;
+        by_variant_[v.name].push_back(ReadReport(sd / "report.json"));
         ++count_;
       }
     }
@@ -260,11 +265,7 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   for (const auto& v : Variants()) {
     const fs::path vd = fs::path(dir) / v.name;
     if (!fs::is_directory(vd)) continue;
-    std::vector<fs::path> seeds;
-    for (const auto& e : fs::directory_iterator(vd))
-      if (e.is_directory() && e.path().filename().string().rfind("seed", 0) == 0) seeds.push_back(e.path());
-    std::sort(seeds.begin(), seeds.end());
-    for (const auto& sd : seeds) OverTraining(&md, fs::absolute(sd), std::string(v.name) + " " + sd.filename().string(), md_dir);
+    for (const auto& sd : SeedDirs(vd)) OverTraining(&md, fs::absolute(sd), std::string(v.name) + " " + sd.filename().string(), md_dir);
   }
   WriteFileAtomic(out, md);
   return r.count();

@@ -65,6 +65,16 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
   echo "study: $v seed $k: $((SECONDS - t0)) s"
 }
 
+# A pool of $JOBS background jobs: spawn CMD... starts one when a slot is free, drain waits for all;
+# a failed job sets failed=1.
+failed=0 running=0
+spawn() {
+  if [ $running -ge "$JOBS" ]; then wait -n || failed=1; running=$((running - 1)); fi
+  "$@" &
+  running=$((running + 1))
+}
+drain() { while [ $running -gt 0 ]; do wait -n || failed=1; running=$((running - 1)); done; }
+
 one_checkpoint() {  # VARIANT SEED CHECKPOINT: the report of one kept checkpoint (no pictures)
   local out=$OUT/$1/seed$2/over_training/$(basename "$3")
   [ -f "$out/report.json" ] && { echo "study: $1 seed $2 $(basename "$3"): done, skipped"; return 0; }
@@ -77,18 +87,14 @@ one_checkpoint() {  # VARIANT SEED CHECKPOINT: the report of one kept checkpoint
 }
 
 if [ $over -eq 1 ]; then
-  failed=0 running=0
   for v in "${VARIANTS[@]}"; do
     for k in $(seeds "$v"); do
       for c in "$RUNS/$v/seed$k"/step-*; do
-        [ -f "$c/manifest.pb" ] || continue
-        if [ $running -ge "$JOBS" ]; then wait -n || failed=1; running=$((running - 1)); fi
-        one_checkpoint "$v" "$k" "$c" &
-        running=$((running + 1))
+        if [ -f "$c/manifest.pb" ]; then spawn one_checkpoint "$v" "$k" "$c"; fi
       done
     done
   done
-  while [ $running -gt 0 ]; do wait -n || failed=1; running=$((running - 1)); done
+  drain
   tables_only=1
 fi
 if [ $tables_only -eq 0 ]; then
@@ -97,15 +103,10 @@ if [ $tables_only -eq 0 ]; then
   [ -d "$RUNS/data/train" ] || $G synth "${base[@]}" --out "$RUNS/data/train" >/dev/null
   [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2 >/dev/null
   [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null
-  failed=0 running=0
   for v in "${VARIANTS[@]}"; do
-    for k in $(seeds "$v"); do
-      if [ $running -ge "$JOBS" ]; then wait -n || failed=1; running=$((running - 1)); fi
-      one "$v" "$k" &
-      running=$((running + 1))
-    done
+    for k in $(seeds "$v"); do spawn one "$v" "$k"; done
   done
-  while [ $running -gt 0 ]; do wait -n || failed=1; running=$((running - 1)); done
+  drain
   [ $failed -eq 0 ] || { echo "study: some runs failed (above); the tables use the reports that exist" >&2; }
 fi
 $G study-tables --dir "$OUT" --out "$OUT/tables.md"
