@@ -37,7 +37,7 @@ CausalSubject GdlamSubject(model::GdlamModel& m, const torch::Tensor& c_t) {
     return from_model(Renorm(to_model(a)));
   };
   if (N > 1) {
-    s.gates = [m, to_model](const torch::Tensor& a) mutable { return m->Gates(to_model(a)); };
+    s.gates = [m, c_t, to_model](const torch::Tensor& a) mutable { return m->Gates(c_t, to_model(a)); };
   } else {
     // Appendix H: monolithic models get a fixed half-image split (left / right token columns).
     auto cols = torch::arange(G).repeat({G});  // column of each token, row-major grid
@@ -48,25 +48,31 @@ CausalSubject GdlamSubject(model::GdlamModel& m, const torch::Tensor& c_t) {
   return s;
 }
 
-double ResponseSums::Diag() const {
-  double s = 0;
-  for (int j = 0; j < groups; ++j) s += M(j, j);
-  return s / groups;
+double ResponseSums::DiagOf(const std::vector<double>& s) const {
+  double d = 0;
+  for (int j = 0; j < groups; ++j) d += Mean(s, j, j);
+  return d / groups;
 }
 
-double ResponseSums::Leakage() const {
+double ResponseSums::LeakageOf(const std::vector<double>& s) const {
   if (groups < 2) return 0;
-  double s = 0;
+  double l = 0;
   for (int i = 0; i < groups; ++i)
     for (int j = 0; j < groups; ++j)
-      if (i != j) s += M(i, j);
-  return s / (double(groups) * (groups - 1));
+      if (i != j) l += Mean(s, i, j);
+  return l / (double(groups) * (groups - 1));
 }
 
-std::vector<double> ResponseSums::Matrix() const {
+std::vector<double> ResponseSums::MatrixOf(const std::vector<double>& s) const {
   std::vector<double> out(size_t(groups) * size_t(groups));
   for (int i = 0; i < groups; ++i)
-    for (int j = 0; j < groups; ++j) out[size_t(i * groups + j)] = M(i, j);
+    for (int j = 0; j < groups; ++j) out[size_t(i * groups + j)] = Mean(s, i, j);
+  return out;
+}
+
+std::vector<double> ResponseSums::Floor() const {
+  std::vector<double> out(floor.size(), 0.0);
+  for (size_t i = 0; i < floor.size(); ++i) out[i] = floor_count > 0 ? floor[i] / floor_count : 0.0;
   return out;
 }
 
@@ -76,16 +82,23 @@ void AccumulateResponse(const CausalSubject& s, const torch::Tensor& a, const to
   GDLAM_ASSERT(out->groups == s.groups && j >= 0 && j < s.groups, "response sums for {} groups, intervention {}",
                out->groups, j);
   torch::NoGradGuard no_grad;
-  const auto base = s.decode(a);                     // [B, P, F]
-  const auto gate = s.gates(a).unsqueeze(-1);        // [B, N, P, 1]
-  const auto a_new = s.reencode(s.decode(a_j));      // a': the code re-inferred from the intervened prediction
-  const auto diff = (s.decode(a_new) - base).unsqueeze(1);                        // [B, 1, P, F]
-  const auto num = (gate * diff).flatten(2).norm(2, -1);                          // [B, N]
-  const auto den = (gate * base.unsqueeze(1)).flatten(2).norm(2, -1) + eps0;      // [B, N]
-  const auto m = (num / den).sum(0).to(torch::kDouble).contiguous();              // [N]
-  const double* p = m.data_ptr<double>();
-  for (int i = 0; i < s.groups; ++i) out->sum[size_t(i * s.groups + j)] += p[i];
+  const auto base = s.decode(a);                       // D(z, a) [B, P, F]
+  const auto base_rt = s.decode(s.reencode(base));     // D(z, a'_0): the unintervened round trip
+  const auto gate = s.gates(a).unsqueeze(-1);          // [B, N, P, 1]
+  const auto moved = s.decode(s.reencode(s.decode(a_j)));  // D(z, a'), a' re-inferred from the intervened prediction
+  const auto den = (gate * base.unsqueeze(1)).flatten(2).norm(2, -1) + eps0;  // [B, N]
+  auto response = [&](const torch::Tensor& from, const torch::Tensor& to) {   // [N] sums over samples
+    const auto num = (gate * (to - from).unsqueeze(1)).flatten(2).norm(2, -1);  // [B, N]
+    return (num / den).sum(0).to(torch::kDouble).contiguous();
+  };
+  const auto m = response(base, moved), m_rt = response(base_rt, moved), fl = response(base, base_rt);
+  for (int i = 0; i < s.groups; ++i) {
+    out->sum[size_t(i * s.groups + j)] += m[i].item<double>();
+    out->sum_rt[size_t(i * s.groups + j)] += m_rt[i].item<double>();
+    out->floor[size_t(i)] += fl[i].item<double>();
+  }
   out->count[size_t(j)] += double(a.size(0));
+  out->floor_count += double(a.size(0));
 }
 
 torch::Tensor NoiseIntervention(const CausalSubject& s, const torch::Tensor& a, int j, double sigma,

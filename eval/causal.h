@@ -34,23 +34,47 @@ CausalSubject GdlamSubject(model::GdlamModel& m, const torch::Tensor& c_t);
 /// The code a [B, N, tau, d] in the subject's [B, N', U'] layout (the half split for N = 1).
 torch::Tensor SubjectCode(const torch::Tensor& a);
 
-/// Sums over samples of M_ij (row i = responding group, column j = intervened group).
+/// Sums over samples of M_ij (row i = responding group, column j = intervened group), in two
+/// readings of Appendix H (1) (DESIGN 8):
+///  - literal: D(z, a') - D(z, a), a' the code re-encoded from the intervened prediction and a the
+///    code of the true pair. With no intervention at all it is not 0 but the round-trip error
+///    || D(z, E(z, D(z, a))) - D(z, a) ||, the same for every j: the "floor".
+///  - from the round trip: D(z, a') - D(z, a'_0), a'_0 = E(z, D(z, a)) the unintervened code
+///    through the same decode and re-encode, so that no intervention gives M = 0.
 struct ResponseSums {
   int groups = 0;
-  std::vector<double> sum;  // [N * N] row-major
-  std::vector<double> count;  // [N] samples accumulated per column j
-  explicit ResponseSums(int n = 0) : groups(n), sum(size_t(n) * size_t(n), 0.0), count(size_t(n), 0.0) {}
-  double M(int i, int j) const { return count[size_t(j)] > 0 ? sum[size_t(i * groups + j)] / count[size_t(j)] : 0.0; }
+  std::vector<double> sum;     // [N * N] row-major, literal
+  std::vector<double> sum_rt;  // [N * N] row-major, from the round trip
+  std::vector<double> count;   // [N] samples accumulated per column j
+  std::vector<double> floor;   // [N] round-trip error per responding group i, summed per call
+  double floor_count = 0;      // samples in `floor` (every call adds its batch)
+  explicit ResponseSums(int n = 0)
+      : groups(n), sum(size_t(n) * size_t(n), 0.0), sum_rt(sum), count(size_t(n), 0.0), floor(size_t(n), 0.0) {}
+  double M(int i, int j) const { return Mean(sum, i, j); }
+  double MFromRoundTrip(int i, int j) const { return Mean(sum_rt, i, j); }
   /// Diag = (1/N) sum_j M_jj; Leakage = 1/(N(N-1)) sum_{i != j} M_ij (Appendix H (1)).
-  double Diag() const;
-  double Leakage() const;
-  std::vector<double> Matrix() const;  // [N * N] means
+  double Diag() const { return DiagOf(sum); }
+  double Leakage() const { return LeakageOf(sum); }
+  double DiagFromRoundTrip() const { return DiagOf(sum_rt); }
+  double LeakageFromRoundTrip() const { return LeakageOf(sum_rt); }
+  std::vector<double> Matrix() const { return MatrixOf(sum); }  // [N * N] means
+  std::vector<double> MatrixFromRoundTrip() const { return MatrixOf(sum_rt); }
+  std::vector<double> Floor() const;  // [N] mean round-trip error per responding group
+
+ private:
+  double Mean(const std::vector<double>& s, int i, int j) const {
+    return count[size_t(j)] > 0 ? s[size_t(i * groups + j)] / count[size_t(j)] : 0.0;
+  }
+  double DiagOf(const std::vector<double>& s) const;
+  double LeakageOf(const std::vector<double>& s) const;
+  std::vector<double> MatrixOf(const std::vector<double>& s) const;
 };
 
 /// Appendix H (1): for code a [B, N, U] and its intervened copy a_j (group j changed), re-encode
 /// the prediction of a_j and accumulate, per sample and responding group i,
 ///   M_ij = || Gate^(i) (.) (D(z, a') - D(z, a)) ||_2 / (|| Gate^(i) (.) D(z, a) ||_2 + eps0),
-/// Gate^(i) from the unperturbed code, broadcast over features.
+/// Gate^(i) from the unperturbed code, broadcast over features; the same with D(z, a'_0) in place
+/// of D(z, a) (from the round trip), and the floor with D(z, a'_0) in place of D(z, a').
 void AccumulateResponse(const CausalSubject& s, const torch::Tensor& a, const torch::Tensor& a_j, int j, double eps0,
                         ResponseSums* out);
 

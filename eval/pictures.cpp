@@ -97,7 +97,14 @@ void WriteGateGrid(const std::string& path, const std::string& title, const std:
                    const std::vector<std::string>& row_names, const std::vector<std::string>& col_names) {
   const int cell = 128, left = 70, top = 56;
   const int rows = int(cells.size()), cols = rows ? int(cells[0].size()) : 0;
-  cv::Mat img(top + rows * cell + 30, std::max(left + cols * cell + 10, 360), CV_8UC3, kWhite);
+  // Colours run from 0 to the largest gate in the picture, so that the shape of nearly shut gates
+  // (0.02, or 1e-5 under the paper's L_ge) is visible; the caption gives that largest value.
+  float hi = 0;
+  for (const auto& row : cells)
+    for (const auto& g : row)
+      for (float v : g.gate) hi = std::max(hi, v);
+  if (!(hi > 0)) hi = 1;
+  cv::Mat img(top + rows * cell + 30, std::max(left + cols * cell + 10, 420), CV_8UC3, kWhite);
   Text(img, title, {10, 22}, 0.55);
   for (int c = 0; c < cols; ++c) Text(img, col_names[size_t(c)], {left + c * cell + cell / 2, top - 8}, 0.4, kBlack, true);
   for (int r = 0; r < rows; ++r) {
@@ -112,7 +119,7 @@ void WriteGateGrid(const std::string& path, const std::string& title, const std:
       }
       cv::Mat gate(g.grid, g.grid, CV_32FC1, const_cast<float*>(g.gate.data())), up, heat;
       cv::resize(gate, up, {cell, cell}, 0, 0, cv::INTER_NEAREST);
-      up.convertTo(up, CV_8UC1, 255.0);
+      up.convertTo(up, CV_8UC1, 255.0 / double(hi));
       cv::applyColorMap(up, heat, cv::COLORMAP_JET);
       cv::Mat blend;
       cv::addWeighted(base, 0.45, heat, 0.55, 0, blend);
@@ -120,7 +127,7 @@ void WriteGateGrid(const std::string& path, const std::string& title, const std:
       cv::rectangle(img, cv::Rect(left + c * cell, top + r * cell, cell, cell), kWhite);
     }
   }
-  Text(img, "gate 0 (blue) .. 1 (red) over the frame", {10, top + rows * cell + 20}, 0.4);
+  Text(img, "gate 0 (blue) .. " + Fmt(hi) + " (red, the largest gate here) over the frame", {10, top + rows * cell + 20}, 0.4);
   Save(path, img);
 }
 

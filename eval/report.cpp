@@ -119,6 +119,15 @@ std::string RenderMarkdown(const json& r) {
       << FormatStat(At(c, {"resample", "leakage"})) << ". Group-swap sweep: Diag " << FormatStat(At(c, {"swap", "diag"}))
       << ", Leakage " << FormatStat(At(c, {"swap", "leakage"})) << ", largest entry difference from the noise matrix "
       << FormatStat(At(c, {"swap_max_diff"}), 3) << ".\n";
+    if (const auto& rt = At(c, {"noise", "from_round_trip"}); !rt.is_null()) {
+      o << "\nFrom the round trip (DESIGN 8; the change against the unintervened code decoded and re-encoded the same "
+           "way, so no intervention gives 0): noise Diag "
+        << FormatStat(At(rt, {"diag"})) << ", Leakage " << FormatStat(At(rt, {"leakage"})) << "; resampling Diag "
+        << FormatStat(At(c, {"resample", "from_round_trip", "diag"})) << ", Leakage "
+        << FormatStat(At(c, {"resample", "from_round_trip", "leakage"})) << ". Round-trip floor of the literal M per group:";
+      for (const auto& v : At(c, {"noise", "round_trip_floor"})) o << " " << FormatStat(v, 3);
+      o << ".\n";
+    }
     const auto& M = At(c, {"noise", "matrix"});
     if (M.is_array() && !M.empty()) {
       o << "\nResponse matrix M (noise intervention; row i responds, column j intervened):\n\n";
@@ -137,6 +146,15 @@ std::string RenderMarkdown(const json& r) {
     Header(o, {"Model", "Tokenizer MSE↓", "Cosine sim.↑", "Latent MSE↓", "Latent cosine↑"});
     Row(o, {name, FormatStat(At(f, {"tokenizer_mse"}), 4), FormatStat(At(f, {"tokenizer_cos"}), 3), FormatStat(At(f, {"latent_mse"}), 4),
             FormatStat(At(f, {"latent_cos"}), 3)});
+  }
+  if (const auto& g = At(r, {"gate_maps"}); g.is_object()) {
+    o << "\n**Gate maps** (eval/gate_maps.h; not a paper metric): shape distance between the groups' maps "
+      << FormatStat(At(g, {"distance"}), 3) << " (0 = one map shape for all, 1 = disjoint)\n\n";
+    Header(o, {"group", "mean gate", "coverage (1 = even, 1/P = one token)"});
+    const auto& mean = At(g, {"mean"});
+    const auto& cover = At(g, {"coverage"});
+    for (size_t k = 0; k < mean.size() && k < cover.size(); ++k)
+      Row(o, {std::to_string(k), FormatStat(mean[k], 4), FormatStat(cover[k], 3)});
   }
   if (const auto& g = At(r, {"gate_leakage"}); !g.is_null()) {
     o << "\n**Gate leakage (Table \"Sensitivity\")**: fraction of dynamic-group gate mass on the static background: "

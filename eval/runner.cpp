@@ -32,6 +32,7 @@
 #include "eval/encode.h"
 #include "eval/fidelity.h"
 #include "eval/gate_leakage.h"
+#include "eval/gate_maps.h"
 #include "eval/histogram_mi.h"
 #include "eval/ksg.h"
 #include "eval/linear_probe.h"
@@ -54,6 +55,12 @@ namespace {
 
 double Now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+/// Gate maps [B, N, P] of the pairs (x_t, x_t1): eval-mode code on the current frame's tokens.
+torch::Tensor PairGates(model::GdlamModel& m, const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+  auto [e_t, e_t1] = m->EncodeFrames(x_t, x_t1);
+  return m->Gates(e_t.c, m->grouped_encoder(e_t.c, e_t1.c).a);
 }
 
 /// Accumulates wall time per report step and logs each as it ends (progress on long steps).
@@ -448,6 +455,8 @@ struct CausalResult {
   std::vector<ResponseSums> noise, resample, swap;  // [seed]
   FidelitySums fidelity;
   double leak_sum = 0, leak_count = 0;
+  std::vector<double> gate_mean, gate_coverage;    // [N] sums over pairs (GDLAM with N >= 2 only)
+  double gate_distance = 0, gate_count = 0;
   std::vector<float> codes;                        // [n_local, N' * U'] for Cross-R^2
   std::vector<GateCell> frames;                    // first pairs' frames and gates (rank 0)
   std::vector<std::vector<float>> frame_gates;     // [frame][N * P]
@@ -472,17 +481,23 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     };
     for (auto* set : {&r.noise, &r.resample, &r.swap})
       for (auto& sums : *set) {
-        for (auto& v : sums.sum) one(v);
-        for (auto& v : sums.count) one(v);
+        for (auto* part : {&sums.sum, &sums.sum_rt, &sums.count, &sums.floor})
+          for (auto& v : *part) one(v);
+        one(sums.floor_count);
       }
     for (double* v : {&r.fidelity.tokenizer_mse, &r.fidelity.tokenizer_cos, &r.fidelity.latent_mse,
-                      &r.fidelity.latent_cos, &r.fidelity.count, &r.leak_sum, &r.leak_count})
+                      &r.fidelity.latent_cos, &r.fidelity.count, &r.leak_sum, &r.leak_count, &r.gate_distance,
+                      &r.gate_count})
       one(*v);
+    for (auto* set : {&r.gate_mean, &r.gate_coverage})
+      for (auto& v : *set) one(v);
     return at;
   };
   CausalResult zero;
   zero.noise.assign(seeds.size(), ResponseSums(N));
   zero.resample = zero.swap = zero.noise;
+  const int model_groups = m.cfg.model().num_groups();
+  if (model_groups >= 2) zero.gate_mean = zero.gate_coverage = std::vector<double>(size_t(model_groups), 0.0);
   std::vector<double> per_batch;  // [local batches][accumulators]
   int bg_bit = -1;
   for (size_t i = 0; i < store.mask_names().size(); ++i)
@@ -505,13 +520,23 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     const auto A = SubjectCode(lat.a);  // [B, N', U']
     const int64_t U = A.size(2);
     AccumulateFidelity(m.model, x_t1, e_t.c, e_t1.c, lat.a, &acc.fidelity);
-    const auto gates = m.model->Gates(lat.a);  // [B, N, P]
+    const auto gates = m.model->Gates(e_t.c, lat.a);  // [B, N, P]
     if (with_masks && bg_bit >= 0) {
       auto masks = torch::empty({B, H, W}, torch::kUInt8);
       for (int64_t i = 0; i < B; ++i) store.ReadMask(b.episode[size_t(i)], b.t[size_t(i)], masks[i].data_ptr<uint8_t>());
       const auto leak = GateLeakage(gates, BackgroundPerToken(masks, bg_bit, G), m.cfg.model().static_group());
       acc.leak_sum += leak.sum().item<double>();
       acc.leak_count += double(B);
+    }
+    if (model_groups >= 2) {  // how the groups' gate maps differ (eval/gate_maps.h)
+      const auto shapes = GateMapShapes(gates);
+      const auto mean = shapes.mean.to(torch::kDouble).sum(0), cover = shapes.coverage.to(torch::kDouble).sum(0);
+      for (int k = 0; k < model_groups; ++k) {
+        acc.gate_mean[size_t(k)] += mean[k].item<double>();
+        acc.gate_coverage[size_t(k)] += cover[k].item<double>();
+      }
+      acc.gate_distance += shapes.distance.to(torch::kDouble).sum().item<double>();
+      acc.gate_count += double(B);
     }
     {
       auto flat = A.reshape({B, -1}).contiguous();
@@ -544,9 +569,8 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     const int64_t F = std::min<int64_t>(R, e.gate_frames());
     data::FillPairs(store, index, m.cfg.data(), std::vector<uint64_t>(causal.begin(), causal.begin() + F), &b);
     const int64_t H = b.height, W = b.width;
-    const auto code = m.model->Encode(torch::from_blob(b.x_t.data(), {F, 3, H, W}, torch::kFloat),
-                                      torch::from_blob(b.x_t1.data(), {F, 3, H, W}, torch::kFloat));
-    const auto gates = m.model->Gates(code.a);  // [F, N, P]
+    const auto gates = PairGates(m.model, torch::from_blob(b.x_t.data(), {F, 3, H, W}, torch::kFloat),
+                                 torch::from_blob(b.x_t1.data(), {F, 3, H, W}, torch::kFloat));  // [F, N, P]
     for (int64_t i = 0; i < F; ++i) {
       GateCell c;
       c.rgb.resize(size_t(H * W * 3));
@@ -559,6 +583,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   }
   // Batch sums gathered in batch order, added on rank 0 in that order, and sent to every rank.
   out.noise = zero.noise, out.resample = zero.resample, out.swap = zero.swap;
+  out.gate_mean = zero.gate_mean, out.gate_coverage = zero.gate_coverage;
   std::vector<double> total;
   const size_t width = pack(out, &total, false);
   const auto batches = GatherDoubles(ranks, per_batch);
@@ -571,18 +596,33 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
 }
 
 json ResponseJson(const std::vector<ResponseSums>& per_seed) {
-  std::vector<double> diag, leak;
   const int N = per_seed.front().groups;
-  std::vector<double> mean(size_t(N * N), 0.0);
+  const double S = double(per_seed.size());
+  auto reading = [&](bool from_round_trip) {  // Diag, Leakage and the seed-mean matrix of one reading
+    std::vector<double> diag, leak, mean(size_t(N * N), 0.0);
+    for (const auto& r : per_seed) {
+      diag.push_back(from_round_trip ? r.DiagFromRoundTrip() : r.Diag());
+      leak.push_back(from_round_trip ? r.LeakageFromRoundTrip() : r.Leakage());
+      const auto m = from_round_trip ? r.MatrixFromRoundTrip() : r.Matrix();
+      for (size_t i = 0; i < m.size(); ++i) mean[i] += m[i] / S;
+    }
+    json M = json::array();
+    for (int i = 0; i < N; ++i) M.push_back(std::vector<double>(mean.begin() + i * N, mean.begin() + (i + 1) * N));
+    json out{{"diag", SeedStat(diag)}, {"leakage", SeedStat(leak)}, {"matrix", M}};
+    double d = 0, l = 0;
+    for (size_t k = 0; k < diag.size(); ++k) d += diag[k], l += leak[k];
+    if (l > 0) out["ratio"] = d / l;  // Diag / Leakage of the seed means
+    return out;
+  };
+  std::vector<double> floor(size_t(N), 0.0);
   for (const auto& r : per_seed) {
-    diag.push_back(r.Diag());
-    leak.push_back(r.Leakage());
-    const auto m = r.Matrix();
-    for (size_t i = 0; i < m.size(); ++i) mean[i] += m[i] / double(per_seed.size());
+    const auto f = r.Floor();
+    for (size_t i = 0; i < f.size(); ++i) floor[i] += f[i] / S;
   }
-  json M = json::array();
-  for (int i = 0; i < N; ++i) M.push_back(std::vector<double>(mean.begin() + i * N, mean.begin() + (i + 1) * N));
-  return {{"diag", SeedStat(diag)}, {"leakage", SeedStat(leak)}, {"matrix", M}};
+  json out = reading(false);
+  out["from_round_trip"] = reading(true);
+  out["round_trip_floor"] = floor;
+  return out;
 }
 
 std::vector<double> MatrixOf(const json& r) {
@@ -638,9 +678,9 @@ void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStor
     LoadedModel mk = LoadCheckpointModel(ck.dir, args.weights, {});
     torch::NoGradGuard no_grad;
     data::FillPairs(store, index, mk.cfg.data(), {causal[0]}, &b);
-    const auto code = mk.model->Encode(torch::from_blob(b.x_t.data(), {1, 3, b.height, b.width}, torch::kFloat),
-                                       torch::from_blob(b.x_t1.data(), {1, 3, b.height, b.width}, torch::kFloat));
-    auto gates = mk.model->Gates(code.a)[0].contiguous();  // [N, P]
+    auto gates = PairGates(mk.model, torch::from_blob(b.x_t.data(), {1, 3, b.height, b.width}, torch::kFloat),
+                           torch::from_blob(b.x_t1.data(), {1, 3, b.height, b.width}, torch::kFloat))[0]
+                     .contiguous();  // [N, P]
     steps.push_back("step " + std::to_string(ck.step));
     for (int g = 0; g < N; ++g) {
       GateCell cell = c.frames[0];
@@ -832,6 +872,15 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   report["fidelity"] = {{"tokenizer_mse", f.tokenizer_mse / f.count}, {"tokenizer_cos", f.tokenizer_cos / f.count},
                         {"latent_mse", f.latent_mse / f.count}, {"latent_cos", f.latent_cos / f.count},
                         {"pairs", f.count}};
+  if (causal.gate_count > 0) {
+    json mean = json::array(), cover = json::array();
+    for (size_t k = 0; k < causal.gate_mean.size(); ++k) {
+      mean.push_back(causal.gate_mean[k] / causal.gate_count);
+      cover.push_back(causal.gate_coverage[k] / causal.gate_count);
+    }
+    report["gate_maps"] = {{"mean", mean}, {"coverage", cover}, {"distance", causal.gate_distance / causal.gate_count},
+                           {"pairs", causal.gate_count}};
+  }
   if (causal.leak_count > 0) {
     report["gate_leakage"] = causal.leak_sum / causal.leak_count;
   } else {

@@ -162,7 +162,7 @@ void Table(std::string* md, const Reports& r, const std::string& title, const st
     *md += fmt::format("| {} | {} |", v, r.seeds(v));
     auto p = paper.find(v);
     for (size_t i = 0; i < cols.size(); ++i)
-      *md += " " + Cell(r.Get(v, cols[i].second)) + " | " + (p != paper.end() ? Paper(p->second[i]) : "-") + " |";
+      *md += " " + Cell(r.Get(v, cols[i].second)) + " | " + (p != paper.end() && i < p->second.size() ? Paper(p->second[i]) : "-") + " |";
     *md += "\n";
   }
   *md += "\n";
@@ -235,6 +235,15 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
           const Stat d = r.Get("n4", "causal.noise.diag"), l = r.Get("n4", "causal.noise.leakage");
           return d.n && l.n && l.mean > 0 ? fmt::format("{:.2f}", d.mean / l.mean) : std::string("-");
         }() + ".\n\n";
+  Table(&md, r, "Table 2, from the round trip: the response against the unintervened code decoded and re-encoded the same way",
+        main,
+        {{"Diag (noise)", "causal.noise.from_round_trip.diag"}, {"Leakage (noise)", "causal.noise.from_round_trip.leakage"},
+         {"Diag (resample)", "causal.resample.from_round_trip.diag"},
+         {"Leakage (resample)", "causal.resample.from_round_trip.leakage"}, {"gate shape distance", "gate_maps.distance"}},
+        {});
+  md += "The literal M above includes the round-trip error, the same for every intervened group (DESIGN 8); this "
+        "reading removes it. Gate shape distance: 0 = every group's gate has one shape, 1 = disjoint (not a paper "
+        "metric).\n\n";
   Table(&md, r, "Information: MI (bits) and linear probe NMSE against the 7-D net action", main,
         {{"KSG", "information.ksg"}, {"KSG control", "information.control.ksg"}, {"MINE", "information.mine"},
          {"BA", "information.ba"}, {"probe ID", "information.probe_nmse_id"}, {"probe OOD", "information.probe_nmse_ood"}},
@@ -250,11 +259,13 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   std::map<std::string, std::vector<double>> paper;
   for (const auto& v : Variants()) {
     all.push_back(v.name);
-    paper[v.name] = {v.dci, kNone, v.leakage, v.ksg};
+    paper[v.name] = {v.dci, kNone, v.leakage, v.ksg, kNone, kNone};
   }
   Table(&md, r, "Ablations: DCI (net action), Leakage, MI-KSG", all,
         {{"DCI", "disentanglement.net_action.dci_d_group"}, {"DCI (units)", "disentanglement.net_action.dci_d_unit"},
-         {"Leakage", "causal.noise.leakage"}, {"KSG", "information.ksg"}},
+         {"Leakage", "causal.noise.leakage"}, {"KSG", "information.ksg"},
+         {"Diag / Leakage (round trip)", "causal.noise.from_round_trip.ratio"},
+         {"gate shape distance", "gate_maps.distance"}},
         paper);
   std::vector<std::string> missing;
   for (const auto& v : Variants())

@@ -90,6 +90,7 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
                                                                           .hidden(p.gate_hidden())
                                                                           .init_bias(p.gate_init_bias())
                                                                           .compete(p.gate_competition())
+                                                                          .reads_tokens(p.gate_reads_tokens())
                                                                           .nonzero_init(m.ablation().nonzero_gate_init())
                                                                           .uniform(m.ablation().uniform_gate()))));
   pixel_decoder = register_module("pixel_decoder", PixelDecoder(d, m.pixel_decoder().width(), G, arch_.patch));
@@ -123,7 +124,7 @@ GroupLatents GdlamModelImpl::Encode(const torch::Tensor& x_t, const torch::Tenso
 
 Prediction GdlamModelImpl::Predict(const torch::Tensor& c_t, const torch::Tensor& a) { return predictor(c_t, a); }
 
-torch::Tensor GdlamModelImpl::Gates(const torch::Tensor& a) { return predictor->gate(a); }
+torch::Tensor GdlamModelImpl::Gates(const torch::Tensor& c_t, const torch::Tensor& a) { return predictor->gate(a, c_t); }
 
 torch::Tensor GdlamModelImpl::Decode(const torch::Tensor& c) { return pixel_decoder(c); }
 

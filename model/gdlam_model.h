@@ -58,8 +58,9 @@ class GdlamModelImpl : public torch::nn::Module {
   GroupLatents Encode(const torch::Tensor& x_t, const torch::Tensor& x_t1);
   /// c_t: [B, P, d] tokens, a: [B, N, tau, d] -> predicted future tokens and gates.
   Prediction Predict(const torch::Tensor& c_t, const torch::Tensor& a);
-  /// Gate maps [B, N, P] of group latents a.
-  torch::Tensor Gates(const torch::Tensor& a);
+  /// Gate maps [B, N, P] of group latents a on current tokens c_t [B, P, d] (read only by
+  /// model.predictor.gate_reads_tokens).
+  torch::Tensor Gates(const torch::Tensor& c_t, const torch::Tensor& a);
   /// Tokens [B, P, d] -> pixels [B, 3, H, W].
   torch::Tensor Decode(const torch::Tensor& c);
   /// One training forward with every loss term; anti_leak_p from the step's plan.

@@ -98,7 +98,7 @@ Prediction GroupedPredictorImpl::forward(const torch::Tensor& z, const torch::Te
     case GC::kMean: a_gc = agc_proj(a.mean(1).flatten(1)); break;
     case GC::kCodeFree: a_gc = agc_const.unsqueeze(0).expand({z.size(0), -1}); break;
   }
-  auto gates = gate(a);  // [B, N, P], shared by every block
+  auto gates = gate(a, z);  // [B, N, P], shared by every block
   for (const auto& block : *blocks) x = block->as<GroupedDiTBlock>()->forward(x, a_gc, a, gates);
   auto delta = out_proj(out_norm(x));
   auto pred = torch::nn::functional::normalize(z + delta, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));

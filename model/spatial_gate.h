@@ -23,17 +23,24 @@ struct SpatialGateOptions {
   // logits and one fixed "no group" logit 0 replaces the independent sigmoids, so the groups
   // compete for each region; with the final bias -4 every gate still starts near closed.
   TORCH_ARG(bool, compete) = false;
+  // Not the paper (model.predictor.gate_reads_tokens): each group's logit also gets a per-group
+  // linear read of the predictor's input token at that position, w_g . z_p, so a gate can follow
+  // what it sees (the gripper, wherever it is) instead of what its pooled latent encodes. w_g
+  // starts at zero; the code's mask logits are then upsampled before the sigmoid.
+  TORCH_ARG(bool, reads_tokens) = false;
 };
 
 class SpatialGateImpl : public torch::nn::Module {
  public:
   explicit SpatialGateImpl(const SpatialGateOptions& o);
-  /// a: [B, N, tau, d] group latents -> gates [B, N, P].
-  torch::Tensor forward(const torch::Tensor& a);
+  /// a: [B, N, tau, d] group latents, z: [B, P, d] the predictor's input tokens (read only with
+  /// reads_tokens) -> gates [B, N, P].
+  torch::Tensor forward(const torch::Tensor& a, const torch::Tensor& z);
 
   SpatialGateOptions options;
   // Per-group MLP weights, batched over groups: [N, in, out] and [N, out].
   torch::Tensor w1, b1, w2, b2, w3, b3;
+  torch::Tensor wz;  // [N, d], only with reads_tokens
 };
 TORCH_MODULE(SpatialGate);
 

@@ -10,6 +10,7 @@
 #include "eval/causal.h"
 #include "eval/fidelity.h"
 #include "eval/gate_leakage.h"
+#include "eval/gate_maps.h"
 #include "eval/report.h"
 
 namespace gdlam::eval {
@@ -19,8 +20,9 @@ constexpr int kGroups = 3, kUnits = 2, kFeatures = 4;
 
 // A linear "model": token p's features = sum_g W[p][g] a_g + offset. Disjoint: W[p][g] = 0 for
 // p != g (token g is group g's region), gates one-hot on the group's own token. Re-encoding
-// solves the linear map back, so a' is the intervened code.
-CausalSubject LinearSubject(bool disjoint) {
+// solves the linear map back, so a' is the intervened code, plus `reencode_error` on every unit
+// (an imperfect round trip).
+CausalSubject LinearSubject(bool disjoint, double reencode_error = 0) {
   torch::manual_seed(3);
   auto W = torch::randn({kGroups, kGroups, kFeatures, kUnits});  // [p, g, F, U]
   if (disjoint) W = W * torch::eye(kGroups).view({kGroups, kGroups, 1, 1});
@@ -36,7 +38,7 @@ CausalSubject LinearSubject(bool disjoint) {
   };
   s.reencode = [=](const torch::Tensor& f) {
     auto flat = (f - offset).reshape({f.size(0), kGroups * kFeatures});
-    return torch::matmul(flat, pinv.t()).view({f.size(0), kGroups, kUnits});
+    return torch::matmul(flat, pinv.t()).view({f.size(0), kGroups, kUnits}) + reencode_error;
   };
   s.gates = [](const torch::Tensor& a) { return torch::eye(kGroups).unsqueeze(0).expand({a.size(0), kGroups, kGroups}); };
   s.project = [](const torch::Tensor& a) { return a; };
@@ -68,6 +70,27 @@ TEST(ResponseMatrix, MixedGroupsGiveADenseMatrix) {
   EXPECT_GT(sums.Leakage(), 0.2 * sums.Diag());
 }
 
+TEST(ResponseMatrix, AnImperfectRoundTripFlattensTheLiteralMatrixButNotTheRoundTripOne) {
+  // Disjoint groups whose re-encoding is off by 0.3 on every unit: the literal M (against the
+  // true pair's D(z, a)) gets the round-trip error in every entry; against D(z, a'_0) it stays
+  // diagonal, and the floor is that error.
+  const auto exact = NoiseResponses(LinearSubject(true));
+  const auto sums = NoiseResponses(LinearSubject(true, 0.3));
+  for (int i = 0; i < kGroups; ++i) {
+    EXPECT_GT(sums.Floor()[size_t(i)], 0.05) << i;
+    EXPECT_LT(exact.Floor()[size_t(i)], 1e-5) << i;
+    for (int j = 0; j < kGroups; ++j) {
+      if (i != j) {  // group i's region does not move: the literal entry is exactly its floor
+        EXPECT_NEAR(sums.M(i, j), sums.Floor()[size_t(i)], 1e-5) << i << "," << j;
+        EXPECT_LT(sums.MFromRoundTrip(i, j), 1e-5) << i << "," << j;
+      }
+      EXPECT_NEAR(sums.MFromRoundTrip(i, j), exact.M(i, j), 1e-4) << i << "," << j;
+    }
+  }
+  EXPECT_LT(sums.LeakageFromRoundTrip(), 1e-5);
+  EXPECT_GT(sums.Leakage(), 0.05);
+}
+
 TEST(ResponseMatrix, SwappingInAnotherClipsGroupIsLocalForDisjointGroups) {
   const auto s = LinearSubject(true);
   torch::manual_seed(7);
@@ -90,6 +113,16 @@ TEST(ResponseMatrix, OneSampleMatchesTheAppendixHFormulaByHand) {
   ResponseSums sums(1);
   AccumulateResponse(s, torch::ones({1, 1, 1}), torch::full({1, 1, 1}, 2.0f), 0, 0.0, &sums);
   EXPECT_NEAR(sums.M(0, 0), 2.0 / 3.0, 1e-6);
+  EXPECT_NEAR(sums.MFromRoundTrip(0, 0), 2.0 / 3.0, 1e-6);  // an exact round trip: both readings agree
+  EXPECT_NEAR(sums.Floor()[0], 0.0, 1e-7);
+  // Re-encoding off by +0.5: a'_0 = E(3) = 1.5 -> D = 4; a' = E(5) = 2.5 -> D = 6.
+  // Literal |6 - 3| / 3 = 1; from the round trip |6 - 4| / 3 = 2/3; floor |4 - 3| / 3 = 1/3.
+  s.reencode = [](const torch::Tensor& f) { return ((f - 1) / 2 + 0.5).view({f.size(0), 1, 1}); };
+  ResponseSums off(1);
+  AccumulateResponse(s, torch::ones({1, 1, 1}), torch::full({1, 1, 1}, 2.0f), 0, 0.0, &off);
+  EXPECT_NEAR(off.M(0, 0), 1.0, 1e-6);
+  EXPECT_NEAR(off.MFromRoundTrip(0, 0), 2.0 / 3.0, 1e-6);
+  EXPECT_NEAR(off.Floor()[0], 1.0 / 3.0, 1e-6);
 }
 
 TEST(ResponseSums, DiagAndLeakageOfAHandMatrix) {
@@ -128,6 +161,24 @@ TEST(GateLeakage, FractionOfDynamicMassOnBackground) {
   // Without a static group both count: (2 + 1) / (2 + 4) = 0.5.
   EXPECT_NEAR(GateLeakage(gates, bg, -1).item<float>(), 0.5, 1e-6);
   EXPECT_EQ(GateLeakage(torch::zeros({1, 2, 4}), bg, 0).item<float>(), 0.0f);
+}
+
+TEST(GateMaps, MeanCoverageAndShapeDistanceByHand) {
+  // Three groups over 4 tokens: uniform; all on token 0; half on tokens 2 and 3.
+  auto gates = torch::tensor({1.f, 1.f, 1.f, 1.f, 2.f, 0.f, 0.f, 0.f, 0.f, 0.f, 1.f, 1.f}).view({1, 3, 4});
+  const auto s = GateMapShapes(gates);
+  EXPECT_TRUE(torch::allclose(s.mean, torch::tensor({1.f, 0.5f, 0.5f}).view({1, 3})));
+  // exp(entropy) / P: 4 / 4, 1 / 4, 2 / 4.
+  EXPECT_TRUE(torch::allclose(s.coverage, torch::tensor({1.f, 0.25f, 0.5f}).view({1, 3})));
+  // TV(0,1) = 0.75, TV(0,2) = 0.5, TV(1,2) = 1: mean 0.75.
+  EXPECT_NEAR(s.distance.item<float>(), 0.75, 1e-6);
+  // Same shape at another scale, and an all-zero map (read as uniform): distance 0.
+  auto same = torch::tensor({0.1f, 0.2f, 0.3f, 0.4f, 1.f, 2.f, 3.f, 4.f}).view({1, 2, 4});
+  EXPECT_NEAR(GateMapShapes(same).distance.item<float>(), 0.0, 1e-6);
+  auto shut = torch::tensor({0.f, 0.f, 0.f, 0.f, 1.f, 1.f, 1.f, 1.f}).view({1, 2, 4});
+  EXPECT_NEAR(GateMapShapes(shut).distance.item<float>(), 0.0, 1e-6);
+  EXPECT_NEAR(GateMapShapes(shut).coverage[0][0].item<float>(), 1.0, 1e-6);
+  EXPECT_THROW(GateMapShapes(torch::ones({1, 1, 4})), UserError);
 }
 
 TEST(Fidelity, TokenMseAndCosineByHand) {

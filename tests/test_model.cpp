@@ -204,33 +204,66 @@ TEST(Model, GroupIsolationReachesOnlyTheGroupsOwnHead) {
 TEST(Model, UniformGateAblationGivesOnes) {
   GdlamModel m(Smoke({"model.ablation.uniform_gate=true"}));
   auto a = torch::randn({2, 4, 1, 32});
-  EXPECT_TRUE(torch::equal(m->Gates(a), torch::ones({2, 4, 64})));
+  EXPECT_TRUE(torch::equal(m->Gates(torch::randn({2, 64, 32}), a), torch::ones({2, 4, 64})));
   GdlamModel nz(Smoke({"model.ablation.nonzero_gate_init=true"}));
   EXPECT_GT(nz->predictor->gate->w3.abs().sum().item<float>(), 0);
 }
 
 TEST(Model, CompetingGatesAreASoftmaxOverGroupsAndNoGroup) {
   // model.predictor.gate_competition: per cell softmax over [logit_1 .. logit_N, 0].
-  SpatialGate gate(SpatialGateOptions(4, 32, 8).gate_grid(8).hidden(16).compete(true));
+  SpatialGate competing(SpatialGateOptions(4, 32, 8).gate_grid(8).hidden(16).compete(true));
   auto a = torch::randn({2, 4, 1, 32});
+  const torch::Tensor z;  // this gate reads no tokens
+  auto gate = [&](const torch::Tensor& x) { return competing(x, z); };
   // At the init (zero final weights, bias -4): e^-4 / (1 + 4 e^-4) = 0.017065 everywhere.
   EXPECT_NEAR(gate(a).min().item<double>(), 0.017065, 1e-5);
   EXPECT_NEAR(gate(a).max().item<double>(), 0.017065, 1e-5);
   {
     torch::NoGradGuard g;
-    gate->b3.zero_();
-    gate->b3[0].fill_(2.0);  // group 0 logit 2, the others 0: e^2 / (e^2 + 4) and 1 / (e^2 + 4)
+    competing->b3.zero_();
+    competing->b3[0].fill_(2.0);  // group 0 logit 2, the others 0: e^2 / (e^2 + 4) and 1 / (e^2 + 4)
   }
   auto m = gate(a);
   EXPECT_NEAR(m.select(1, 0).mean().item<double>(), 0.648786, 1e-5);
   EXPECT_NEAR(m.select(1, 2).mean().item<double>(), 0.087803, 1e-5);
   {
     torch::NoGradGuard g;
-    gate->w3.normal_(0, 3.0);  // any logits: the N gates of a cell never sum above 1
+    competing->w3.normal_(0, 3.0);  // any logits: the N gates of a cell never sum above 1
   }
   EXPECT_LT(gate(a).sum(1).max().item<double>(), 1.0);
   GdlamModel model(Smoke({"model.predictor.gate_competition=true"}));
   EXPECT_TRUE(model->predictor->gate->options.compete());
+}
+
+TEST(Model, TokenReadingGateAddsAPerGroupLinearReadOfEachToken) {
+  // model.predictor.gate_reads_tokens: Gate^(k)_p = sigmoid(up(MLP_k(a_k))_p + w_k . z_p).
+  SpatialGate paper(SpatialGateOptions(4, 32, 8).hidden(16));
+  SpatialGate reading(SpatialGateOptions(4, 32, 8).hidden(16).reads_tokens(true));
+  auto a = torch::randn({2, 4, 1, 32});
+  auto z = torch::zeros({2, 64, 32});
+  z.select(2, 0).fill_(0.5);
+  z[1].select(1, 0).narrow(0, 10, 4).fill_(-1.0);  // pair 1, tokens 10..13: first component -1
+  // At the init w_k = 0: the paper's gate, sigmoid(-4) = 0.017986 everywhere.
+  EXPECT_NEAR(reading(a, z).min().item<double>(), 0.017986, 1e-6);
+  EXPECT_NEAR(reading(a, z).max().item<double>(), 0.017986, 1e-6);
+  EXPECT_TRUE(torch::allclose(reading(a, z), paper(a, torch::Tensor())));
+  {
+    torch::NoGradGuard g;
+    for (int k = 0; k < 4; ++k) reading->wz[k][0].fill_(2.0 * k);  // group k reads 2k x the first component
+  }
+  auto m = reading(a, z);
+  // group 3 on a token with z_0 = 0.5: sigmoid(-4 + 3) = 0.268941; with z_0 = -1: sigmoid(-10) = 4.5398e-5
+  EXPECT_NEAR(m[0][3][0].item<double>(), 0.268941, 1e-6);
+  EXPECT_NEAR(m[1][3][11].item<double>(), 4.5398e-5, 1e-9);
+  // group 1: sigmoid(-4 + 1) = 0.047426; group 0 never reads: 0.017986
+  EXPECT_NEAR(m[1][1][40].item<double>(), 0.047426, 1e-6);
+  EXPECT_NEAR(m[1][0][11].item<double>(), 0.017986, 1e-6);
+  // The token read gets a gradient: L_ge alone pushes w_k along -z.
+  reading(a, z).mean().backward();
+  EXPECT_GT(reading->wz.grad().abs().sum().item<double>(), 0);
+  GdlamModel model(Smoke({"model.predictor.gate_reads_tokens=true"}));
+  EXPECT_TRUE(model->predictor->gate->options.reads_tokens());
+  EXPECT_EQ(model->predictor->gate->wz.sizes(), (std::vector<int64_t>{4, 32}));
 }
 
 TEST(Model, ShapesForEveryGroupCountAndBothTokenizers) {
