@@ -1,5 +1,6 @@
 // Model subcommands: tokenize (patch tokens of one image, to check against the Python
 // reference) and model-info (the paper's "Compute comparison" columns for a config).
+#include <mpi.h>
 #include <opencv2/imgcodecs.hpp>  // cv::imread
 
 #include <spdlog/spdlog.h>
@@ -15,6 +16,8 @@
 #include "model/gdlam_model.h"  // GdlamModel
 #include "model/profile.h"      // FlopCounter, MemoryCounter
 #include "model/weight_decay.h"  // DecayedParameters
+#include "eval/distributed.h"   // InitRanks, GatherInts
+#include "worker/precompute.h"  // Precompute
 
 namespace gdlam::apps {
 
@@ -52,6 +55,55 @@ void AddTokenize(CLI::App* app) {
     WriteNpy(*out, {u.size(0), u.size(1)}, u.data_ptr<float>());
     std::printf("tokenize: %lld patch tokens of width %lld (%lldx%lld grid) written to %s\n", (long long)u.size(0),
                 (long long)u.size(1), (long long)arch.grid(), (long long)arch.grid(), out->c_str());
+  });
+}
+
+void AddPrecompute(CLI::App* app) {
+  auto* cmd = app->add_subcommand("precompute",
+                                  "run the frozen tokenizer once over every frame into a feature cache (data.feature_cache)");
+  auto args = std::make_shared<ConfigArgs>();
+  auto weights = std::make_shared<std::string>(), data = std::make_shared<std::string>(), out = std::make_shared<std::string>();
+  auto float32 = std::make_shared<bool>(false);
+  auto batch = std::make_shared<int>(16);
+  args->Add(cmd, true);
+  cmd->add_option("--weights", *weights,
+                  "tokenizer model.safetensors (overrides model.tokenizer.weights); without weights the tokenizer is "
+                  "random, seeded by train.seed: train with the same seed (the cache records the weight hash)");
+  cmd->add_option("--data", *data, "episode store (default: the config's data.path)");
+  cmd->add_option("--out", *out,
+                  "cache directory: one <episode file>.tokens.h5 per episode file; finished ones are kept and "
+                  "skipped on a rerun (an interrupted run resumes); under mpirun rank r takes every W-th file")
+      ->required();
+  cmd->add_flag("--float32", *float32, "store float32 tokens (default float16, half the bytes)");
+  cmd->add_option("--batch", *batch, "frames per tokenizer call")->check(CLI::PositiveNumber)->capture_default_str();
+  cmd->callback([=] {
+    pb::Config cfg = args->Load(*weights);
+    if (!data->empty()) cfg.mutable_data()->set_path(*data);
+    const auto store = data::EpisodeStore::Open(cfg.data().path());
+    const eval::Ranks ranks = eval::InitRanks();
+    worker::PrecomputeSummary s;
+    try {
+      torch::manual_seed(int64_t(cfg.train().seed()));  // the tokenizer the trainer builds (worker/trainer.cpp)
+      model::GdlamModel m(cfg, *weights);
+      s = worker::Precompute(m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size});
+    } catch (const UserError& e) {
+      if (ranks.mpi && ranks.size > 1) {  // the others may wait in the gather below
+        std::fprintf(stderr, "gdlam: error: %s\n", e.what());
+        MPI_Abort(MPI_COMM_WORLD, 1);
+      }
+      eval::FinalizeRanks(ranks);
+      throw;
+    }
+    const auto all = eval::GatherInts(ranks, {s.shards, s.written, s.skipped, s.frames});
+    if (ranks.root()) {
+      int64_t t[4] = {0, 0, 0, 0};
+      for (size_t i = 0; i < all.size(); ++i) t[i % 4] += all[i];
+      std::printf("precompute: %lld shard(s) in %s: %lld written (%lld frames in %.1f s, %.1f frames/s on rank 0), "
+                  "%lld already done\n",
+                  (long long)t[0], out->c_str(), (long long)t[1], (long long)t[3], s.seconds,
+                  s.seconds > 0 ? double(s.frames) / s.seconds : 0.0, (long long)t[2]);
+    }
+    eval::FinalizeRanks(ranks);
   });
 }
 

@@ -26,6 +26,8 @@ void AddIngest(CLI::App* app);
 void AddInspect(CLI::App* app);
 void AddTokenize(CLI::App* app);
 void AddModelInfo(CLI::App* app);
+/// `precompute`: the feature cache of issue 11 (worker/precompute.h).
+void AddPrecompute(CLI::App* app);
 /// `train` sets *exit_code (its ranks may exit non-zero without a UserError on rank 0).
 void AddTrain(CLI::App* app, const std::string* level, int* exit_code);
 /// `eval` and `encode` set *exit_code too (they may run under mpirun).

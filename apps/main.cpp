@@ -6,7 +6,7 @@
 
 #include <c10/util/Exception.h>  // c10::Error
 
-#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddTrain, AddEval, AddEncode, AddDiagnose, AddStudyTables
+#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddPrecompute, AddTrain, AddEval, AddEncode, AddDiagnose, AddStudyTables
 #include "common/error.h"   // UserError
 #include "common/log.h"     // InitLogging
 
@@ -22,6 +22,7 @@ int main(int argc, char** argv) {
   gdlam::apps::AddInspect(&app);
   gdlam::apps::AddTokenize(&app);
   gdlam::apps::AddModelInfo(&app);
+  gdlam::apps::AddPrecompute(&app);
   int exit_code = 0;
   gdlam::apps::AddTrain(&app, &level, &exit_code);
   gdlam::apps::AddEval(&app, &level, &exit_code);

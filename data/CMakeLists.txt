@@ -1,4 +1,4 @@
 gdlam_library(gdlam_data
   SOURCES hdf5_util.cpp episode_store.cpp dataset_writer.cpp synth_world.cpp net_action.cpp
-          pair_loader.cpp video_ingest.cpp
+          pair_loader.cpp video_ingest.cpp feature_cache.cpp
   DEPS gdlam_common gdlam_proto gdlam_sharding gdlam_opencv HDF5::HDF5 ZLIB::ZLIB Threads::Threads)

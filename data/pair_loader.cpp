@@ -31,18 +31,30 @@ PairIndex::Pair PairIndex::At(uint64_t i) const {
   return {episode_[k], int64_t(i - start_[k])};
 }
 
+void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::Normalize normalize, float* dst) {
+  // uint8 -> float: x' = (x / 255 - mean_c) / std_c (ImageNet statistics, as DINOv2 expects).
+  const size_t plane = size_t(height) * size_t(width);
+  const float mean[3] = {0.485f, 0.456f, 0.406f}, sd[3] = {0.229f, 0.224f, 0.225f};
+  const bool imagenet = normalize == pb::DataConfig::IMAGENET;
+  for (int c = 0; c < 3; ++c) {
+    const float scale = imagenet ? 1.0f / (255.0f * sd[c]) : 1.0f / 255.0f, shift = imagenet ? -mean[c] / sd[c] : 0.0f;
+    for (size_t i = 0; i < plane; ++i) dst[size_t(c) * plane + i] = float(rgb[i * 3 + size_t(c)]) * scale + shift;
+  }
+}
+
 void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
                 uint64_t step, Batch* out) {
   const int B = opt.per_worker_batch;
   GDLAM_ASSERT(step >= opt.state.next_step, "step {} before the loader's start {}", step, opt.state.next_step);
   const uint64_t position = opt.state.position + sharding::StepPosition(step - opt.state.next_step, opt.world, B);
-  FillPairs(store, pairs, data, sharding::WorkerBatch(pairs.size(), opt.state.seed, position, opt.world, opt.rank, B), out);
+  FillPairs(store, pairs, data, sharding::WorkerBatch(pairs.size(), opt.state.seed, position, opt.world, opt.rank, B), out,
+            opt.cache);
   out->step = step;
   for (int b = 0; b < B; ++b) out->position[size_t(b)] = position + uint64_t(opt.rank) * uint64_t(B) + uint64_t(b);
 }
 
 void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
-               const std::vector<uint64_t>& ids, Batch* out) {
+               const std::vector<uint64_t>& ids, Batch* out, const FeatureCache* cache) {
   const int B = int(ids.size()), H = store.height(), W = store.width(), s = pairs.stride();
   const int A = store.action_dim();
   const int K = int(store.factor_names().size());
@@ -59,15 +71,10 @@ void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::Data
   out->position.assign(size_t(B), 0);
   out->episode.resize(size_t(B));
   out->t.resize(size_t(B));
+  const size_t tokens = cache ? size_t(cache->tokens() * cache->dim()) : 0;  // floats per frame
+  out->u_t.resize(size_t(B) * tokens);
+  out->u_t1.resize(size_t(B) * tokens);
 
-  // uint8 -> float: x' = (x / 255 - mean_c) / std_c (ImageNet statistics, as DINOv2 expects).
-  float scale[3], shift[3];
-  const float mean[3] = {0.485f, 0.456f, 0.406f}, sd[3] = {0.229f, 0.224f, 0.225f};
-  for (int c = 0; c < 3; ++c) {
-    const bool imagenet = data.normalize() == pb::DataConfig::IMAGENET;
-    scale[c] = imagenet ? 1.0f / (255.0f * sd[c]) : 1.0f / 255.0f;
-    shift[c] = imagenet ? -mean[c] / sd[c] : 0.0f;
-  }
   std::vector<uint8_t> frame(plane * 3);
   const auto& stats = store.action_stats();
   for (int b = 0; b < B; ++b) {
@@ -76,9 +83,8 @@ void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::Data
     out->t[size_t(b)] = p.t;
     for (int which = 0; which < 2; ++which) {
       store.ReadFrame(p.episode, p.t + (which ? s : 0), frame.data());
-      float* dst = (which ? out->x_t1 : out->x_t).data() + size_t(b) * 3 * plane;
-      for (size_t i = 0; i < plane; ++i)
-        for (int c = 0; c < 3; ++c) dst[size_t(c) * plane + i] = float(frame[i * 3 + size_t(c)]) * scale[c] + shift[c];
+      NormalizeFrame(frame.data(), H, W, data.normalize(), (which ? out->x_t1 : out->x_t).data() + size_t(b) * 3 * plane);
+      if (cache) cache->ReadTokens(p.episode, p.t + (which ? s : 0), (which ? out->u_t1 : out->u_t).data() + size_t(b) * tokens);
     }
     // Appendix B over the s steps a_t .. a_{t+s-1} that lead from x_t to x_{t+s}.
     if (A > 0)

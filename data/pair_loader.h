@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "data/episode_store.h"  // EpisodeStore
+#include "data/feature_cache.h"  // FeatureCache
 #include "proto/config.pb.h"     // pb::DataConfig
 
 namespace gdlam::data {
@@ -35,6 +36,7 @@ struct Batch {
   int size = 0, height = 0, width = 0;
   uint64_t step = 0;               // training step this batch belongs to
   std::vector<float> x_t, x_t1;    // [B, 3, H, W]
+  std::vector<float> u_t, u_t1;    // [B, P, D] cached tokenizer tokens (data.feature_cache), else empty
   std::vector<float> net_action;   // [B, A] Appendix B net relative action (A = 0: no actions)
   std::vector<float> factors;      // [B, K] pair factors (NetFactors)
   std::vector<uint64_t> pair;      // [B] pair index
@@ -55,6 +57,7 @@ struct LoaderState {
 struct LoaderOptions {
   int world = 1, rank = 0, per_worker_batch = 1;
   LoaderState state;
+  const FeatureCache* cache = nullptr;  // data.feature_cache opened by the caller (outlives the loader)
 };
 
 /// Builds batches on `data.loader_threads()` threads, up to `data.prefetch_batches()` ahead.
@@ -76,6 +79,10 @@ class PairLoader {
   std::unique_ptr<Impl> impl_;
 };
 
+/// One frame [H, W, 3] RGB uint8 -> planar [3, H, W] floats under data.normalize (what the
+/// model sees: ImageNet mean / std, or [0, 1]).
+void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::Normalize normalize, float* dst);
+
 /// Builds the batch of `step` (>= opt.state.next_step) on the calling thread (what the loader
 /// threads run): its global batch starts at position + (step - next_step) * world * per_worker.
 void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
@@ -83,7 +90,8 @@ void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::Dat
 
 /// Fills `out` with the pairs `ids` (in that order): what BuildBatch does for a step's share, and
 /// what evaluation uses for its held-out pairs. position and step are left 0.
+/// With `cache`, also the pairs' cached tokens u_t, u_t1.
 void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
-               const std::vector<uint64_t>& ids, Batch* out);
+               const std::vector<uint64_t>& ids, Batch* out, const FeatureCache* cache = nullptr);
 
 }  // namespace gdlam::data

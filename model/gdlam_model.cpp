@@ -5,7 +5,8 @@
 #include <cmath>
 #include <limits>
 
-#include "common/error.h"  // GDLAM_CHECK
+#include "common/crc32c.h"  // Crc32c
+#include "common/error.h"   // GDLAM_CHECK
 
 namespace gdlam::model {
 
@@ -107,9 +108,12 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
 
 torch::Tensor GdlamModelImpl::Tokenize(const torch::Tensor& x) { return tokenizer(x); }
 
-std::pair<DeltaEncoding, DeltaEncoding> GdlamModelImpl::EncodeFrames(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+std::pair<DeltaEncoding, DeltaEncoding> GdlamModelImpl::EncodeFrames(const torch::Tensor& x_t, const torch::Tensor& x_t1,
+                                                                     const torch::Tensor& u_t, const torch::Tensor& u_t1) {
   const int64_t B = x_t.size(0);
-  auto u = tokenizer(torch::cat({x_t, x_t1}, 0));  // both frames in one batch
+  GDLAM_ASSERT(u_t.defined() == u_t1.defined(), "cached tokens for one frame of the pair only");
+  // Both frames in one batch; cached tokens are the tokenizer's own output (gdlam precompute).
+  auto u = u_t.defined() ? torch::cat({u_t, u_t1}, 0) : tokenizer(torch::cat({x_t, x_t1}, 0));
   // Appendix D: the frozen patch tokens on the unit hypersphere (model.tokenizer.l2_normalize).
   if (cfg_.model().tokenizer().l2_normalize())
     u = torch::nn::functional::normalize(u, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
@@ -126,14 +130,29 @@ Prediction GdlamModelImpl::Predict(const torch::Tensor& c_t, const torch::Tensor
 
 torch::Tensor GdlamModelImpl::Gates(const torch::Tensor& c_t, const torch::Tensor& a) { return predictor->gate(a, c_t); }
 
+std::string GdlamModelImpl::TokenizerHash() {
+  uint32_t crc = 0;
+  auto add = [&](const std::string& name, const torch::Tensor& t) {
+    crc = Crc32c(name.data(), name.size(), crc);
+    const auto sizes = t.sizes().vec();
+    crc = Crc32c(sizes.data(), sizes.size() * sizeof(int64_t), crc);
+    const auto c = t.detach().to(torch::kFloat).contiguous();
+    crc = Crc32c(c.data_ptr(), size_t(c.numel()) * sizeof(float), crc);
+  };
+  for (const auto& p : tokenizer->named_parameters()) add(p.key(), p.value());
+  for (const auto& b : tokenizer->named_buffers()) add(b.key(), b.value());
+  return fmt::format("crc32c:{:08x}", crc);
+}
+
 torch::Tensor GdlamModelImpl::Decode(const torch::Tensor& c) { return pixel_decoder(c); }
 
 StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tensor& x_t1, const LossWeights& w,
-                                    double anti_leak_p, const StepNoise& noise) {
+                                    double anti_leak_p, const StepNoise& noise, const torch::Tensor& u_t,
+                                    const torch::Tensor& u_t1) {
   // x_t, x_t1: [B, 3, H, W]
   StepOutputs out;
   const int64_t B = x_t.size(0);
-  auto [e_t, e_t1] = EncodeFrames(x_t, x_t1);
+  auto [e_t, e_t1] = EncodeFrames(x_t, x_t1, u_t, u_t1);
   out.c_t = e_t.c;
   out.c_t1 = e_t1.c;
   out.latents = grouped_encoder(e_t.c, e_t1.c, noise.eps);  // the action is always inferred from (z_t, z_{t+1})

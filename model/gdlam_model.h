@@ -52,8 +52,11 @@ class GdlamModelImpl : public torch::nn::Module {
 
   /// x: [B, 3, H, W] normalised pixels -> u: [B, P, D] (frozen, no grad).
   torch::Tensor Tokenize(const torch::Tensor& x);
-  /// Both frames through the delta encoder and compressor in one batched call.
-  std::pair<DeltaEncoding, DeltaEncoding> EncodeFrames(const torch::Tensor& x_t, const torch::Tensor& x_t1);
+  /// Both frames through the delta encoder and compressor in one batched call. u_t, u_t1 [B, P, D]:
+  /// the tokenizer's output for x_t, x_t1 from the feature cache (data.feature_cache), so the
+  /// tokenizer is skipped; undefined: the tokenizer runs.
+  std::pair<DeltaEncoding, DeltaEncoding> EncodeFrames(const torch::Tensor& x_t, const torch::Tensor& x_t1,
+                                                       const torch::Tensor& u_t = {}, const torch::Tensor& u_t1 = {});
   /// The pair's group latents (eval mode: a = renorm(mu)).
   GroupLatents Encode(const torch::Tensor& x_t, const torch::Tensor& x_t1);
   /// c_t: [B, P, d] tokens, a: [B, N, tau, d] -> predicted future tokens and gates.
@@ -64,8 +67,12 @@ class GdlamModelImpl : public torch::nn::Module {
   /// Tokens [B, P, d] -> pixels [B, 3, H, W].
   torch::Tensor Decode(const torch::Tensor& c);
   /// One training forward with every loss term; anti_leak_p from the step's plan.
+  /// u_t, u_t1: cached tokenizer tokens, as in EncodeFrames.
   StepOutputs Forward(const torch::Tensor& x_t, const torch::Tensor& x_t1, const LossWeights& w, double anti_leak_p,
-                      const StepNoise& noise = {});
+                      const StepNoise& noise = {}, const torch::Tensor& u_t = {}, const torch::Tensor& u_t1 = {});
+  /// "crc32c:XXXXXXXX" over the frozen tokenizer's tensors (names, shapes and values): the
+  /// identity a feature cache is checked against.
+  std::string TokenizerHash();
 
   const TokenizerArch& arch() const { return arch_; }
   int64_t grid() const { return arch_.grid(); }

@@ -43,6 +43,26 @@ resume)  # 30 steps straight vs 15, stop, resume, 15: byte-identical parameters 
   mpi 2 "${base[@]}" --set train.steps=40 --set train.checkpoint_every=15 --run-dir split --resume auto --force
   [ -d split/step-000000040 ] || fail "resume on 1 worker did not reach step 40"
   ;;
+cache)  # issue 11: training from gdlam precompute's cache = training from pixels; foreign cache refused
+  "$gdlam" precompute "${cfgargs[@]}" --out cache --float32 --log-level warn > precompute.log
+  grep -q "written" precompute.log || fail "precompute printed no summary: $(cat precompute.log)"
+  # Two ranks split the episode files and write the same shards as one process.
+  mpirun "${flags[@]}" -np 2 "$gdlam" precompute "${cfgargs[@]}" --out cache2 --float32 --log-level warn > /dev/null
+  for f in cache/*.tokens.h5; do cmp "$f" "cache2/$(basename "$f")" || fail "$f differs when made by 2 ranks"; done
+  "$gdlam" precompute "${cfgargs[@]}" --out cache --float32 --log-level warn | grep -q "0 written" ||
+    fail "a rerun of a finished precompute wrote shards again"
+  s=(--set train.steps=5 --set train.checkpoint_every=5)
+  mpi 2 "${base[@]}" "${s[@]}" --run-dir pixels
+  mpi 2 "${base[@]}" "${s[@]}" --set data.feature_cache="$work/cache" --run-dir cached
+  # The same tokens up to float32 rounding (another batching): the same training within 1e-4.
+  "$check" compare cached/step-000000005 pixels/step-000000005 1e-4
+  set +e
+  mpi 2 "${base[@]}" "${s[@]}" --set data.feature_cache="$work/cache" --set train.seed=7 --run-dir foreign > foreign.log 2>&1
+  rc=$?
+  set -e
+  [ $rc -ne 0 ] || fail "training accepted a cache made with another tokenizer"
+  grep -q "tokenizer_hash" foreign.log || fail "the refusal does not name the field: $(cat foreign.log)"
+  ;;
 nonfinite)  # NaN on one worker from step 3: skipped everywhere; 3 in a row (> 2) stop with a checkpoint
   set +e
   GDLAM_TEST_NAN=1:3 "$self" _nan "$gdlam" "$check" "$src" "$work/nan" > log 2>&1

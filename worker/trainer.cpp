@@ -12,6 +12,7 @@
 #include "common/error.h"            // GDLAM_CHECK
 #include "data/rng.h"                // SplitMix64
 #include "model/weight_decay.h"      // DecayedParameters
+#include "worker/precompute.h"       // FeatureIdentityOf
 
 namespace gdlam::worker {
 
@@ -65,6 +66,10 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
   lo.rank = comm->rank();
   lo.per_worker_batch = per_worker;
   lo.state = start;
+  if (!cfg.data().feature_cache().empty()) {  // tokens from gdlam precompute: the tokenizer is skipped
+    cache_ = data::FeatureCache::Open(cfg.data().feature_cache(), store, FeatureIdentityOf(model_, cfg));
+    lo.cache = cache_.get();
+  }
   loader_ = std::make_unique<data::PairLoader>(store, cfg.data(), lo);
 }
 
@@ -122,6 +127,11 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   const int64_t B = batch.size, S = batch.height, accum = cfg_.train().grad_accum(), micro = B / accum;
   auto x_t = torch::from_blob(const_cast<float*>(batch.x_t.data()), {B, 3, S, S}, torch::kFloat);
   auto x_t1 = torch::from_blob(const_cast<float*>(batch.x_t1.data()), {B, 3, S, S}, torch::kFloat);
+  torch::Tensor u_t, u_t1;  // cached tokenizer tokens [B, P, D] (data.feature_cache)
+  if (cache_) {
+    u_t = torch::from_blob(const_cast<float*>(batch.u_t.data()), {B, cache_->tokens(), cache_->dim()}, torch::kFloat);
+    u_t1 = torch::from_blob(const_cast<float*>(batch.u_t1.data()), {B, cache_->tokens(), cache_->dim()}, torch::kFloat);
+  }
   const auto noise = Noise(batch);
   model::LossWeights w;
   const auto& l = cfg_.loss();
@@ -144,7 +154,8 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
     auto t = Clock::now();
     const auto sl = [&](const torch::Tensor& x) { return x.narrow(0, k * micro, micro); };
     auto out = model_->Forward(sl(x_t), sl(x_t1), w, plan.anti_leak_p(),
-                               {sl(noise.eps), sl(noise.anti_leak), noise.oracle.defined() ? sl(noise.oracle) : torch::Tensor()});
+                               {sl(noise.eps), sl(noise.anti_leak), noise.oracle.defined() ? sl(noise.oracle) : torch::Tensor()},
+                               cache_ ? sl(u_t) : torch::Tensor(), cache_ ? sl(u_t1) : torch::Tensor());
     for (const auto& [name, v] : model::CodeDiagnostics(out.latents)) diag[name] += v / double(accum);
     fwd += Since(t);
     const auto& L = out.loss;

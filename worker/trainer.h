@@ -44,6 +44,7 @@ class Trainer {
   std::vector<std::pair<std::string, torch::Tensor>> trainable_;  // [param]
   std::unique_ptr<AdamW> adamw_;
   std::unique_ptr<GradBuckets> buckets_;
+  std::unique_ptr<data::FeatureCache> cache_;  // data.feature_cache, before loader_ (which reads it)
   std::unique_ptr<data::PairLoader> loader_;
   uint32_t tokenizer_crc_ = 0;
 };
