@@ -25,7 +25,11 @@ torch::Tensor DeltaEncoderLayerImpl::forward(torch::Tensor h, const torch::Tenso
 DeltaEncoderImpl::DeltaEncoderImpl(const DeltaEncoderOptions& o) : options(o) {
   const int64_t D = o.dim(), d = o.latent_dim();
   layers = register_module("layers", torch::nn::ModuleList());
-  for (int64_t i = 0; i < o.depth(); ++i) layers->push_back(DeltaEncoderLayer(o));
+  for (int64_t i = 0; i < o.depth(); ++i) {
+    auto layer = DeltaEncoderLayer(o);
+    layers->push_back(layer);
+    layer_fns_.push_back([l = layer.get()](const std::vector<torch::Tensor>& in) { return l->forward(in[0], in[1]); });
+  }
   film_norm = register_module("film_norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({D})));
   film = register_module("film", torch::nn::Linear(D, 2 * D));
   {
@@ -42,7 +46,7 @@ DeltaEncoderImpl::DeltaEncoderImpl(const DeltaEncoderOptions& o) : options(o) {
 torch::Tensor DeltaEncoderImpl::Fuse(const torch::Tensor& u) {
   // u: [B, P, D] (frozen, no grad) -> z: [B, P, D]
   auto h = u;
-  for (const auto& layer : *layers) h = layer->as<DeltaEncoderLayer>()->forward(h, u);
+  for (const auto& fn : layer_fns_) h = options.checkpoint() ? Checkpointed(fn, {h, u}) : fn({h, u});
   auto gb = film(film_norm(h)).chunk(2, -1);  // gamma, beta: [B, P, D]
   return out_norm(u * (1 + gb[0]) + gb[1]);   // z_t = LN(u_t (1 + gamma) + beta)
 }

@@ -7,6 +7,7 @@
 
 #include <torch/torch.h>
 
+#include "model/checkpointing.h"  // BlockFn, Checkpointed
 #include "model/layers.h"      // Attention, Mlp
 #include "model/tokenizer.h"   // LayerScale
 
@@ -21,6 +22,7 @@ struct DeltaEncoderOptions {
   TORCH_ARG(int64_t, heads) = 16;
   TORCH_ARG(double, mlp_ratio) = 4;
   TORCH_ARG(double, layer_scale_init) = 1e-5;
+  TORCH_ARG(bool, checkpoint) = false;  // train.activation_checkpointing: recompute layers in backward
 };
 
 class DeltaEncoderLayerImpl : public torch::nn::Module {
@@ -56,6 +58,9 @@ class DeltaEncoderImpl : public torch::nn::Module {
   torch::nn::Linear film{nullptr};  // zero-initialised: gamma = beta = 0 at step 0
   Attention compress_attn{nullptr};
   torch::nn::Conv2d compress_conv{nullptr};
+
+ private:
+  std::vector<BlockFn> layer_fns_;  // [layer] what Checkpointed recomputes
 };
 TORCH_MODULE(DeltaEncoder);
 

@@ -65,7 +65,8 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
                                         .depth(m.delta_encoder().depth())
                                         .heads(m.delta_encoder().num_heads())
                                         .mlp_ratio(m.delta_encoder().mlp_ratio())
-                                        .layer_scale_init(m.delta_encoder().layer_scale_init())));
+                                        .layer_scale_init(m.delta_encoder().layer_scale_init())
+                                        .checkpoint(cfg.train().activation_checkpointing())));
   const auto& ge = m.grouped_encoder();
   grouped_encoder = register_module("grouped_encoder", GroupedEncoder(GroupedEncoderOptions(d, N, G)
                                                                           .tokens_per_group(T)
@@ -86,6 +87,7 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
                                                                 .heads(p.num_heads())
                                                                 .mlp_ratio(p.mlp_ratio())
                                                                 .global_condition(GlobalConditionOf(p))
+                                                                .checkpoint(cfg.train().activation_checkpointing())
                                                                 .gate(SpatialGateOptions(N, d, G)
                                                                           .gate_grid(p.gate_grid())
                                                                           .hidden(p.gate_hidden())

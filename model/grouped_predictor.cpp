@@ -77,7 +77,11 @@ GroupedPredictorImpl::GroupedPredictorImpl(const GroupedPredictorOptions& o) : o
   else  // a_gc pooled from [a^1 ... a^N]: their concatenation, or their mean over the groups
     agc_proj = register_module("agc_proj", torch::nn::Linear(o.global_condition() == GC::kMean ? T * d : N * T * d, W));
   blocks = register_module("blocks", torch::nn::ModuleList());
-  for (int64_t i = 0; i < o.depth(); ++i) blocks->push_back(GroupedDiTBlock(W, o.heads(), o.mlp_ratio(), N, d, T));
+  for (int64_t i = 0; i < o.depth(); ++i) {
+    auto block = GroupedDiTBlock(W, o.heads(), o.mlp_ratio(), N, d, T);
+    blocks->push_back(block);
+    block_fns_.push_back([b = block.get()](const std::vector<torch::Tensor>& in) { return b->forward(in[0], in[1], in[2], in[3]); });
+  }
   out_norm = register_module("out_norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({W})));
   out_proj = register_module("out_proj", torch::nn::Linear(W, d));
   {
@@ -99,7 +103,8 @@ Prediction GroupedPredictorImpl::forward(const torch::Tensor& z, const torch::Te
     case GC::kCodeFree: a_gc = agc_const.unsqueeze(0).expand({z.size(0), -1}); break;
   }
   auto gates = gate(a, z);  // [B, N, P], shared by every block
-  for (const auto& block : *blocks) x = block->as<GroupedDiTBlock>()->forward(x, a_gc, a, gates);
+  for (size_t i = 0; i < blocks->size(); ++i)
+    x = options.checkpoint() ? Checkpointed(block_fns_[i], {x, a_gc, a, gates}) : block_fns_[i]({x, a_gc, a, gates});
   auto delta = out_proj(out_norm(x));
   auto pred = torch::nn::functional::normalize(z + delta, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
   return {pred, gates};

@@ -9,6 +9,7 @@
 #include <torch/torch.h>
 
 #include "model/layers.h"        // Attention, Mlp
+#include "model/checkpointing.h"  // BlockFn, Checkpointed
 #include "model/spatial_gate.h"  // SpatialGate
 
 namespace gdlam::model {
@@ -29,6 +30,7 @@ struct GroupedPredictorOptions {
   TORCH_ARG(double, mlp_ratio) = 4;
   TORCH_ARG(GlobalCondition, global_condition) = GlobalCondition::kConcat;
   TORCH_ARG(SpatialGateOptions, gate) = SpatialGateOptions(1, 1, 1);
+  TORCH_ARG(bool, checkpoint) = false;  // train.activation_checkpointing: recompute blocks in backward
 };
 
 /// Per-group cross-attention of the stream into each group's own latent tokens, all groups in
@@ -79,6 +81,9 @@ class GroupedPredictorImpl : public torch::nn::Module {
   torch::nn::ModuleList blocks{nullptr};
   torch::nn::LayerNorm out_norm{nullptr};
   SpatialGate gate{nullptr};
+
+ private:
+  std::vector<BlockFn> block_fns_;  // [block] what Checkpointed recomputes (lives as long as the module)
 };
 TORCH_MODULE(GroupedPredictor);
 

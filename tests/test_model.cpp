@@ -10,6 +10,7 @@
 #include "config/config.h"       // config::Load, config::LoadFromString
 #include "model/gdlam_model.h"   // GdlamModel
 #include "model/losses.h"        // Loss*
+#include "model/profile.h"       // MemoryCounter
 #include "common/safetensors.h"  // WriteSafetensors
 
 #include <filesystem>
@@ -264,6 +265,48 @@ TEST(Model, TokenReadingGateAddsAPerGroupLinearReadOfEachToken) {
   GdlamModel model(Smoke({"model.predictor.gate_reads_tokens=true"}));
   EXPECT_TRUE(model->predictor->gate->options.reads_tokens());
   EXPECT_EQ(model->predictor->gate->wz.sizes(), (std::vector<int64_t>{4, 32}));
+}
+
+TEST(Model, ActivationCheckpointingGivesThePlainGradientsWithLessMemory) {
+  // train.activation_checkpointing: the same loss bit for bit, the same gradients within the
+  // rounding of the shared inputs' sums (a, a_gc and the gates feed every block), and a lower
+  // peak of live memory over forward + backward.
+  MemoryCounter::Install();
+  const auto x_t = Images(4, 64, 1), x_t1 = Images(4, 64, 2);
+  torch::manual_seed(3);
+  const StepNoise noise{torch::randn({4, 4, 1, 32}), torch::rand({4}), {}};
+  std::vector<std::map<std::string, torch::Tensor>> grads;
+  std::vector<double> loss;
+  std::vector<int64_t> peak;
+  for (bool on : {false, true}) {
+    torch::manual_seed(7);
+    GdlamModel m(Smoke({std::string("train.activation_checkpointing=") + (on ? "true" : "false")}));
+    EXPECT_EQ(m->predictor->options.checkpoint(), on);
+    EXPECT_EQ(m->delta_encoder->options.checkpoint(), on);
+    m->train();
+    MemoryCounter::ResetPeak();
+    const int64_t base = MemoryCounter::current();
+    auto out = m->Forward(x_t, x_t1, AllTermsOn(), 0.5, noise);
+    out.loss.total.backward();
+    peak.push_back(MemoryCounter::peak() - base);
+    loss.push_back(Scalar(out.loss.total));
+    std::map<std::string, torch::Tensor> g;
+    for (const auto& p : m->named_parameters())
+      if (p.value().requires_grad()) {
+        ASSERT_TRUE(p.value().grad().defined()) << p.key() << " got no gradient (checkpointing " << on << ")";
+        g[p.key()] = p.value().grad().clone();
+      }
+    grads.push_back(std::move(g));
+  }
+  EXPECT_EQ(loss[0], loss[1]);
+  ASSERT_EQ(grads[0].size(), grads[1].size());
+  for (const auto& [name, g0] : grads[0]) {
+    const auto& g1 = grads[1].at(name);
+    const double scale = g0.abs().max().item<double>();
+    EXPECT_LE((g1 - g0).abs().max().item<double>(), 1e-5 * scale + 1e-12) << name;
+  }
+  EXPECT_LT(peak[1], peak[0]) << "checkpointing did not lower the peak (" << peak[1] << " vs " << peak[0] << " bytes)";
+  std::printf("peak live memory over forward + backward: %.2f MB plain, %.2f MB checkpointed\n", peak[0] / 1e6, peak[1] / 1e6);
 }
 
 TEST(Model, ShapesForEveryGroupCountAndBothTokenizers) {
