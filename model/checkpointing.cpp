@@ -10,7 +10,7 @@ using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
 // LibTorch 1.13 counts a variable_list argument of apply() as one input, so the tensors travel as
-// four separate arguments (empty placeholders past `n`).
+// four separate arguments; the slots past `n` hold empty tensors.
 struct CheckpointFunction : public torch::autograd::Function<CheckpointFunction> {
   // `anchor` requires grad so the output does too even when no input does (the delta encoder's
   // first layer reads only frozen tokens): the block's parameters still get their gradient.

@@ -36,7 +36,7 @@ PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const 
   const auto files = data::StoreFiles(store);
   PrecomputeSummary sum;
   std::vector<size_t> mine;
-  int64_t todo_frames = 0;
+  int64_t pending_frames = 0;
   for (size_t f = size_t(o.rank); f < files.size(); f += size_t(o.world)) {
     ++sum.shards;
     if (data::FeatureShardDone(o.out, store, files[f], id)) {
@@ -44,13 +44,13 @@ PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const 
       continue;
     }
     mine.push_back(f);
-    for (int e : files[f].episodes) todo_frames += store.episodes()[size_t(e)].num_frames;
+    for (int e : files[f].episodes) pending_frames += store.episodes()[size_t(e)].num_frames;
   }
   m->eval();
   torch::NoGradGuard no_grad;
   const int S = cfg.data().image_size();
   const size_t plane = size_t(S) * size_t(S);
-  Progress progress("precompute: tokenizer", double(todo_frames), "frames");
+  Progress progress("precompute: tokenizer", double(pending_frames), "frames");
   std::vector<uint8_t> rgb(plane * 3);
   for (size_t f : mine) {
     data::FeatureShardWriter w(o.out, store, files[f], id, o.float32);
