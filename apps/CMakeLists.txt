@@ -1,5 +1,5 @@
-add_executable(gdlam main.cpp cmd_data.cpp cmd_model.cpp cmd_train.cpp cmd_eval.cpp)
+add_executable(gdlam main.cpp cmd_data.cpp cmd_model.cpp cmd_train.cpp cmd_eval.cpp cmd_bench.cpp)
 target_compile_options(gdlam PRIVATE ${GDLAM_WARNINGS})
-target_link_libraries(gdlam PRIVATE gdlam_coordinator gdlam_worker gdlam_eval gdlam_model gdlam_data gdlam_config gdlam_common)
+target_link_libraries(gdlam PRIVATE gdlam_bench gdlam_coordinator gdlam_worker gdlam_eval gdlam_model gdlam_data gdlam_config gdlam_common)
 gdlam_use_torch(gdlam)
 set_target_properties(gdlam PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

@@ -35,5 +35,7 @@ void AddEval(CLI::App* app, const std::string* level, int* exit_code);
 void AddEncode(CLI::App* app, const std::string* level, int* exit_code);
 void AddDiagnose(CLI::App* app, int* exit_code);
 void AddStudyTables(CLI::App* app);
+/// `bench step` and `bench all` (issue 11, bench/).
+void AddBench(CLI::App* app);
 
 }  // namespace gdlam::apps

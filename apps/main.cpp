@@ -6,7 +6,7 @@
 
 #include <c10/util/Exception.h>  // c10::Error
 
-#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddPrecompute, AddTrain, AddEval, AddEncode, AddDiagnose, AddStudyTables
+#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddPrecompute, AddTrain, AddEval, AddEncode, AddDiagnose, AddStudyTables, AddBench
 #include "common/error.h"   // UserError
 #include "common/log.h"     // InitLogging
 
@@ -29,6 +29,7 @@ int main(int argc, char** argv) {
   gdlam::apps::AddEncode(&app, &level, &exit_code);
   gdlam::apps::AddDiagnose(&app, &exit_code);
   gdlam::apps::AddStudyTables(&app);
+  gdlam::apps::AddBench(&app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

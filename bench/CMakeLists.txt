@@ -1,3 +1,9 @@
+# The benchmark library behind `gdlam bench` (issue 11): the step bench and the suite that runs
+# every ratio in one go. The bench_* programs below are the pieces it runs in child processes.
+gdlam_library(gdlam_bench SOURCES step_bench.cpp suite.cpp
+  DEPS gdlam_worker gdlam_model gdlam_config gdlam_common nlohmann_json::nlohmann_json)
+gdlam_use_torch(gdlam_bench)
+
 add_executable(bench_data bench_data.cpp)
 target_compile_options(bench_data PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(bench_data PRIVATE gdlam_data gdlam_config)
@@ -10,7 +16,7 @@ set_target_properties(bench_matmul PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_B
 
 add_executable(bench_model bench_model.cpp)
 target_compile_options(bench_model PRIVATE ${GDLAM_WARNINGS})
-target_link_libraries(bench_model PRIVATE gdlam_model gdlam_config)
+target_link_libraries(bench_model PRIVATE gdlam_bench gdlam_model gdlam_config)
 gdlam_use_torch(bench_model)
 set_target_properties(bench_model PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 

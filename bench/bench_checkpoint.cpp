@@ -6,6 +6,8 @@
 #include <cstring>
 #include <filesystem>
 
+#include <unistd.h>  // fsync
+
 #include "checkpoints/checkpoint.h"  // WriteTensors, CommitCheckpoint, VerifyCheckpoint
 #include "config/config.h"           // config::Load
 #include "model/gdlam_model.h"       // GdlamModel
@@ -52,7 +54,30 @@ int main(int argc, char** argv) {
     bytes = 0;
     for (const auto& f : back.files()) bytes += f.bytes();
   }
+  // The same bytes written plainly: one sequential fwrite of every tensor and one fsync (the
+  // checkpoint also fsyncs), best of 3; the ratio is the checkpoint format's cost.
+  double plain = 1e30;
+  const auto plain_path = run + "/plain.bin";
+  for (int rep = 0; rep < 3; ++rep) {
+    auto t0 = Clock::now();
+    FILE* f = std::fopen(plain_path.c_str(), "wb");
+    if (!f) return std::fprintf(stderr, "cannot write %s\n", plain_path.c_str()), 1;
+    for (const auto& [name, p] : params) std::fwrite(p.data_ptr<float>(), sizeof(float), size_t(p.numel()), f);
+    for (int k = 0; k < 2; ++k)
+      for (size_t i = 0; i < params.size(); ++i) {
+        const auto& t = k == 0 ? opt.exp_avg()[i] : opt.exp_avg_sq()[i];
+        std::fwrite(t.data_ptr<float>(), sizeof(float), size_t(t.numel()), f);
+      }
+    std::fflush(f);
+    ::fsync(fileno(f));
+    std::fclose(f);
+    plain = std::min(plain, Since(t0));
+  }
+  const double plain_bytes = double(std::filesystem::file_size(plain_path));
+  std::filesystem::remove_all(run);
   std::printf("checkpoint %s: %.2f MB, write+commit %.1f ms (%.0f MB/s), verify %.1f ms (%.0f MB/s)\n", path.c_str(),
               bytes / 1e6, write * 1e3, bytes / 1e6 / write, verify * 1e3, bytes / 1e6 / verify);
+  std::printf("plain write of the tensor bytes: %.2f MB, %.1f ms (%.0f MB/s); checkpoint / plain write = %.3f\n",
+              plain_bytes / 1e6, plain * 1e3, plain_bytes / 1e6 / plain, (bytes / write) / (plain_bytes / plain));
   return 0;
 }

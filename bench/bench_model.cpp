@@ -8,6 +8,7 @@
 #include <cstring>
 #include <string>
 
+#include "bench/step_bench.h"   // MatmulGflops
 #include "common/error.h"       // UserError
 #include "config/config.h"      // config::Load
 #include "model/flops.h"        // AnalyticForwardFlops
@@ -16,18 +17,6 @@
 
 using namespace gdlam;
 using Clock = std::chrono::steady_clock;
-
-static double MatmulGflops(int64_t n) {
-  auto a = torch::randn({n, n}), b = torch::randn({n, n});
-  for (int i = 0; i < 2; ++i) torch::mm(a, b);
-  double best = 1e30;
-  for (int rep = 0; rep < 5; ++rep) {
-    const auto t0 = Clock::now();
-    for (int i = 0; i < 3; ++i) torch::mm(a, b);
-    best = std::min(best, std::chrono::duration<double>(Clock::now() - t0).count() / 3);
-  }
-  return 2.0 * double(n * n * n) / best / 1e9;
-}
 
 int main(int argc, char** argv) {
   std::string path = "configs/bench.pbtxt";
@@ -66,7 +55,7 @@ int main(int argc, char** argv) {
       step();
       best = std::min(best, std::chrono::duration<double>(Clock::now() - t0).count());
     }
-    const double peak = MatmulGflops(1024);
+    const double peak = bench::MatmulGflops();
     const double achieved = step_flops / best / 1e9;
     std::printf("bench_model %s: batch %lld pairs at %lldx%lld, %d thread(s)\n", path.c_str(), (long long)B, (long long)S,
                 (long long)S, threads);

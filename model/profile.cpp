@@ -3,7 +3,9 @@
 #include <ATen/record_function.h>  // at::addThreadLocalCallback, RecordFunctionCallback
 #include <c10/core/CPUAllocator.h> // c10::GetCPUAllocator, c10::SetCPUAllocator
 
+#include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cstring>
 
 namespace gdlam::model {
@@ -19,7 +21,8 @@ int64_t Numel(c10::IntArrayRef s) {
   return n;
 }
 
-std::unique_ptr<at::ObserverContext> OnStart(const at::RecordFunction& fn) {
+// 2 * multiply-adds of one matrix product or convolution from its input shapes; 0 for other ops.
+double OpFlops(const at::RecordFunction& fn) {
   const std::string name = fn.name();
   auto in = fn.inputs();
   auto tensor = [&](size_t i) -> c10::IntArrayRef {
@@ -46,11 +49,44 @@ std::unique_ptr<at::ObserverContext> OnStart(const at::RecordFunction& fn) {
       f = 2.0 * double(out) * double(Numel(w.slice(1)));
     }
   }
+  return f;
+}
+
+std::unique_ptr<at::ObserverContext> OnStart(const at::RecordFunction& fn) {
+  const double f = OpFlops(fn);
   if (f > 0) {
     t_flops += f;
-    if (t_by_op) (*t_by_op)[name] += f;
+    if (t_by_op) (*t_by_op)[fn.name()] += f;
   }
   return nullptr;
+}
+
+// OpProfiler: self time per operator. Each op's context holds its start; a thread-local stack
+// holds the time its children took, which is taken out of its own.
+using ProfClock = std::chrono::steady_clock;
+struct OpContext final : at::ObserverContext {
+  ProfClock::time_point start;
+};
+thread_local std::vector<double>* t_child = nullptr;  // [depth] seconds spent in children
+thread_local std::map<std::string, OpProfiler::Row>* t_rows = nullptr;
+
+std::unique_ptr<at::ObserverContext> OnProfStart(const at::RecordFunction& fn) {
+  auto ctx = std::make_unique<OpContext>();
+  auto& row = (*t_rows)[fn.name()];
+  row.flops += OpFlops(fn);
+  t_child->push_back(0);
+  ctx->start = ProfClock::now();
+  return ctx;
+}
+
+void OnProfEnd(const at::RecordFunction& fn, at::ObserverContext* c) {
+  const double took = std::chrono::duration<double>(ProfClock::now() - static_cast<OpContext*>(c)->start).count();
+  const double children = t_child->back();
+  t_child->pop_back();
+  if (!t_child->empty()) t_child->back() += took;
+  auto& row = (*t_rows)[fn.name()];
+  row.self_s += took - children;
+  ++row.calls;
 }
 
 // Live-byte counting allocator. The size sits in a 64-byte header so the data pointer doubles as
@@ -99,6 +135,31 @@ FlopCounter::~FlopCounter() {
 
 double FlopCounter::flops() const { return t_flops; }
 std::map<std::string, double> FlopCounter::by_op() const { return t_by_op ? *t_by_op : std::map<std::string, double>(); }
+
+OpProfiler::OpProfiler() {
+  t_child = new std::vector<double>();
+  t_rows = new std::map<std::string, Row>();
+  handle_ = at::addThreadLocalCallback(
+      at::RecordFunctionCallback(&OnProfStart, &OnProfEnd).needsInputs(true).scopes({at::RecordScope::FUNCTION}));
+}
+
+OpProfiler::~OpProfiler() {
+  at::removeCallback(handle_);
+  delete t_child;
+  delete t_rows;
+  t_child = nullptr;
+  t_rows = nullptr;
+}
+
+std::vector<OpProfiler::Row> OpProfiler::rows() const {
+  std::vector<Row> out;
+  for (const auto& [name, r] : *t_rows) {
+    out.push_back(r);
+    out.back().name = name;
+  }
+  std::sort(out.begin(), out.end(), [](const Row& a, const Row& b) { return a.self_s > b.self_s; });
+  return out;
+}
 
 void MemoryCounter::Install() {
   static CountingAllocator alloc;

@@ -1,11 +1,13 @@
 // Measuring a forward pass the way the paper's "Compute comparison" table does (Appendix J):
 // FLOPs counted by an operator observer (the "profiler count"), and peak activation memory from
 // a counting CPU allocator. The analytic FLOP count lives in flops.h; model-info prints both.
+// Also a per-operator self-time profile (gdlam bench step --profile, issue 11).
 #pragma once
 
 #include <cstdint>
 #include <map>
 #include <string>
+#include <vector>
 
 namespace gdlam::model {
 
@@ -19,6 +21,26 @@ class FlopCounter {
   FlopCounter& operator=(const FlopCounter&) = delete;
   double flops() const;
   std::map<std::string, double> by_op() const;
+
+ private:
+  uint64_t handle_;
+};
+
+/// Self time of every operator dispatched on this thread while alive (its time less its
+/// children's), with call counts and the FlopCounter's FLOPs: where a step's time goes. Backward
+/// ops run on the calling thread on the CPU, so they are included.
+class OpProfiler {
+ public:
+  struct Row {
+    std::string name;
+    double self_s = 0, flops = 0;
+    int64_t calls = 0;
+  };
+  OpProfiler();
+  ~OpProfiler();
+  OpProfiler(const OpProfiler&) = delete;
+  OpProfiler& operator=(const OpProfiler&) = delete;
+  std::vector<Row> rows() const;  // by self time, largest first
 
  private:
   uint64_t handle_;

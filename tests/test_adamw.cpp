@@ -1,6 +1,7 @@
 // AdamW and its weight-decay groups (issue 9): which tensors decay, a tensor with no gradient
 // and no decay stays bit-identical, a decayed one shrinks by (1 - lr wd) per step, and a decayed
-// step with a gradient is PyTorch's AdamW.
+// step with a gradient is PyTorch's AdamW. The sharded optimizer's arithmetic is the replicated
+// one's, bit for bit, and its moments survive a gather and a reload.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -10,6 +11,9 @@
 #include "model/gdlam_model.h"   // GdlamModel
 #include "model/weight_decay.h"  // DecayedParameters
 #include "worker/adamw.h"        // AdamW
+#include "worker/communicator.h"  // MakeLocalCommunicator
+#include "worker/grad_buckets.h"  // GradBuckets
+#include "worker/sharded_adamw.h" // ShardedAdamW
 
 namespace gdlam::worker {
 namespace {
@@ -69,6 +73,64 @@ TEST(AdamW, OnlyWeightMatricesDecayByDefault) {
     EXPECT_TRUE(kept.count(name)) << name;
   for (const auto& name : decayed) EXPECT_EQ(name.find("tokenizer."), std::string::npos) << "frozen but listed: " << name;
   for (const auto& [name, d] : model::DecayedParameters(*m, true)) EXPECT_TRUE(d) << name;  // train.decay_all
+}
+
+TEST(ShardedAdamW, OneWorkerIsTheReplicatedOptimizerBitForBit) {
+  // On one worker the shard is everything, cut by the 4 MB pieces: the update, the clipping
+  // scale and the all-gather must reproduce AdamW exactly (the tensor of 2^20 + 3 floats spans
+  // two pieces, so a segment boundary falls inside it).
+  torch::manual_seed(3);
+  auto comm = MakeLocalCommunicator();
+  const std::vector<std::vector<int64_t>> shapes = {{5, 3}, {int64_t(GradBuckets::kPiece) + 3}, {7}};
+  std::vector<torch::Tensor> a, b;
+  std::vector<std::pair<std::string, torch::Tensor>> na, nb;
+  for (size_t i = 0; i < shapes.size(); ++i) {
+    a.push_back(torch::randn(shapes[i]).requires_grad_(true));
+    b.push_back(a.back().detach().clone());
+    na.emplace_back("t" + std::to_string(i), a.back());
+    nb.emplace_back("t" + std::to_string(i), b.back());
+  }
+  const std::vector<bool> decay = {true, true, false};
+  GradBuckets buckets(a, 0.5, comm.get(), /*shard=*/true);
+  ShardedAdamW sharded(na, 0.9, 0.999, 1e-8, 1e-2, decay, &buckets, comm.get());
+  AdamW ref(nb, 0.9, 0.999, 1e-8, 1e-2, decay);
+  for (int step = 0; step < 4; ++step) {
+    std::vector<torch::Tensor> coef;
+    for (auto& p : a) {
+      coef.push_back(torch::randn(p.sizes()));
+      if (p.grad().defined()) p.mutable_grad().zero_();
+    }
+    buckets.BeginBackward(true);
+    torch::Tensor loss = torch::zeros({});
+    for (size_t i = 0; i < a.size(); ++i) loss = loss + (a[i] * a[i] * coef[i]).sum();
+    loss.backward();
+    buckets.FinishBackward();
+    double sq = 0;
+    for (size_t i = 0; i < b.size(); ++i) {
+      b[i].mutable_grad() = (2 * b[i] * coef[i]).clone();
+      sq += b[i].grad().pow(2).sum(torch::kDouble).item<double>();
+    }
+    EXPECT_NEAR(sharded.GradSquaredNorm(), sq, 1e-9 * sq);
+    sharded.ScaleGrad(0.5);
+    for (auto& p : b) p.mutable_grad().mul_(0.5);
+    sharded.Step(1e-2);
+    ref.Step(1e-2);
+    for (size_t i = 0; i < a.size(); ++i) ASSERT_TRUE(torch::equal(a[i].detach(), b[i])) << "tensor " << i << ", step " << step;
+  }
+  std::vector<torch::Tensor> m, v;
+  sharded.GatherMoments(&m, &v);
+  ASSERT_EQ(m.size(), 3u);
+  for (size_t i = 0; i < m.size(); ++i) {
+    EXPECT_TRUE(torch::equal(m[i], ref.exp_avg()[i])) << i;
+    EXPECT_TRUE(torch::equal(v[i], ref.exp_avg_sq()[i])) << i;
+  }
+  // Reloaded into a fresh optimizer, the same moments come back out.
+  ShardedAdamW again(na, 0.9, 0.999, 1e-8, 1e-2, decay, &buckets, comm.get());
+  again.LoadMoments(m, v);
+  std::vector<torch::Tensor> m2, v2;
+  again.GatherMoments(&m2, &v2);
+  for (size_t i = 0; i < m.size(); ++i) EXPECT_TRUE(torch::equal(m2[i], m[i]) && torch::equal(v2[i], v[i])) << i;
+  EXPECT_EQ(again.state_bytes(), 2 * sizeof(float) * size_t(15 + GradBuckets::kPiece + 3 + 7));
 }
 
 }  // namespace

@@ -1,11 +1,13 @@
 // Sample order and sharding: a pure permutation per (seed, epoch); disjoint, equal shards that
-// cover the epoch; exact resume from the global counter, also with another worker count.
+// cover the epoch; exact resume from the global counter, also with another worker count. The
+// optimizer-state layout (ZeRO-1): every float owned by exactly one worker, segments by hand.
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <set>
 
 #include "sharding/sample_order.h"
+#include "sharding/shard_layout.h"
 
 namespace gdlam::sharding {
 namespace {
@@ -84,6 +86,76 @@ TEST(Sharding, ReshardingToAnotherWorkerCountContinuesTheStream) {
   run(4, 2, 5);
   run(1, 3, 7);
   for (size_t p = 0; p < got.size(); ++p) ASSERT_EQ(got[p], SampleAt(n, 9, p)) << "position " << p;
+}
+
+TEST(ShardLayout, TheHandExampleOwnsWhatItShould) {
+  // One bucket of 7 floats, pieces of 4, 2 workers: pieces [0,4) and [4,7) cut 2+2 and 2+1.
+  ShardLayout layout({7}, 2, 4);
+  ASSERT_EQ(layout.pieces()[0].size(), 2u);
+  EXPECT_EQ(layout.pieces()[0][1].counts, (std::vector<int>{2, 1}));
+  const auto r0 = layout.Owned(0), r1 = layout.Owned(1);
+  ASSERT_EQ(r0.size(), 2u);
+  EXPECT_EQ(r0[1].flat, 4u);
+  EXPECT_EQ(r0[1].shard, 2u);
+  EXPECT_EQ(layout.shard_size(0), 4u);
+  EXPECT_EQ(layout.shard_size(1), 3u);
+  // Tensors A = [0,3) and B = [3,7).
+  const std::vector<std::pair<size_t, size_t>> tensors = {{0, 3}, {3, 4}};
+  const auto s0 = Segments(r0, tensors), s1 = Segments(r1, tensors);
+  ASSERT_EQ(s0.size(), 2u);
+  EXPECT_EQ(s0[0].tensor, 0);
+  EXPECT_EQ(s0[0].count, 2u);
+  EXPECT_EQ(s0[1].tensor, 1);
+  EXPECT_EQ(s0[1].tensor_offset, 1u);
+  EXPECT_EQ(s0[1].flat, 4u);
+  EXPECT_EQ(s0[1].shard, 2u);
+  ASSERT_EQ(s1.size(), 3u);  // A[2], B[0], B[3]
+  EXPECT_EQ(s1[0].tensor, 0);
+  EXPECT_EQ(s1[0].tensor_offset, 2u);
+  EXPECT_EQ(s1[0].count, 1u);
+  EXPECT_EQ(s1[1].tensor, 1);
+  EXPECT_EQ(s1[1].tensor_offset, 0u);
+  EXPECT_EQ(s1[1].shard, 1u);
+  EXPECT_EQ(s1[2].tensor, 1);
+  EXPECT_EQ(s1[2].tensor_offset, 3u);
+  EXPECT_EQ(s1[2].flat, 6u);
+  EXPECT_EQ(s1[2].shard, 2u);
+}
+
+TEST(ShardLayout, EveryFloatOfEveryTensorHasExactlyOneOwner) {
+  const std::vector<size_t> buckets = {10, 1, 3000, 257};
+  // Tensors tiling the flat space, listed out of flat order (parameters are bucketed in reverse).
+  const std::vector<std::pair<size_t, size_t>> tensors = {{3011, 257}, {11, 1000}, {1011, 2000}, {10, 1}, {0, 4}, {4, 6}};
+  for (int world : {1, 2, 3, 5, 8})
+    for (size_t piece : {size_t(1), size_t(7), size_t(64), size_t(1) << 20}) {
+      ShardLayout layout(buckets, world, piece);
+      std::vector<int> owners(layout.total(), 0), tensor_hits(layout.total(), 0);
+      size_t most = 0, least = SIZE_MAX;
+      for (int r = 0; r < world; ++r) {
+        const auto owned = layout.Owned(r);
+        size_t shard = 0;
+        for (const auto& p : owned) {
+          EXPECT_EQ(p.shard, shard);  // shards are the parts, concatenated
+          shard += p.count;
+          for (size_t i = 0; i < p.count; ++i) ++owners[p.flat + i];
+        }
+        EXPECT_EQ(shard, layout.shard_size(r));
+        most = std::max(most, shard), least = std::min(least, shard);
+        for (const auto& s : Segments(owned, tensors)) {
+          const auto [start, numel] = tensors[size_t(s.tensor)];
+          ASSERT_EQ(s.flat, start + s.tensor_offset);
+          ASSERT_LE(s.tensor_offset + s.count, numel);
+          for (size_t i = 0; i < s.count; ++i) ++tensor_hits[s.flat + i];
+        }
+      }
+      for (size_t i = 0; i < owners.size(); ++i) {
+        ASSERT_EQ(owners[i], 1) << "float " << i << ", W = " << world << ", piece " << piece;
+        ASSERT_EQ(tensor_hits[i], 1) << "float " << i << ", W = " << world << ", piece " << piece;
+      }
+      size_t pieces = 0;
+      for (const auto& b : layout.pieces()) pieces += b.size();
+      EXPECT_LE(most - least, pieces) << "at most one float more per piece";
+    }
 }
 
 }  // namespace

@@ -63,6 +63,33 @@ cache)  # issue 11: training from gdlam precompute's cache = training from pixel
   [ $rc -ne 0 ] || fail "training accepted a cache made with another tokenizer"
   grep -q "tokenizer_hash" foreign.log || fail "the refusal does not name the field: $(cat foreign.log)"
   ;;
+sharding)  # issue 11: sharded AdamW (ZeRO-1) = replicated within float rounding (the grad-norm
+  # sum's order; bit for bit on 2 without clipping), on 2 and on 3 workers (pieces that do not divide
+  # evenly); one checkpoint layout, so a sharded run resumes on another W, sharded or replicated.
+  s=(--set train.steps=6 --set train.checkpoint_every=3 --set train.intra_op_threads=1)
+  on=(--set train.optimizer_sharding=true)
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir rep
+  mpi 3 "${cfgargs[@]}" "${s[@]}" "${on[@]}" --run-dir shd > shd.log 2>&1
+  grep -q "AdamW moments per worker (sharded over 2 workers)" shd.log || fail "no optimizer-state line: $(cat shd.log)"
+  "$check" compare shd/step-000000006 rep/step-000000006 1e-6
+  "$check" compare shd/step-000000003 rep/step-000000003 1e-6
+  mpi 4 "${base[@]}" "${s[@]}" --set train.batch_size=6 --run-dir rep3
+  mpi 4 "${base[@]}" "${s[@]}" --set train.batch_size=6 "${on[@]}" --run-dir shd3
+  "$check" compare shd3/step-000000006 rep3/step-000000006 1e-6
+  # Without clipping, on 2 workers, nothing depends on an order of summation (the grad-norm sum
+  # is not used; a + b = b + a in both collectives): bit for bit. On 3 workers MPI's reduce-scatter
+  # and allreduce may add the three in other orders, so there it is float rounding only.
+  u=(--set train.steps=3 --set train.checkpoint_every=3 --set train.intra_op_threads=1 --set train.grad_clip=0)
+  mpi 3 "${base[@]}" "${u[@]}" --run-dir exact_rep
+  mpi 3 "${base[@]}" "${u[@]}" "${on[@]}" --run-dir exact_shd
+  "$check" compare exact_shd/step-000000003 exact_rep/step-000000003 0
+  mpi 3 "${base[@]}" "${s[@]}" "${on[@]}" --run-dir split --stop-at-step 3
+  cp -r split split1
+  mpi 2 "${base[@]}" "${s[@]}" "${on[@]}" --run-dir split1 --resume auto --force  # sharded, 1 worker
+  "$check" compare split1/step-000000006 rep/step-000000006 1e-5
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir split --resume auto --force  # replicated, 2 workers
+  "$check" compare split/step-000000006 rep/step-000000006 1e-6
+  ;;
 nonfinite)  # NaN on one worker from step 3: skipped everywhere; 3 in a row (> 2) stop with a checkpoint
   set +e
   GDLAM_TEST_NAN=1:3 "$self" _nan "$gdlam" "$check" "$src" "$work/nan" > log 2>&1

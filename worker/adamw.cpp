@@ -17,6 +17,15 @@ AdamW::AdamW(std::vector<std::pair<std::string, torch::Tensor>> params, double b
   }
 }
 
+void AdamWUpdate(torch::Tensor& p, const torch::Tensor& g, torch::Tensor& m, torch::Tensor& v, bool decay, double lr,
+                 double beta1, double beta2, double eps, double weight_decay, double bc1, double bc2) {
+  if (decay) p.mul_(1 - lr * weight_decay);
+  m.mul_(beta1).add_(g, 1 - beta1);
+  v.mul_(beta2).addcmul_(g, g, 1 - beta2);
+  auto denom = (v / bc2).sqrt_().add_(eps);
+  p.addcdiv_(m, denom, -lr / bc1);
+}
+
 void AdamW::Step(double lr) {
   torch::NoGradGuard no_grad;
   ++t_;
@@ -24,12 +33,7 @@ void AdamW::Step(double lr) {
   for (size_t i = 0; i < params_.size(); ++i) {
     auto& p = params_[i].second;
     if (!p.grad().defined()) continue;
-    const auto& g = p.grad();
-    if (decay_[i]) p.mul_(1 - lr * wd_);
-    m_[i].mul_(beta1_).add_(g, 1 - beta1_);
-    v_[i].mul_(beta2_).addcmul_(g, g, 1 - beta2_);
-    auto denom = (v_[i] / bc2).sqrt_().add_(eps_);
-    p.addcdiv_(m_[i], denom, -lr / bc1);
+    AdamWUpdate(p, p.grad(), m_[i], v_[i], decay_[i], lr, beta1_, beta2_, eps_, wd_, bc1, bc2);
   }
 }
 

@@ -11,6 +11,12 @@
 
 namespace gdlam::worker {
 
+/// One AdamW update of p in place, PyTorch's order: p <- p (1 - lr wd) if decayed; m, v
+/// updated from g; p <- p - lr m_hat / (sqrt(v_hat) + eps), with bc1, bc2 the bias corrections
+/// 1 - beta^t of this step. Elementwise, so a slice of a tensor updates exactly as within it.
+void AdamWUpdate(torch::Tensor& p, const torch::Tensor& g, torch::Tensor& m, torch::Tensor& v, bool decay, double lr,
+                 double beta1, double beta2, double eps, double weight_decay, double bc1, double bc2);
+
 class AdamW {
  public:
   /// decay[i]: whether params[i] is decayed (empty: all are).

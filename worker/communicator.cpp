@@ -2,8 +2,11 @@
 
 #include <mpi.h>
 
+#include <algorithm>
+#include <deque>
 #include <vector>
 
+#include "common/error.h"       // GDLAM_ASSERT
 #include "worker/mpi_check.h"  // MPI_CHECK
 
 namespace gdlam::worker {
@@ -21,6 +24,13 @@ class LocalCommunicator final : public Communicator {
   int StartAllreduceSum(float*, size_t) override { return 0; }
   bool Test(int) override { return true; }
   void Wait(int) override {}
+  double AllreduceSumDouble(double v) override { return v; }
+  int StartReduceScatterSum(const float* send, float* recv, const std::vector<int>& counts) override {
+    std::copy(send, send + counts.at(0), recv);
+    return 0;
+  }
+  int StartAllgather(float*, const std::vector<int>&) override { return 0; }
+  void Gather(float*, const std::vector<int>&, int) override {}
 };
 
 class MpiCommunicator final : public Communicator {
@@ -65,6 +75,34 @@ class MpiCommunicator final : public Communicator {
     MPI_CHECK(MPI_Testall(int(reqs.size()), reqs.data(), &done, MPI_STATUSES_IGNORE));
     return done != 0;
   }
+  double AllreduceSumDouble(double v) override {
+    MPI_CHECK(MPI_Allreduce(MPI_IN_PLACE, &v, 1, MPI_DOUBLE, MPI_SUM, comm_));
+    return v;
+  }
+  int StartReduceScatterSum(const float* send, float* recv, const std::vector<int>& counts) override {
+    GDLAM_ASSERT(int(counts.size()) == size_, "reduce-scatter with {} counts over {} workers", counts.size(), size_);
+    handles_.emplace_back(1, MPI_REQUEST_NULL);
+    MPI_CHECK(MPI_Ireduce_scatter(send, recv, counts.data(), MPI_FLOAT, MPI_SUM, comm_, &handles_.back().back()));
+    return int(handles_.size()) - 1;
+  }
+  int StartAllgather(float* data, const std::vector<int>& counts) override {
+    GDLAM_ASSERT(int(counts.size()) == size_, "all-gather with {} counts over {} workers", counts.size(), size_);
+    // MPI keeps the count and displacement arrays until completion: they live with the handle.
+    auto& displs = displs_.emplace_back(Displacements(counts));
+    auto& kept = counts_.emplace_back(counts);
+    handles_.emplace_back(1, MPI_REQUEST_NULL);
+    MPI_CHECK(MPI_Iallgatherv(MPI_IN_PLACE, 0, MPI_FLOAT, data, kept.data(), displs.data(), MPI_FLOAT, comm_,
+                              &handles_.back().back()));
+    return int(handles_.size()) - 1;
+  }
+  void Gather(float* data, const std::vector<int>& counts, int root) override {
+    const auto displs = Displacements(counts);
+    if (rank_ == root)
+      MPI_CHECK(MPI_Gatherv(MPI_IN_PLACE, 0, MPI_FLOAT, data, counts.data(), displs.data(), MPI_FLOAT, root, comm_));
+    else
+      MPI_CHECK(MPI_Gatherv(data + displs[size_t(rank_)], counts[size_t(rank_)], MPI_FLOAT, nullptr, nullptr, nullptr,
+                            MPI_FLOAT, root, comm_));
+  }
   void Wait(int handle) override {
     auto& reqs = handles_.at(size_t(handle));
     MPI_CHECK(MPI_Waitall(int(reqs.size()), reqs.data(), MPI_STATUSES_IGNORE));
@@ -72,15 +110,21 @@ class MpiCommunicator final : public Communicator {
     bool all_done = true;
     for (const auto& h : handles_)
       for (auto r : h) all_done = all_done && r == MPI_REQUEST_NULL;
-    if (all_done) handles_.clear();
+    if (all_done) handles_.clear(), displs_.clear(), counts_.clear();
   }
 
  private:
+  static std::vector<int> Displacements(const std::vector<int>& counts) {
+    std::vector<int> d(counts.size(), 0);
+    for (size_t r = 1; r < counts.size(); ++r) d[r] = d[r - 1] + counts[r - 1];
+    return d;
+  }
   static constexpr size_t kChunk = size_t(1) << 28;  // MPI counts are int
   static constexpr size_t kPiece = size_t(1) << 20;  // 4 MB of floats
   MPI_Comm comm_;
   int rank_ = 0, size_ = 1;
   std::vector<std::vector<MPI_Request>> handles_;  // [handle][piece]
+  std::deque<std::vector<int>> displs_, counts_;   // all-gather arguments until completion (stable addresses)
 };
 
 }  // namespace

@@ -10,20 +10,31 @@ namespace {
 double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 }  // namespace
 
-GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm)
-    : params_(std::move(params)), comm_(comm) {
+GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard)
+    : params_(std::move(params)), comm_(comm), shard_(shard) {
   prescale_ = 1.0f / float(comm_->size());
   const size_t cap = std::max<size_t>(1, size_t(bucket_mb * 1024 * 1024 / sizeof(float)));
   slots_.resize(params_.size());
   seen_.assign(params_.size(), false);
+  size_t total = 0;
   for (int i = int(params_.size()) - 1; i >= 0; --i) {  // reverse: the order backward yields them
     const size_t n = size_t(params_[size_t(i)].numel());
-    if (buckets_.empty() || (buckets_.back().data.size() + n > cap && !buckets_.back().params.empty()))
+    if (buckets_.empty() || (buckets_.back().size + n > cap && !buckets_.back().params.empty())) {
       buckets_.emplace_back();
+      buckets_.back().offset = total;
+    }
     auto& b = buckets_.back();
-    slots_[size_t(i)] = {int(buckets_.size()) - 1, b.data.size()};
+    slots_[size_t(i)] = {int(buckets_.size()) - 1, total};
     b.params.push_back(i);
-    b.data.resize(b.data.size() + n);
+    b.size += n;
+    total += n;
+  }
+  flat_.resize(total);
+  if (shard_) {
+    std::vector<size_t> sizes;
+    for (const auto& b : buckets_) sizes.push_back(b.size);
+    layout_ = std::make_unique<sharding::ShardLayout>(sizes, comm_->size(), kPiece);
+    grad_shard_.resize(layout_->shard_size(comm_->rank()));
   }
   for (size_t i = 0; i < params_.size(); ++i)
     params_[i].register_hook([this, i](torch::Tensor g) {
@@ -32,12 +43,18 @@ GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Co
     });
 }
 
+std::vector<std::pair<size_t, size_t>> GradBuckets::ParamRanges() const {
+  std::vector<std::pair<size_t, size_t>> r;
+  for (size_t i = 0; i < params_.size(); ++i) r.emplace_back(slots_[i].offset, size_t(params_[i].numel()));
+  return r;
+}
+
 void GradBuckets::BeginBackward(bool communicate) {
   armed_ = communicate;
   next_start_ = 0;
   first_start_ = 0;
   std::fill(seen_.begin(), seen_.end(), false);
-  for (auto& b : buckets_) b.ready = 0, b.handle = -1, b.started = b.done = false;
+  for (auto& b : buckets_) b.ready = 0, b.handles.clear(), b.started = b.done = false;
 }
 
 void GradBuckets::OnGrad(int i, const torch::Tensor& grad) {
@@ -49,7 +66,7 @@ void GradBuckets::OnGrad(int i, const torch::Tensor& grad) {
   seen_[size_t(i)] = true;
   // The hook sees this backward's gradient before it is accumulated: add earlier micro-batches.
   torch::NoGradGuard no_grad;
-  auto dst = torch::from_blob(b.data.data() + slot.offset, p.sizes(), torch::kFloat);
+  auto dst = torch::from_blob(flat_.data() + slot.offset, p.sizes(), torch::kFloat);
   if (p.grad().defined()) torch::add_out(dst, p.grad(), grad).mul_(prescale_);
   else torch::mul_out(dst, grad, prescale_);
   if (++b.ready == int(b.params.size())) StartInOrder();
@@ -60,15 +77,31 @@ void GradBuckets::StartInOrder() {
   while (next_start_ < int(buckets_.size()) && buckets_[size_t(next_start_)].ready == int(buckets_[size_t(next_start_)].params.size())) {
     auto& b = buckets_[size_t(next_start_)];
     if (first_start_ == 0) first_start_ = Now();
-    b.handle = comm_->StartAllreduceSum(b.data.data(), b.data.size());
+    if (shard_) {
+      // Each piece's part of this worker lands at its place in the shard (ShardLayout::Owned order).
+      const int rank = comm_->rank();
+      size_t shard = 0;
+      for (int k = 0; k < next_start_; ++k)
+        for (const auto& piece : layout_->pieces()[size_t(k)]) shard += size_t(piece.counts[size_t(rank)]);
+      for (const auto& piece : layout_->pieces()[size_t(next_start_)]) {
+        b.handles.push_back(comm_->StartReduceScatterSum(flat_.data() + piece.flat, grad_shard_.data() + shard, piece.counts));
+        shard += size_t(piece.counts[size_t(rank)]);
+      }
+    } else {
+      b.handles.push_back(comm_->StartAllreduceSum(flat_.data() + b.offset, b.size));
+    }
     b.started = true;
     ++next_start_;
   }
 }
 
 void GradBuckets::Progress() {
-  for (auto& b : buckets_)
-    if (b.started && !b.done) b.done = comm_->Test(b.handle);
+  for (auto& b : buckets_) {
+    if (!b.started || b.done) continue;
+    bool all = true;
+    for (int h : b.handles) all = comm_->Test(h) && all;
+    b.done = all;
+  }
 }
 
 double GradBuckets::FinishBackward() {
@@ -79,7 +112,7 @@ double GradBuckets::FinishBackward() {
     if (seen_[i]) continue;
     auto& b = buckets_[size_t(slots_[i].bucket)];
     torch::NoGradGuard no_grad;
-    auto dst = torch::from_blob(b.data.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
+    auto dst = torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
     if (params_[i].grad().defined()) torch::mul_out(dst, params_[i].grad(), prescale_);
     else dst.zero_();
     seen_[i] = true;
@@ -87,18 +120,34 @@ double GradBuckets::FinishBackward() {
   }
   StartInOrder();
   for (auto& b : buckets_)
-    if (!b.done) comm_->Wait(b.handle), b.done = true;
+    if (!b.done) {
+      for (int h : b.handles) comm_->Wait(h);
+      b.done = true;
+    }
   const double t1 = Now();
   comm_total_s_ = first_start_ > 0 ? t1 - first_start_ : 0;
+  armed_ = false;
+  if (shard_) return t1 - t0;  // the optimizer reads grad_shard()
   torch::NoGradGuard no_grad;
   for (size_t i = 0; i < params_.size(); ++i) {
-    auto& b = buckets_[size_t(slots_[i].bucket)];
-    auto src = torch::from_blob(b.data.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
+    auto src = torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
     if (!params_[i].grad().defined()) params_[i].mutable_grad() = torch::zeros_like(params_[i]);
     params_[i].mutable_grad().copy_(src);
   }
-  armed_ = false;
   return t1 - t0;
+}
+
+double GradBuckets::AllgatherParameters() {
+  GDLAM_ASSERT(shard_, "AllgatherParameters without optimizer sharding");
+  const double t0 = Now();
+  std::vector<int> handles;
+  for (const auto& bucket : layout_->pieces())
+    for (const auto& piece : bucket) handles.push_back(comm_->StartAllgather(flat_.data() + piece.flat, piece.counts));
+  for (int h : handles) comm_->Wait(h);
+  torch::NoGradGuard no_grad;
+  for (size_t i = 0; i < params_.size(); ++i)
+    params_[i].copy_(torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat));
+  return Now() - t0;
 }
 
 }  // namespace gdlam::worker

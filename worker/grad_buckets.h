@@ -3,38 +3,59 @@
 // order backward produces their gradients). A gradient hook copies each gradient, prescaled by
 // 1/W, into its bucket; a full bucket starts a non-blocking allreduce at once, strictly in bucket
 // order so every worker issues the same collectives in the same order. Each hook also drives MPI
-// progress (Test), so communication advances while backward computes the rest.
+// progress (Test), so communication advances while backward computes the rest. With optimizer
+// sharding the same buckets are reduce-scattered, piece by piece, instead (DESIGN 2).
 #pragma once
 
 #include <torch/torch.h>
 
+#include <memory>
 #include <vector>
 
-#include "worker/communicator.h"  // Communicator
+#include "sharding/shard_layout.h"  // ShardLayout
+#include "worker/communicator.h"    // Communicator
 
 namespace gdlam::worker {
 
 class GradBuckets {
  public:
-  GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm);
+  /// shard: optimizer sharding (ZeRO-1, train.optimizer_sharding). Each full bucket is
+  /// reduce-scattered instead of all-reduced; FinishBackward leaves the averaged gradient of this
+  /// worker's shard in grad_shard() and the parameters' .grad untouched.
+  GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard = false);
   /// Arms the hooks for the backward about to run; `communicate` on the last micro-batch only.
   void BeginBackward(bool communicate);
   /// After backward: starts the buckets still waiting, waits for all, and writes the averaged
-  /// gradients into each parameter's .grad. Returns the seconds spent waiting (exposed comm).
+  /// gradients into each parameter's .grad (replicated) or grad_shard() (sharded). Returns the
+  /// seconds spent waiting (exposed comm).
   double FinishBackward();
   int num_buckets() const { return int(buckets_.size()); }
   double comm_total_s() const { return comm_total_s_; }  // from first start to last completion
 
+  // Sharded mode. The flat space (sharding/shard_layout.h) is the buckets' floats in issue order.
+  const sharding::ShardLayout& layout() const { return *layout_; }
+  /// (flat start, numel) of each parameter, in parameter order.
+  std::vector<std::pair<size_t, size_t>> ParamRanges() const;
+  std::vector<float>& grad_shard() { return grad_shard_; }  // [shard_size(rank)]
+  /// The flat buffer: gradients during backward; free after FinishBackward (sharded), when the
+  /// optimizer writes this worker's updated parameters into its parts for AllgatherParameters.
+  float* flat() { return flat_.data(); }
+  /// All-gathers every worker's parts of flat() and copies the result into the parameters.
+  /// Returns the seconds it took.
+  double AllgatherParameters();
+
+  static constexpr size_t kPiece = size_t(1) << 20;  // floats per reduce-scatter / all-gather (4 MB)
+
  private:
   struct Slot {
     int bucket;
-    size_t offset;  // in floats, inside the bucket
+    size_t offset;  // in floats, inside the flat buffer
   };
   struct Bucket {
-    std::vector<float> data;
-    std::vector<int> params;  // [param index]
+    size_t offset = 0, size = 0;  // in the flat buffer
+    std::vector<int> params;      // [param index]
     int ready = 0;
-    int handle = -1;
+    std::vector<int> handles;
     bool started = false, done = false;
   };
   void OnGrad(int param, const torch::Tensor& grad);
@@ -44,8 +65,11 @@ class GradBuckets {
   std::vector<Slot> slots_;            // [param]
   std::vector<bool> seen_;             // [param] gradient arrived in this backward
   std::vector<Bucket> buckets_;        // [bucket], issue order
+  std::vector<float> flat_;            // every bucket, in issue order
+  std::unique_ptr<sharding::ShardLayout> layout_;  // sharded mode only
+  std::vector<float> grad_shard_;
   Communicator* comm_;
-  bool armed_ = false;
+  bool armed_ = false, shard_ = false;
   int next_start_ = 0;
   float prescale_ = 1;
   double first_start_ = 0, comm_total_s_ = 0;

@@ -59,8 +59,12 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
     GDLAM_ASSERT(decayed[i].first == trainable_[i].first, "decay flags out of order at {}", trainable_[i].first);
     decay.push_back(decayed[i].second);
   }
-  adamw_ = std::make_unique<AdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay(), decay);
-  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm);
+  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm, t.optimizer_sharding());
+  if (t.optimizer_sharding())
+    sharded_ = std::make_unique<ShardedAdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay(),
+                                              decay, buckets_.get(), comm);
+  else
+    adamw_ = std::make_unique<AdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay(), decay);
   data::LoaderOptions lo;
   lo.world = W;
   lo.rank = comm->rank();
@@ -184,7 +188,9 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
 
   t0 = Clock::now();
   double sq = 0;
-  for (auto& [n, p] : trainable_) sq += p.grad().pow(2).sum().item<double>();
+  if (sharded_) sq = sharded_->GradSquaredNorm();
+  else
+    for (auto& [n, p] : trainable_) sq += p.grad().pow(2).sum().item<double>();
   const double norm = std::sqrt(sq);
   r.set_grad_norm(norm);
   // Skip together: one small allreduce decides for every worker (gradients are identical after
@@ -192,15 +198,24 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   const bool bad_here = !std::isfinite(sums["total"]) || !std::isfinite(norm);
   const bool skip = comm_->AllreduceMax(bad_here ? 1.0 : 0.0) > 0;
   r.set_skipped(skip);
+  double gather = 0;
   if (!skip) {
     const double clip = cfg_.train().grad_clip();
     if (clip > 0 && norm > clip) {
       torch::NoGradGuard g;
-      for (auto& [n, p] : trainable_) p.mutable_grad().mul_(clip / (norm + 1e-6));
+      if (sharded_) sharded_->ScaleGrad(clip / (norm + 1e-6));
+      else
+        for (auto& [n, p] : trainable_) p.mutable_grad().mul_(clip / (norm + 1e-6));
     }
-    adamw_->Step(plan.lr());
+    if (sharded_) {  // the parameter all-gather is communication no backward hides
+      gather = sharded_->Step(plan.lr());
+      r.set_comm_exposed_s(r.comm_exposed_s() + gather);
+      r.set_comm_total_s(r.comm_total_s() + gather);
+    } else {
+      adamw_->Step(plan.lr());
+    }
   }
-  r.set_optimizer_s(Since(t0));
+  r.set_optimizer_s(Since(t0) - gather);
   r.set_pairs(B);
   r.set_total(sums["total"]), r.set_rec(sums["rec"]), r.set_pixel_mse(sums["pixel_mse"]),
       r.set_pixel_lpips(sums["pixel_lpips"]), r.set_anchor(sums["anchor"]), r.set_latent_mse(sums["latent_mse"]),
@@ -211,28 +226,53 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   return r;
 }
 
-void Trainer::Save(const std::string& dir) const {
+size_t Trainer::optimizer_state_bytes() const {
+  if (sharded_) return sharded_->state_bytes();
+  size_t n = 0;
+  for (const auto& [name, p] : trainable_) n += 2 * size_t(p.numel()) * sizeof(float);
+  return n;
+}
+
+void Trainer::Save(const std::string& dir, bool write) {
+  std::vector<torch::Tensor> m, v;
+  if (sharded_) sharded_->GatherMoments(&m, &v);  // collective: whole tensors on worker 0
+  else if (write) m = adamw_->exp_avg(), v = adamw_->exp_avg_sq();
+  if (!write) return;
+  GDLAM_ASSERT(!sharded_ || comm_->rank() == 0, "the sharded moments are gathered on worker 0, not {}", comm_->rank());
   checkpoints::WriteTensors(dir + "/model.h5", trainable_);
   checkpoints::NamedTensors opt;
   for (size_t i = 0; i < trainable_.size(); ++i) {
-    opt.emplace_back("exp_avg:" + trainable_[i].first, adamw_->exp_avg()[i]);
-    opt.emplace_back("exp_avg_sq:" + trainable_[i].first, adamw_->exp_avg_sq()[i]);
+    opt.emplace_back("exp_avg:" + trainable_[i].first, m[i]);
+    opt.emplace_back("exp_avg_sq:" + trainable_[i].first, v[i]);
   }
-  checkpoints::WriteTensors(dir + "/optimizer.h5", opt, {{"adamw_step", adamw_->step_count()}});
+  const int64_t t = sharded_ ? sharded_->step_count() : adamw_->step_count();
+  checkpoints::WriteTensors(dir + "/optimizer.h5", opt, {{"adamw_step", t}});
 }
 
 void Trainer::Load(const std::string& dir) {
+  // One layout for both modes (DESIGN 7): whole moments per parameter; the sharded optimizer
+  // keeps its segments of them, for whatever W wrote them.
   checkpoints::LoadInto(checkpoints::ReadTensors(dir + "/model.h5"), trainable_, dir + "/model.h5");
   std::map<std::string, int64_t> attrs = {{"adamw_step", 0}};
   const auto opt = checkpoints::ReadTensors(dir + "/optimizer.h5", &attrs);
+  std::vector<torch::Tensor> whole_m, whole_v;
+  if (sharded_)
+    for (const auto& [name, p] : trainable_) whole_m.push_back(torch::zeros_like(p)), whole_v.push_back(torch::zeros_like(p));
+  auto& mt = sharded_ ? whole_m : adamw_->exp_avg();
+  auto& vt = sharded_ ? whole_v : adamw_->exp_avg_sq();
   checkpoints::NamedTensors m, v;
   for (size_t i = 0; i < trainable_.size(); ++i) {
-    m.emplace_back("exp_avg:" + trainable_[i].first, adamw_->exp_avg()[i]);
-    v.emplace_back("exp_avg_sq:" + trainable_[i].first, adamw_->exp_avg_sq()[i]);
+    m.emplace_back("exp_avg:" + trainable_[i].first, mt[i]);
+    v.emplace_back("exp_avg_sq:" + trainable_[i].first, vt[i]);
   }
   checkpoints::LoadInto(opt, m, dir + "/optimizer.h5");
   checkpoints::LoadInto(opt, v, dir + "/optimizer.h5");
-  adamw_->set_step_count(attrs["adamw_step"]);
+  if (sharded_) {
+    sharded_->LoadMoments(whole_m, whole_v);
+    sharded_->set_step_count(attrs["adamw_step"]);
+  } else {
+    adamw_->set_step_count(attrs["adamw_step"]);
+  }
 }
 
 }  // namespace gdlam::worker

@@ -15,6 +15,7 @@
 #include "worker/adamw.h"         // AdamW
 #include "worker/communicator.h"  // Communicator
 #include "worker/grad_buckets.h"  // GradBuckets
+#include "worker/sharded_adamw.h" // ShardedAdamW
 
 namespace gdlam::worker {
 
@@ -27,14 +28,17 @@ class Trainer {
   /// Worker 0's parameters to everyone, then a checksum check that all workers hold the same.
   void SyncParameters();
   pb::StepReport Step(const pb::StepPlan& plan);
-  /// model.h5 (trainable parameters) and optimizer.h5 (moments and step count) into `dir`.
-  void Save(const std::string& dir) const;
+  /// model.h5 (trainable parameters) and optimizer.h5 (moments and step count) into `dir`, by
+  /// the worker with `write`. Called on every worker: with optimizer sharding the moments are
+  /// gathered first (collective); replicated, the others return at once.
+  void Save(const std::string& dir, bool write);
   void Load(const std::string& dir);
   /// CRC-32C of the frozen tokenizer's weights (checkpoints do not store them; they check them).
   uint32_t tokenizer_crc() const { return tokenizer_crc_; }
   model::GdlamModel& model() { return model_; }
   const std::vector<std::pair<std::string, torch::Tensor>>& trainable() const { return trainable_; }
-  AdamW& optimizer() { return *adamw_; }
+  /// Bytes of AdamW moments this worker holds (8 per parameter, or its shard's).
+  size_t optimizer_state_bytes() const;
 
  private:
   model::StepNoise Noise(const data::Batch& b) const;
@@ -42,7 +46,8 @@ class Trainer {
   Communicator* comm_;
   model::GdlamModel model_{nullptr};
   std::vector<std::pair<std::string, torch::Tensor>> trainable_;  // [param]
-  std::unique_ptr<AdamW> adamw_;
+  std::unique_ptr<AdamW> adamw_;           // replicated (the reference), or
+  std::unique_ptr<ShardedAdamW> sharded_;  // train.optimizer_sharding
   std::unique_ptr<GradBuckets> buckets_;
   std::unique_ptr<data::FeatureCache> cache_;  // data.feature_cache, before loader_ (which reads it)
   std::unique_ptr<data::PairLoader> loader_;

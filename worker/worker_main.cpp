@@ -70,6 +70,9 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
       failure.set_error(e.what());
     }
   }
+  if (rank == 0 && trainer && !failure.has_error())
+    spdlog::info("optimizer state: {:.1f} MB of AdamW moments per worker ({})", double(trainer->optimizer_state_bytes()) / 1e6,
+                 cfg.train().optimizer_sharding() ? fmt::format("sharded over {} workers", W) : std::string("replicated"));
   pb::StepReport hello;  // first message: setup status and the tokenizer fingerprint
   hello.set_rank(rank);
   hello.set_step(-1);
@@ -87,10 +90,8 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
     try {
       report = trainer->Step(plan);
       if (!plan.checkpoint_dir().empty()) {
-        if (rank == 0) {  // parameters are identical on every worker
-          trainer->Save(plan.checkpoint_dir());
-          report.set_checkpoint_written(true);
-        }
+        trainer->Save(plan.checkpoint_dir(), rank == 0);  // parameters are identical on every worker
+        if (rank == 0) report.set_checkpoint_written(true);
       }
     } catch (const std::exception& e) {
       report.set_rank(rank);

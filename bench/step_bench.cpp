@@ -1,0 +1,147 @@
+#include "bench/step_bench.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include <chrono>
+
+#include "common/error.h"       // GDLAM_CHECK
+#include "model/gdlam_model.h"  // GdlamModel
+#include "model/profile.h"      // FlopCounter, MemoryCounter
+#include "worker/adamw.h"       // AdamW
+
+namespace gdlam::bench {
+
+namespace {
+using Clock = std::chrono::steady_clock;
+double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+}  // namespace
+
+double MatmulGflops() {
+  const int64_t n = 1024;
+  auto a = torch::randn({n, n}), b = torch::randn({n, n});
+  for (int i = 0; i < 2; ++i) torch::mm(a, b);
+  double best = 1e30;
+  for (int rep = 0; rep < 5; ++rep) {
+    const auto t0 = Clock::now();
+    for (int i = 0; i < 3; ++i) torch::mm(a, b);
+    best = std::min(best, Since(t0) / 3);
+  }
+  return 2.0 * double(n * n * n) / best / 1e9;
+}
+
+bool StepBench::has_cache_pair() const { return modes.size() > 1 && modes[0].name == "pixels" && modes[1].name == "cache"; }
+double StepBench::cache_speedup() const { return has_cache_pair() ? modes[0].step_s / modes[1].step_s : 0; }
+double StepBench::cache_predicted() const { return has_cache_pair() ? modes[0].gflop / modes[1].gflop : 0; }
+
+std::string StepBench::Table() const {
+  std::string s = fmt::format("bench step {}: batch {} pair(s), {} thread(s), best of {} steps; matmul 1024^2 {:.1f} GFLOP/s\n",
+                              config, batch, threads, steps, matmul_gflops);
+  s += fmt::format("  {:<11} {:>9} {:>10} {:>9} {:>6} {:>11} {:>10}\n", "mode", "step (s)", "GFLOP", "GFLOP/s", "MFU",
+                   "peak (MB)", "loss");
+  for (const auto& m : modes)
+    s += fmt::format("  {:<11} {:>9.3f} {:>10.2f} {:>9.1f} {:>6.3f} {:>11.0f} {:>10.6f}\n", m.name, m.step_s, m.gflop,
+                     m.gflops, m.mfu, m.peak_mb, m.loss);
+  if (has_cache_pair())
+    s += fmt::format("  cache speedup {:.2f}x; the counted FLOPs predict {:.2f}x; measured / predicted {:.2f}\n",
+                     cache_speedup(), cache_predicted(), cache_speedup() / cache_predicted());
+  return s;
+}
+
+std::string StepBench::ProfileTable(size_t top) const {
+  double self = 0;
+  for (const auto& row : profile) self += row.self_s;
+  std::string s = fmt::format("profile of one {} step: {:.3f} s under the profiler, {:.3f} s of it inside operators\n",
+                              modes.empty() ? "" : modes[0].name, profiled_step_s, self);
+  s += fmt::format("  {:<40} {:>9} {:>6} {:>7} {:>9}\n", "operator (self time)", "ms", "share", "calls", "GFLOP/s");
+  for (size_t i = 0; i < profile.size() && i < top; ++i) {
+    const auto& row = profile[i];
+    s += fmt::format("  {:<40} {:>9.1f} {:>6.3f} {:>7} {:>9}\n", row.name, 1e3 * row.self_s, row.self_s / profiled_step_s,
+                     row.calls, row.flops > 0 ? fmt::format("{:.1f}", row.flops / row.self_s / 1e9) : std::string("-"));
+  }
+  return s;
+}
+
+StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int batch, int steps, int threads,
+                       const std::vector<std::string>& modes, bool profile) {
+  model::MemoryCounter::Install();
+  torch::set_num_threads(threads);
+  StepBench r;
+  r.config = name, r.batch = batch, r.threads = threads, r.steps = steps;
+  r.matmul_gflops = MatmulGflops();
+  const int64_t B = batch, S = cfg_in.data().image_size();
+  torch::manual_seed(1);
+  const auto x_t = torch::rand({B, 3, S, S}) * 2 - 1, x_t1 = torch::rand({B, 3, S, S}) * 2 - 1;
+  model::LossWeights w;  // the schedules' end values (configs/paper.pbtxt)
+  w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+  struct Plan {
+    std::string name;
+    bool cache, ckpt;
+  };
+  std::vector<Plan> plans;
+  for (const auto& name : modes) {
+    GDLAM_CHECK(name == "pixels" || name == "cache" || name == "cache+ckpt",
+                "bench step: mode '{}' is not one of pixels, cache, cache+ckpt", name);
+    plans.push_back({name, name != "pixels", name == "cache+ckpt"});
+  }
+  for (const auto& plan : plans) {
+    pb::Config cfg = cfg_in;
+    cfg.mutable_train()->set_activation_checkpointing(plan.ckpt);
+    torch::manual_seed(int64_t(cfg.train().seed()));  // the same weights in every mode
+    model::GdlamModel m(cfg);
+    m->train();
+    std::vector<std::pair<std::string, torch::Tensor>> params;
+    for (auto& item : m->named_parameters())
+      if (item.value().requires_grad()) params.emplace_back(item.key(), item.value());
+    worker::AdamW opt(params, 0.9, 0.999, 1e-8, 1e-2);
+    torch::Tensor u_t, u_t1;  // the tokens a feature cache would hold
+    if (plan.cache) {
+      torch::NoGradGuard g;
+      u_t = m->Tokenize(x_t), u_t1 = m->Tokenize(x_t1);
+    }
+    const auto noise_gen = [&] {
+      torch::manual_seed(7);  // the same noise every step and mode
+      return model::StepNoise{torch::randn({B, cfg.model().num_groups(), cfg.model().tokens_per_group(), cfg.model().latent_dim()}),
+                              torch::rand({B}), {}};
+    };
+    double loss = 0;
+    const auto step = [&] {
+      for (auto& [n, p] : params)
+        if (p.grad().defined()) p.mutable_grad().zero_();
+      auto out = m->Forward(x_t, x_t1, w, 0.1, noise_gen(), u_t, u_t1);
+      out.loss.total.backward();
+      loss = out.loss.total.item<double>();
+      opt.Step(1e-4);
+    };
+    StepMode mode;
+    mode.name = plan.name;
+    {
+      model::MemoryCounter::ResetPeak();
+      const int64_t before = model::MemoryCounter::current();
+      model::FlopCounter counter;
+      step();
+      mode.gflop = counter.flops() / 1e9;
+      mode.peak_mb = double(model::MemoryCounter::peak() - before) / 1e6;
+      mode.loss = loss;
+    }
+    mode.step_s = 1e30;
+    for (int i = 0; i < steps; ++i) {
+      const auto t0 = Clock::now();
+      step();
+      mode.step_s = std::min(mode.step_s, Since(t0));
+    }
+    if (profile && r.modes.empty()) {
+      model::OpProfiler prof;
+      const auto t0 = Clock::now();
+      step();
+      r.profiled_step_s = Since(t0);
+      r.profile = prof.rows();
+    }
+    mode.gflops = mode.gflop / mode.step_s;
+    mode.mfu = mode.gflops / r.matmul_gflops;
+    r.modes.push_back(mode);
+  }
+  return r;
+}
+
+}  // namespace gdlam::bench

@@ -1,0 +1,50 @@
+// The training step of a config measured in one process (issue 11, `gdlam bench step`): forward
+// + backward + AdamW at a given batch, with the tokenizer run on the frames ("pixels") and with
+// its tokens given as the feature cache would ("cache"), and optionally with activation
+// checkpointing. Per mode: best step time, FLOPs counted by the operator observer, GFLOP/s, MFU
+// against the 1024^2 matmul of the same run and threads, and peak memory above the model.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "model/profile.h"     // OpProfiler
+#include "proto/config.pb.h"  // pb::Config
+
+namespace gdlam::bench {
+
+struct StepMode {
+  std::string name;       // pixels | cache | cache+ckpt
+  double step_s = 0;      // best of the timed steps
+  double gflop = 0;       // counted, forward + backward
+  double gflops = 0;      // gflop / step_s
+  double mfu = 0;         // gflops / matmul rate
+  double peak_mb = 0;     // peak CPU-allocator bytes during a step, above the bytes live before it
+  double loss = 0;        // first step's total loss (the modes compute the same)
+};
+
+struct StepBench {
+  std::string config;
+  int batch = 0, threads = 0, steps = 0;
+  double matmul_gflops = 0;
+  std::vector<StepMode> modes;
+  std::vector<model::OpProfiler::Row> profile;  // of one more step of the first mode (profile = true)
+  double profiled_step_s = 0;
+  /// pixels time / cache time, and the ratio the counted FLOPs predict for it (modes 0 and 1).
+  bool has_cache_pair() const;
+  double cache_speedup() const;
+  double cache_predicted() const;
+  std::string Table() const;
+  std::string ProfileTable(size_t top) const;
+};
+
+/// `steps` timed steps per mode after one untimed (which counts FLOPs and memory). modes: any of
+/// "pixels", "cache", "cache+ckpt" (the cache with train.activation_checkpointing), in order.
+/// profile: one more step of the first mode under the OpProfiler.
+StepBench RunStepBench(const pb::Config& cfg, const std::string& name, int batch, int steps, int threads,
+                       const std::vector<std::string>& modes, bool profile = false);
+
+/// The 1024^2 float matmul rate on the current threads (best of 5), GFLOP/s.
+double MatmulGflops();
+
+}  // namespace gdlam::bench

@@ -1,0 +1,54 @@
+// AdamW over this worker's shard of the parameters (ZeRO stage 1, issue 11, DESIGN 2): the
+// moments exist only for the floats sharding::ShardLayout gives this worker, the update is
+// worker/adamw.h's AdamWUpdate on each of its segments, and GradBuckets all-gathers the result.
+// Every element sees the replicated optimizer's arithmetic, so the parameters match a replicated
+// run's within float rounding (the gradient norm is summed in another order). Checkpoints keep
+// the replicated layout: the moments are gathered into whole tensors to save and cut on load.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <string>
+#include <vector>
+
+#include "sharding/shard_layout.h"  // Segment
+#include "worker/adamw.h"           // AdamWUpdate
+#include "worker/communicator.h"    // Communicator
+#include "worker/grad_buckets.h"    // GradBuckets
+
+namespace gdlam::worker {
+
+class ShardedAdamW {
+ public:
+  /// decay[i]: whether params[i] is decayed. `buckets` was built with shard = true over the same
+  /// parameters, in the same order.
+  ShardedAdamW(std::vector<std::pair<std::string, torch::Tensor>> params, double beta1, double beta2, double eps,
+               double weight_decay, std::vector<bool> decay, GradBuckets* buckets, Communicator* comm);
+  /// After GradBuckets::FinishBackward: updates this worker's segments from grad_shard() and
+  /// all-gathers every worker's into the parameters (collective). Returns the all-gather seconds.
+  double Step(double lr);
+  /// Sum of squares of the averaged gradient over every worker (collective).
+  double GradSquaredNorm();
+  /// Scales this worker's averaged gradient (global-norm clipping).
+  void ScaleGrad(double s);
+  int64_t step_count() const { return t_; }
+  void set_step_count(int64_t t) { t_ = t; }
+  /// Whole moments of every parameter on worker 0, empty elsewhere (collective).
+  void GatherMoments(std::vector<torch::Tensor>* exp_avg, std::vector<torch::Tensor>* exp_avg_sq);
+  /// This worker's segments of whole moments (as checkpoints hold them, one per parameter).
+  void LoadMoments(const std::vector<torch::Tensor>& exp_avg, const std::vector<torch::Tensor>& exp_avg_sq);
+  /// Bytes of optimizer state held here (moments).
+  size_t state_bytes() const { return size_t(m_.numel() + v_.numel()) * sizeof(float); }
+
+ private:
+  std::vector<std::pair<std::string, torch::Tensor>> params_;  // [param]
+  std::vector<bool> decay_;                                    // [param]
+  std::vector<sharding::Segment> segments_;                    // this worker's, flat order
+  torch::Tensor m_, v_;                                        // [shard]
+  GradBuckets* buckets_;
+  Communicator* comm_;
+  double beta1_, beta2_, eps_, wd_;
+  int64_t t_ = 0;
+};
+
+}  // namespace gdlam::worker
