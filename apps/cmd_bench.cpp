@@ -33,6 +33,7 @@ void AddBench(CLI::App* app) {
   auto modes = std::make_shared<std::vector<std::string>>(std::vector<std::string>{"pixels", "cache", "cache+ckpt"});
   auto json = std::make_shared<std::string>();
   auto profile = std::make_shared<int>(0);
+  auto shapes = std::make_shared<bool>(false);
   args->Add(step, true);
   step->add_option("--profile", *profile, "also profile one step of the first mode: the top K operators by self time");
   step->add_option("--batch", *batch, "pairs per step (one worker's batch)")->check(CLI::PositiveNumber)->capture_default_str();
@@ -40,10 +41,11 @@ void AddBench(CLI::App* app) {
   step->add_option("--threads", *threads, "intra-op threads (0: every core)")->check(CLI::NonNegativeNumber)->capture_default_str();
   step->add_option("--modes", *modes, "modes, in order: pixels, cache, cache+ckpt")->delimiter(',')->capture_default_str();
   step->add_option("--json", *json, "also write the figures as JSON to this file");
+  step->add_flag("--profile-shapes", *shapes, "profile rows per operator and input shapes");
   step->callback([=] {
     const pb::Config cfg = args->Load();
     const int t = *threads > 0 ? *threads : int(std::max(1u, std::thread::hardware_concurrency()));
-    const auto r = bench::RunStepBench(cfg, args->path, *batch, *steps, t, *modes, *profile > 0);
+    const auto r = bench::RunStepBench(cfg, args->path, *batch, *steps, t, *modes, *profile > 0, *shapes);
     std::fputs(r.Table().c_str(), stdout);
     if (*profile > 0) std::fputs(r.ProfileTable(size_t(*profile)).c_str(), stdout);
     if (!json->empty()) {

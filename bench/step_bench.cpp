@@ -63,7 +63,7 @@ std::string StepBench::ProfileTable(size_t top) const {
 }
 
 StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int batch, int steps, int threads,
-                       const std::vector<std::string>& modes, bool profile) {
+                       const std::vector<std::string>& modes, bool profile, bool profile_shapes) {
   model::MemoryCounter::Install();
   torch::set_num_threads(threads);
   StepBench r;
@@ -131,7 +131,7 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
       mode.step_s = std::min(mode.step_s, Since(t0));
     }
     if (profile && r.modes.empty()) {
-      model::OpProfiler prof;
+      model::OpProfiler prof(profile_shapes);
       const auto t0 = Clock::now();
       step();
       r.profiled_step_s = Since(t0);

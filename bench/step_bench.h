@@ -40,9 +40,10 @@ struct StepBench {
 
 /// `steps` timed steps per mode after one untimed (which counts FLOPs and memory). modes: any of
 /// "pixels", "cache", "cache+ckpt" (the cache with train.activation_checkpointing), in order.
-/// profile: one more step of the first mode under the OpProfiler.
+/// profile: one more step of the first mode under the OpProfiler (by operator, or by operator
+/// and input shapes).
 StepBench RunStepBench(const pb::Config& cfg, const std::string& name, int batch, int steps, int threads,
-                       const std::vector<std::string>& modes, bool profile = false);
+                       const std::vector<std::string>& modes, bool profile = false, bool profile_shapes = false);
 
 /// The 1024^2 float matmul rate on the current threads (best of 5), GFLOP/s.
 double MatmulGflops();

@@ -65,6 +65,7 @@ std::map<std::string, double> AnalyticForwardFlops(const GdlamModelImpl& m) {
     pred += Linear(1, Wp, 6 * Wp) + 4 * Linear(P, Wp, Wp) + AttnCore(P, P, Wp);
     if (T == 1) {
       pred += N * (Linear(1, d, Wp) + Linear(1, Wp, Wp));  // out(V_g a_g), broadcast over tokens
+      pred += Linear(P, N, Wp);  // the gated sum over groups, a [P, N] @ [N, W] product
     } else {
       pred += Linear(P, Wp, Wp) + 2 * N * Linear(T, d, Wp) + N * AttnCore(P, T, Wp) + N * Linear(P, Wp, Wp);
     }

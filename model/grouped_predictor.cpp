@@ -23,10 +23,7 @@ GroupCrossAttentionImpl::GroupCrossAttentionImpl(int64_t width, int64_t h, int64
 torch::Tensor GroupCrossAttentionImpl::forward(const torch::Tensor& x, const torch::Tensor& a) {
   // x: [B, P, W], a: [B, N, tau, d] -> [B, N, P, W]
   const int64_t B = x.size(0), P = x.size(1), W = x.size(2), N = a.size(1), T = a.size(2), dh = W / heads;
-  if (tokens == 1) {  // softmax over one key is 1: every token receives out(V_g a_g)
-    auto v = torch::einsum("bntd,ndw->bnw", {a, wv}) + bv.view({1, N, W});  // [B, N, W]
-    return out(v).unsqueeze(2).expand({B, N, P, W});
-  }
+  if (tokens == 1) return GroupRows(a).unsqueeze(2).expand({B, N, P, W});
   auto q = query(x).view({B, P, heads, dh}).permute({0, 2, 1, 3}).unsqueeze(1);  // [B, 1, H, P, dh]
   auto k = torch::einsum("bntd,ndw->bntw", {a, wk}).reshape({B, N, T, heads, dh}).permute({0, 1, 3, 2, 4});
   auto v = (torch::einsum("bntd,ndw->bntw", {a, wv}) + bv.view({1, N, 1, W})).reshape({B, N, T, heads, dh}).permute({0, 1, 3, 2, 4});
@@ -34,6 +31,12 @@ torch::Tensor GroupCrossAttentionImpl::forward(const torch::Tensor& x, const tor
   auto w = torch::softmax(torch::matmul(q, k.transpose(-2, -1)) / std::sqrt(double(dh)), -1);  // [B, N, H, P, tau]
   auto o = torch::matmul(w, v).permute({0, 1, 3, 2, 4}).reshape({B, N, P, W});
   return out(o);
+}
+
+torch::Tensor GroupCrossAttentionImpl::GroupRows(const torch::Tensor& a) {
+  // softmax over one key is 1: every token receives out(V_g a_g)
+  const int64_t N = a.size(1), W = wv.size(2);
+  return out(torch::einsum("bntd,ndw->bnw", {a, wv}) + bv.view({1, N, W}));  // [B, N, W]
 }
 
 GroupedDiTBlockImpl::GroupedDiTBlockImpl(int64_t width, int64_t heads, double mlp_ratio, int64_t groups, int64_t latent_dim,
@@ -57,13 +60,21 @@ torch::Tensor GroupedDiTBlockImpl::forward(torch::Tensor x, const torch::Tensor&
   auto m = ada_ln(torch::silu(a_gc)).unsqueeze(1).chunk(6, -1);  // each [B, 1, W]
   auto n = Modulate(norm1(x), m[0], m[1]);
   x = x + m[2] * self_attn(n, n);
-  // (ii) per-group cross-attention, one batched call over the N groups.
-  auto o = cross(norm_cross.is_empty() ? x : norm_cross(x), a);  // [B, N, P, W]
-  // (iii) per-group shift/scale of each group's output.
-  auto gm = (torch::einsum("bnd,ndk->bnk", {a.mean(2), group_mod_w}) + group_mod_b).unsqueeze(2).chunk(2, -1);
-  o = o * (1 + gm[1]) + gm[0];
-  // (iv) the spatial gate weights each group's output before it is summed into the stream.
-  x = x + (gates.unsqueeze(-1) * o).sum(1);
+  // (iii) per-group shift/scale of each group's output, from a_g.
+  auto gm = (torch::einsum("bnd,ndk->bnk", {a.mean(2), group_mod_w}) + group_mod_b).chunk(2, -1);  // [B, N, W]
+  if (cross->tokens == 1) {
+    // (ii) with tau = 1 each group's output is one row at every token, so (ii)-(iv) are
+    // x + sum_g G_g[p] (o_g (1 + gamma_g) + beta_g) = x + G^T [B, P, N] @ rows [B, N, W]: one small
+    // matmul instead of four passes over [B, N, P, W] forward and more backward (issue 11).
+    auto rows = torch::addcmul(gm[0], cross->GroupRows(a), 1 + gm[1]);  // [B, N, W]
+    x = x + torch::matmul(gates.transpose(1, 2), rows);
+  } else {
+    // (ii) per-group cross-attention, one batched call over the N groups.
+    auto o = cross(norm_cross.is_empty() ? x : norm_cross(x), a);  // [B, N, P, W]
+    o = torch::addcmul(gm[0].unsqueeze(2), o, 1 + gm[1].unsqueeze(2));
+    // (iv) the spatial gate weights each group's output before it is summed into the stream.
+    x = x + (gates.unsqueeze(-1) * o).sum(1);
+  }
   return x + m[5] * mlp(Modulate(norm2(x), m[3], m[4]));
 }
 

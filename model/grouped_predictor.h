@@ -42,6 +42,8 @@ class GroupCrossAttentionImpl : public torch::nn::Module {
  public:
   GroupCrossAttentionImpl(int64_t width, int64_t heads, int64_t groups, int64_t latent_dim, int64_t tokens_per_group);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& a);
+  /// tau = 1: the one output row of each group, [B, N, W] (forward's [B, N, P, W] is it expanded).
+  torch::Tensor GroupRows(const torch::Tensor& a);
   int64_t heads, tokens;
   torch::nn::Linear query{nullptr}, out{nullptr};
   torch::Tensor wk, wv, bv;  // dedicated per-group key/value projections [N, d, W] (+ value bias [N, W])

@@ -6,9 +6,11 @@ namespace gdlam::model {
 
 torch::Tensor MultiHeadAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v) {
   // [B, L, H, dh] -> [B, H, L, dh]
-  const auto qh = q.transpose(1, 2), kh = k.transpose(1, 2), vh = v.transpose(1, 2);
+  // The 1/sqrt(dh) scale goes on q, not on the [B, H, L, L] scores: L / dh times fewer elements
+  // to multiply forward and backward (issue 11's profile: 3% of the bench step).
   const double scale = 1.0 / std::sqrt(double(q.size(-1)));
-  auto w = torch::softmax(torch::matmul(qh, kh.transpose(-2, -1)) * scale, -1);
+  const auto qh = (q * scale).transpose(1, 2), kh = k.transpose(1, 2), vh = v.transpose(1, 2);
+  auto w = torch::softmax(torch::matmul(qh, kh.transpose(-2, -1)), -1);
   auto o = torch::matmul(w, vh);  // [B, H, Lq, dh]
   return o.transpose(1, 2).reshape({q.size(0), q.size(1), q.size(2) * q.size(3)});
 }

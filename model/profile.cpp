@@ -70,9 +70,24 @@ struct OpContext final : at::ObserverContext {
 thread_local std::vector<double>* t_child = nullptr;  // [depth] seconds spent in children
 thread_local std::map<std::string, OpProfiler::Row>* t_rows = nullptr;
 
+thread_local bool t_shapes = false;
+
+// The row an op is counted in: its name, and with shapes its input tensors' sizes.
+std::string RowKey(const at::RecordFunction& fn) {
+  std::string key = fn.name();
+  if (!t_shapes) return key;
+  for (const auto& in : fn.inputs())
+    if (in.isTensor()) {
+      key += " [";
+      for (auto d : in.toTensor().sizes()) key += std::to_string(d) + ",";
+      key.back() = ']';
+    }
+  return key;
+}
+
 std::unique_ptr<at::ObserverContext> OnProfStart(const at::RecordFunction& fn) {
   auto ctx = std::make_unique<OpContext>();
-  auto& row = (*t_rows)[fn.name()];
+  auto& row = (*t_rows)[RowKey(fn)];
   row.flops += OpFlops(fn);
   t_child->push_back(0);
   ctx->start = ProfClock::now();
@@ -84,7 +99,7 @@ void OnProfEnd(const at::RecordFunction& fn, at::ObserverContext* c) {
   const double children = t_child->back();
   t_child->pop_back();
   if (!t_child->empty()) t_child->back() += took;
-  auto& row = (*t_rows)[fn.name()];
+  auto& row = (*t_rows)[RowKey(fn)];
   row.self_s += took - children;
   ++row.calls;
 }
@@ -136,7 +151,8 @@ FlopCounter::~FlopCounter() {
 double FlopCounter::flops() const { return t_flops; }
 std::map<std::string, double> FlopCounter::by_op() const { return t_by_op ? *t_by_op : std::map<std::string, double>(); }
 
-OpProfiler::OpProfiler() {
+OpProfiler::OpProfiler(bool shapes) {
+  t_shapes = shapes;
   t_child = new std::vector<double>();
   t_rows = new std::map<std::string, Row>();
   handle_ = at::addThreadLocalCallback(

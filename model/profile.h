@@ -36,7 +36,8 @@ class OpProfiler {
     double self_s = 0, flops = 0;
     int64_t calls = 0;
   };
-  OpProfiler();
+  /// shapes: one row per operator and input shapes (to find which call of an op costs).
+  explicit OpProfiler(bool shapes = false);
   ~OpProfiler();
   OpProfiler(const OpProfiler&) = delete;
   OpProfiler& operator=(const OpProfiler&) = delete;
