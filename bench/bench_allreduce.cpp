@@ -10,7 +10,9 @@
 #include <cstdlib>
 #include <vector>
 
-#include "worker/communicator.h"  // MakeMpiCommunicator
+#include "sharding/shard_layout.h"  // ShardLayout
+#include "worker/communicator.h"    // MakeMpiCommunicator
+#include "worker/grad_buckets.h"    // GradBuckets::kPiece
 
 using Clock = std::chrono::steady_clock;
 
@@ -59,6 +61,19 @@ int main(int argc, char** argv) {
   if (rank == 0)
     std::printf("best: ours %.2f GB/s (%.0f MB buckets) / raw %.2f GB/s (%.0f MB) = %.3f; ours / one flat allreduce %.3f\n",
                 best_ours, best_mb, best_raw, best_raw_mb, best_ours / best_raw, best_ours / flat);
+  // Optimizer sharding's collectives (issue 11): the same bucketed allreduce, then the parameters
+  // all-gathered in 4 MB pieces, each cut over the ranks as sharding/shard_layout.h does.
+  int world = 1;
+  MPI_Comm_size(MPI_COMM_WORLD, &world);
+  gdlam::sharding::ShardLayout layout({n}, world, gdlam::worker::GradBuckets::kPiece);
+  const double ag = time_it([&] {
+    std::vector<int> h;
+    for (const auto& p : layout.pieces()[0]) h.push_back(c->StartAllgather(buf.data() + p.flat, p.counts));
+    for (int x : h) c->Wait(x);
+  });
+  if (rank == 0)
+    std::printf("sharded: all-gather %.2f GB/s; allreduce + all-gather take %.2fx the allreduce alone\n", ag,
+                1 + best_ours / ag);
   MPI_Finalize();
   return 0;
 }

@@ -27,6 +27,12 @@ namespace h5 = data::h5;
 // Tensor files: writer and reader side by side, fields in the same order.
 
 void WriteTensors(const std::string& path, const NamedTensors& tensors, const std::map<std::string, int64_t>& attrs) {
+  WriteTensorsFrom(path, tensors.size(), [&](size_t k) { return tensors[k]; }, attrs);
+}
+
+void WriteTensorsFrom(const std::string& path, size_t count,
+                      const std::function<std::pair<std::string, torch::Tensor>(size_t)>& next,
+                      const std::map<std::string, int64_t>& attrs) {
   h5::Quiet();
   AtomicFile file(path);
   {
@@ -36,7 +42,8 @@ void WriteTensors(const std::string& path, const NamedTensors& tensors, const st
     h5::Handle gcpl(H5Pcreate(H5P_GROUP_CREATE));
     H5Pset_obj_track_times(gcpl.get(), 0);
     h5::Handle group(H5Gcreate2(fid.get(), "tensors", H5P_DEFAULT, gcpl.get(), H5P_DEFAULT));
-    for (const auto& [name, t] : tensors) {
+    for (size_t k = 0; k < count; ++k) {
+      const auto [name, t] = next(k);
       auto c = t.detach().to(torch::kFloat).contiguous();
       std::vector<hsize_t> dims;
       for (auto d : c.sizes()) dims.push_back(hsize_t(d));

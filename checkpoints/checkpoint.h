@@ -7,6 +7,7 @@
 #include <torch/torch.h>
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <optional>
 #include <string>
@@ -21,6 +22,11 @@ using NamedTensors = std::vector<std::pair<std::string, torch::Tensor>>;
 
 /// Float32 tensors by name into one HDF5 file (written atomically), plus integer attributes.
 void WriteTensors(const std::string& path, const NamedTensors& tensors, const std::map<std::string, int64_t>& attrs = {});
+/// The same file from `count` tensors made one at a time by `next(k)` (name, tensor), in order: a
+/// writer that never holds them all (the sharded optimizer gathers one at a time, issue 11).
+void WriteTensorsFrom(const std::string& path, size_t count,
+                      const std::function<std::pair<std::string, torch::Tensor>(size_t)>& next,
+                      const std::map<std::string, int64_t>& attrs = {});
 /// Reads them back; a missing, mis-shaped or damaged tensor is a UserError naming the file.
 std::map<std::string, torch::Tensor> ReadTensors(const std::string& path, std::map<std::string, int64_t>* attrs = nullptr);
 /// Copies `file` tensors into `into` (same names and shapes required).

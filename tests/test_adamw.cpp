@@ -110,7 +110,8 @@ TEST(ShardedAdamW, OneWorkerIsTheReplicatedOptimizerBitForBit) {
       b[i].mutable_grad() = (2 * b[i] * coef[i]).clone();
       sq += b[i].grad().pow(2).sum(torch::kDouble).item<double>();
     }
-    EXPECT_NEAR(sharded.GradSquaredNorm(), sq, 1e-9 * sq);
+    // Float sums per segment (cascaded, <= 2^20 terms: ~20 roundings of 2^-24) against double.
+    EXPECT_NEAR(sharded.GradSquaredNorm(), sq, 2e-6 * sq);
     sharded.ScaleGrad(0.5);
     for (auto& p : b) p.mutable_grad().mul_(0.5);
     sharded.Step(1e-2);

@@ -25,12 +25,10 @@ class LocalCommunicator final : public Communicator {
   bool Test(int) override { return true; }
   void Wait(int) override {}
   double AllreduceSumDouble(double v) override { return v; }
-  int StartReduceScatterSum(const float* send, float* recv, const std::vector<int>& counts) override {
-    std::copy(send, send + counts.at(0), recv);
-    return 0;
-  }
   int StartAllgather(float*, const std::vector<int>&) override { return 0; }
-  void Gather(float*, const std::vector<int>&, int) override {}
+  void Gather(const float* send, float* recv, const std::vector<int>& counts, int) override {
+    std::copy(send, send + counts.at(0), recv);
+  }
 };
 
 class MpiCommunicator final : public Communicator {
@@ -79,12 +77,6 @@ class MpiCommunicator final : public Communicator {
     MPI_CHECK(MPI_Allreduce(MPI_IN_PLACE, &v, 1, MPI_DOUBLE, MPI_SUM, comm_));
     return v;
   }
-  int StartReduceScatterSum(const float* send, float* recv, const std::vector<int>& counts) override {
-    GDLAM_ASSERT(int(counts.size()) == size_, "reduce-scatter with {} counts over {} workers", counts.size(), size_);
-    handles_.emplace_back(1, MPI_REQUEST_NULL);
-    MPI_CHECK(MPI_Ireduce_scatter(send, recv, counts.data(), MPI_FLOAT, MPI_SUM, comm_, &handles_.back().back()));
-    return int(handles_.size()) - 1;
-  }
   int StartAllgather(float* data, const std::vector<int>& counts) override {
     GDLAM_ASSERT(int(counts.size()) == size_, "all-gather with {} counts over {} workers", counts.size(), size_);
     // MPI keeps the count and displacement arrays until completion: they live with the handle.
@@ -95,13 +87,9 @@ class MpiCommunicator final : public Communicator {
                               &handles_.back().back()));
     return int(handles_.size()) - 1;
   }
-  void Gather(float* data, const std::vector<int>& counts, int root) override {
+  void Gather(const float* send, float* recv, const std::vector<int>& counts, int root) override {
     const auto displs = Displacements(counts);
-    if (rank_ == root)
-      MPI_CHECK(MPI_Gatherv(MPI_IN_PLACE, 0, MPI_FLOAT, data, counts.data(), displs.data(), MPI_FLOAT, root, comm_));
-    else
-      MPI_CHECK(MPI_Gatherv(data + displs[size_t(rank_)], counts[size_t(rank_)], MPI_FLOAT, nullptr, nullptr, nullptr,
-                            MPI_FLOAT, root, comm_));
+    MPI_CHECK(MPI_Gatherv(send, counts[size_t(rank_)], MPI_FLOAT, recv, counts.data(), displs.data(), MPI_FLOAT, root, comm_));
   }
   void Wait(int handle) override {
     auto& reqs = handles_.at(size_t(handle));

@@ -26,15 +26,12 @@ class Communicator {
   virtual void Wait(int handle) = 0;
   /// A double summed over the workers (blocking).
   virtual double AllreduceSumDouble(double v) = 0;
-  /// Optimizer sharding (sharding/shard_layout.h): `counts[r]` floats per worker. Non-blocking
-  /// sum of `send` (sum of counts) of which this worker receives its part in `recv`.
-  virtual int StartReduceScatterSum(const float* send, float* recv, const std::vector<int>& counts) = 0;
-  /// Non-blocking in-place all-gather: worker r's part lies at its offset in `data` on r and
+  /// Optimizer sharding (sharding/shard_layout.h), `counts[r]` floats per worker. Non-blocking in-place all-gather: worker r's part lies at its offset in `data` on r and
   /// reaches every worker's `data` at the same offset.
   virtual int StartAllgather(float* data, const std::vector<int>& counts) = 0;
-  /// Blocking in-place gather of every part into `data` on `root` (other workers' data beyond
-  /// their own part is left alone).
-  virtual void Gather(float* data, const std::vector<int>& counts, int root) = 0;
+  /// Blocking gather: worker r's `counts[r]` floats at `send` land one after another, in rank
+  /// order, in `recv` on `root` (recv is unused elsewhere).
+  virtual void Gather(const float* send, float* recv, const std::vector<int>& counts, int root) = 0;
 };
 
 /// The single-worker stand-in: every collective is the identity.

@@ -34,7 +34,6 @@ GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Co
     std::vector<size_t> sizes;
     for (const auto& b : buckets_) sizes.push_back(b.size);
     layout_ = std::make_unique<sharding::ShardLayout>(sizes, comm_->size(), kPiece);
-    grad_shard_.resize(layout_->shard_size(comm_->rank()));
   }
   for (size_t i = 0; i < params_.size(); ++i)
     params_[i].register_hook([this, i](torch::Tensor g) {
@@ -77,19 +76,7 @@ void GradBuckets::StartInOrder() {
   while (next_start_ < int(buckets_.size()) && buckets_[size_t(next_start_)].ready == int(buckets_[size_t(next_start_)].params.size())) {
     auto& b = buckets_[size_t(next_start_)];
     if (first_start_ == 0) first_start_ = Now();
-    if (shard_) {
-      // Each piece's part of this worker lands at its place in the shard (ShardLayout::Owned order).
-      const int rank = comm_->rank();
-      size_t shard = 0;
-      for (int k = 0; k < next_start_; ++k)
-        for (const auto& piece : layout_->pieces()[size_t(k)]) shard += size_t(piece.counts[size_t(rank)]);
-      for (const auto& piece : layout_->pieces()[size_t(next_start_)]) {
-        b.handles.push_back(comm_->StartReduceScatterSum(flat_.data() + piece.flat, grad_shard_.data() + shard, piece.counts));
-        shard += size_t(piece.counts[size_t(rank)]);
-      }
-    } else {
-      b.handles.push_back(comm_->StartAllreduceSum(flat_.data() + b.offset, b.size));
-    }
+    b.handles.push_back(comm_->StartAllreduceSum(flat_.data() + b.offset, b.size));
     b.started = true;
     ++next_start_;
   }
@@ -127,7 +114,7 @@ double GradBuckets::FinishBackward() {
   const double t1 = Now();
   comm_total_s_ = first_start_ > 0 ? t1 - first_start_ : 0;
   armed_ = false;
-  if (shard_) return t1 - t0;  // the optimizer reads grad_shard()
+  if (shard_) return t1 - t0;  // the optimizer reads its parts of flat_
   torch::NoGradGuard no_grad;
   for (size_t i = 0; i < params_.size(); ++i) {
     auto src = torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);

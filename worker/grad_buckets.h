@@ -4,7 +4,8 @@
 // 1/W, into its bucket; a full bucket starts a non-blocking allreduce at once, strictly in bucket
 // order so every worker issues the same collectives in the same order. Each hook also drives MPI
 // progress (Test), so communication advances while backward computes the rest. With optimizer
-// sharding the same buckets are reduce-scattered, piece by piece, instead (DESIGN 2).
+// sharding the buckets are still all-reduced (Open MPI's non-blocking reduce-scatter was 12x
+// slower here, DESIGN 2) and each worker's optimizer reads only its parts of the result.
 #pragma once
 
 #include <torch/torch.h>
@@ -19,15 +20,15 @@ namespace gdlam::worker {
 
 class GradBuckets {
  public:
-  /// shard: optimizer sharding (ZeRO-1, train.optimizer_sharding). Each full bucket is
-  /// reduce-scattered instead of all-reduced; FinishBackward leaves the averaged gradient of this
-  /// worker's shard in grad_shard() and the parameters' .grad untouched.
+  /// shard: optimizer sharding (ZeRO-1, train.optimizer_sharding). FinishBackward leaves the
+  /// averaged gradient in flat() for the optimizer's own parts and the parameters' .grad
+  /// untouched; AllgatherParameters then spreads the updated parameters.
   GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard = false);
   /// Arms the hooks for the backward about to run; `communicate` on the last micro-batch only.
   void BeginBackward(bool communicate);
   /// After backward: starts the buckets still waiting, waits for all, and writes the averaged
-  /// gradients into each parameter's .grad (replicated) or grad_shard() (sharded). Returns the
-  /// seconds spent waiting (exposed comm).
+  /// gradients into each parameter's .grad (replicated; sharded, they stay in flat()). Returns
+  /// the seconds spent waiting (exposed comm).
   double FinishBackward();
   int num_buckets() const { return int(buckets_.size()); }
   double comm_total_s() const { return comm_total_s_; }  // from first start to last completion
@@ -36,15 +37,14 @@ class GradBuckets {
   const sharding::ShardLayout& layout() const { return *layout_; }
   /// (flat start, numel) of each parameter, in parameter order.
   std::vector<std::pair<size_t, size_t>> ParamRanges() const;
-  std::vector<float>& grad_shard() { return grad_shard_; }  // [shard_size(rank)]
-  /// The flat buffer: gradients during backward; free after FinishBackward (sharded), when the
-  /// optimizer writes this worker's updated parameters into its parts for AllgatherParameters.
+  /// The flat buffer: the averaged gradients after FinishBackward; the optimizer reads its parts
+  /// and writes its updated parameters over them for AllgatherParameters.
   float* flat() { return flat_.data(); }
   /// All-gathers every worker's parts of flat() and copies the result into the parameters.
   /// Returns the seconds it took.
   double AllgatherParameters();
 
-  static constexpr size_t kPiece = size_t(1) << 20;  // floats per reduce-scatter / all-gather (4 MB)
+  static constexpr size_t kPiece = size_t(1) << 20;  // floats per all-gather (4 MB)
 
  private:
   struct Slot {
@@ -67,7 +67,6 @@ class GradBuckets {
   std::vector<Bucket> buckets_;        // [bucket], issue order
   std::vector<float> flat_;            // every bucket, in issue order
   std::unique_ptr<sharding::ShardLayout> layout_;  // sharded mode only
-  std::vector<float> grad_shard_;
   Communicator* comm_;
   bool armed_ = false, shard_ = false;
   int next_start_ = 0;

@@ -20,21 +20,30 @@ ShardedAdamW::ShardedAdamW(std::vector<std::pair<std::string, torch::Tensor>> pa
   const auto ranges = buckets_->ParamRanges();
   GDLAM_ASSERT(ranges.size() == params_.size(), "ShardedAdamW: buckets over {} parameters, optimizer over {}",
                ranges.size(), params_.size());
-  segments_ = sharding::Segments(buckets_->layout().Owned(comm_->rank()), ranges);
+  by_tensor_.assign(params_.size(), std::vector<std::vector<sharding::Segment>>(size_t(comm_->size())));
+  for (int r = 0; r < comm_->size(); ++r) {
+    auto segs = sharding::Segments(buckets_->layout().Owned(r), ranges);
+    for (const auto& s : segs) by_tensor_[size_t(s.tensor)][size_t(r)].push_back(s);
+    if (r == comm_->rank()) segments_ = std::move(segs);
+  }
   const int64_t n = int64_t(buckets_->layout().shard_size(comm_->rank()));
   m_ = torch::zeros({n});
   v_ = torch::zeros({n});
 }
 
 double ShardedAdamW::GradSquaredNorm() {
-  auto& g = buckets_->grad_shard();
-  const double local = View(g.data(), g.size()).pow(2).sum(torch::kDouble).item<double>();
+  // ATen's float sums (cascaded) per segment, at most one 4 MB piece each, added in double, as the
+  // replicated path sums per tensor. One float-to-double cast of the whole shard instead took
+  // 1.6 s per 50 M parameters (bench_optimizer); BLAS sdot's single float accumulator was 1e-5 off.
+  float* g = buckets_->flat();
+  double local = 0;
+  for (const auto& s : segments_) local += View(g + s.flat, s.count).pow(2).sum().item<double>();
   return comm_->AllreduceSumDouble(local);
 }
 
-void ShardedAdamW::ScaleGrad(double s) {
-  auto& g = buckets_->grad_shard();
-  View(g.data(), g.size()).mul_(s);
+void ShardedAdamW::ScaleGrad(double scale) {
+  float* g = buckets_->flat();
+  for (const auto& s : segments_) View(g + s.flat, s.count).mul_(scale);
 }
 
 double ShardedAdamW::Step(double lr) {
@@ -42,31 +51,56 @@ double ShardedAdamW::Step(double lr) {
   ++t_;
   const double bc1 = 1 - std::pow(beta1_, double(t_)), bc2 = 1 - std::pow(beta2_, double(t_));
   float* flat = buckets_->flat();
-  float* grad = buckets_->grad_shard().data();
   for (const auto& s : segments_) {
-    const auto& param = params_[size_t(s.tensor)].second;
-    auto p = View(flat + s.flat, s.count);
-    p.copy_(param.view({-1}).narrow(0, int64_t(s.tensor_offset), int64_t(s.count)));  // every worker holds all
+    // The update is made in the parameter itself (every worker holds all of it), from the
+    // averaged gradient in flat, which it then overwrites for the all-gather.
+    auto p = params_[size_t(s.tensor)].second.view({-1}).narrow(0, int64_t(s.tensor_offset), int64_t(s.count));
+    auto g = View(flat + s.flat, s.count);
     auto m = m_.narrow(0, int64_t(s.shard), int64_t(s.count)), v = v_.narrow(0, int64_t(s.shard), int64_t(s.count));
-    AdamWUpdate(p, View(grad + s.shard, s.count), m, v, decay_[size_t(s.tensor)], lr, beta1_, beta2_, eps_, wd_, bc1, bc2);
+    AdamWUpdate(p, g, m, v, decay_[size_t(s.tensor)], lr, beta1_, beta2_, eps_, wd_, bc1, bc2);
+    g.copy_(p);
   }
   return buckets_->AllgatherParameters();
 }
 
-void ShardedAdamW::GatherMoments(std::vector<torch::Tensor>* exp_avg, std::vector<torch::Tensor>* exp_avg_sq) {
-  // Through the flat buffer, free between steps: parts in place, gathered piece by piece.
+torch::Tensor ShardedAdamW::GatherMoment(size_t i, bool second) {
   torch::NoGradGuard no_grad;
-  float* flat = buckets_->flat();
-  const auto ranges = buckets_->ParamRanges();
-  for (auto [state, out] : {std::pair{&m_, exp_avg}, std::pair{&v_, exp_avg_sq}}) {
-    for (const auto& s : segments_)
-      View(flat + s.flat, s.count).copy_(state->narrow(0, int64_t(s.shard), int64_t(s.count)));
-    for (const auto& bucket : buckets_->layout().pieces())
-      for (const auto& piece : bucket) comm_->Gather(flat + piece.flat, piece.counts, 0);
-    out->clear();
-    if (comm_->rank() != 0) continue;
-    for (size_t i = 0; i < params_.size(); ++i)
-      out->push_back(View(flat + ranges[i].first, ranges[i].second).view(params_[i].second.sizes()).clone());
+  const auto& state = second ? v_ : m_;
+  const auto& mine = by_tensor_[i][size_t(comm_->rank())];
+  std::vector<int> counts;
+  for (const auto& segs : by_tensor_[i]) {
+    size_t n = 0;
+    for (const auto& s : segs) n += s.count;
+    counts.push_back(int(n));
+  }
+  std::vector<float> send(size_t(counts[size_t(comm_->rank())]));
+  size_t pos = 0;
+  for (const auto& s : mine) {
+    View(send.data() + pos, s.count).copy_(state.narrow(0, int64_t(s.shard), int64_t(s.count)));
+    pos += s.count;
+  }
+  const auto& p = params_[i].second;
+  if (comm_->rank() != 0) {
+    comm_->Gather(send.data(), nullptr, counts, 0);
+    return {};
+  }
+  std::vector<float> recv(size_t(p.numel()));
+  comm_->Gather(send.data(), recv.data(), counts, 0);
+  auto whole = torch::empty({p.numel()});
+  pos = 0;
+  for (const auto& segs : by_tensor_[i])  // rank order, each rank's segments in flat order
+    for (const auto& s : segs) {
+      whole.narrow(0, int64_t(s.tensor_offset), int64_t(s.count)).copy_(View(recv.data() + pos, s.count));
+      pos += s.count;
+    }
+  return whole.view(p.sizes());
+}
+
+void ShardedAdamW::GatherMoments(std::vector<torch::Tensor>* exp_avg, std::vector<torch::Tensor>* exp_avg_sq) {
+  exp_avg->clear(), exp_avg_sq->clear();
+  for (size_t i = 0; i < params_.size(); ++i) {
+    auto m = GatherMoment(i, false), v = GatherMoment(i, true);
+    if (comm_->rank() == 0) exp_avg->push_back(m), exp_avg_sq->push_back(v);
   }
 }
 

@@ -234,19 +234,38 @@ size_t Trainer::optimizer_state_bytes() const {
 }
 
 void Trainer::Save(const std::string& dir, bool write) {
-  std::vector<torch::Tensor> m, v;
-  if (sharded_) sharded_->GatherMoments(&m, &v);  // collective: whole tensors on worker 0
-  else if (write) m = adamw_->exp_avg(), v = adamw_->exp_avg_sq();
-  if (!write) return;
-  GDLAM_ASSERT(!sharded_ || comm_->rank() == 0, "the sharded moments are gathered on worker 0, not {}", comm_->rank());
-  checkpoints::WriteTensors(dir + "/model.h5", trainable_);
-  checkpoints::NamedTensors opt;
-  for (size_t i = 0; i < trainable_.size(); ++i) {
-    opt.emplace_back("exp_avg:" + trainable_[i].first, m[i]);
-    opt.emplace_back("exp_avg_sq:" + trainable_[i].first, v[i]);
-  }
   const int64_t t = sharded_ ? sharded_->step_count() : adamw_->step_count();
-  checkpoints::WriteTensors(dir + "/optimizer.h5", opt, {{"adamw_step", t}});
+  const size_t n = trainable_.size();
+  // Datasets in the replicated layout's order: exp_avg:<name>, exp_avg_sq:<name> per parameter.
+  const auto name = [&](size_t k) { return std::string(k % 2 ? "exp_avg_sq:" : "exp_avg:") + trainable_[k / 2].first; };
+  if (!sharded_) {
+    if (!write) return;
+    checkpoints::WriteTensors(dir + "/model.h5", trainable_);
+    checkpoints::WriteTensorsFrom(dir + "/optimizer.h5", 2 * n, [&](size_t k) {
+      return std::pair{name(k), k % 2 ? adamw_->exp_avg_sq()[k / 2] : adamw_->exp_avg()[k / 2]};
+    }, {{"adamw_step", t}});
+    return;
+  }
+  // Sharded: every worker takes part in each tensor's gather onto worker 0, which writes it and
+  // drops it, so a save holds one whole moment at a time. Should the write fail, worker 0 still
+  // completes every gather (the others are in them) before reporting.
+  size_t gathered = 0;
+  const auto next = [&](size_t k) {
+    ++gathered;
+    return std::pair{name(k), sharded_->GatherMoment(k / 2, k % 2 == 1)};
+  };
+  if (!write) {
+    for (size_t k = 0; k < 2 * n; ++k) next(k);
+    return;
+  }
+  GDLAM_ASSERT(comm_->rank() == 0, "the sharded moments are gathered on worker 0, not {}", comm_->rank());
+  try {
+    checkpoints::WriteTensors(dir + "/model.h5", trainable_);
+    checkpoints::WriteTensorsFrom(dir + "/optimizer.h5", 2 * n, next, {{"adamw_step", t}});
+  } catch (...) {
+    while (gathered < 2 * n) next(gathered);
+    throw;
+  }
 }
 
 void Trainer::Load(const std::string& dir) {
