@@ -115,6 +115,7 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
     };
     StepMode mode;
     mode.name = plan.name;
+    step();  // warm-up: allocates the gradients, so the peak below is the step's working memory
     {
       model::MemoryCounter::ResetPeak();
       const int64_t before = model::MemoryCounter::current();

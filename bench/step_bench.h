@@ -20,7 +20,8 @@ struct StepMode {
   double gflops = 0;      // gflop / step_s
   double mfu = 0;         // gflops / matmul rate
   double peak_mb = 0;     // peak CPU-allocator bytes during a step, above the bytes live before it
-  double loss = 0;        // first step's total loss (the modes compute the same)
+                          // (weights, gradients, moments): activations and temporaries
+  double loss = 0;        // the second step's total loss (the modes compute the same)
 };
 
 struct StepBench {
@@ -38,7 +39,8 @@ struct StepBench {
   std::string ProfileTable(size_t top) const;
 };
 
-/// `steps` timed steps per mode after one untimed (which counts FLOPs and memory). modes: any of
+/// `steps` timed steps per mode after a warm-up and one untimed step (which counts FLOPs and
+/// memory). modes: any of
 /// "pixels", "cache", "cache+ckpt" (the cache with train.activation_checkpointing), in order.
 /// profile: one more step of the first mode under the OpProfiler (by operator, or by operator
 /// and input shapes).

@@ -117,7 +117,7 @@ nlohmann::json RunSuite(const SuiteOptions& opt, std::string* table) {
       fmt::format("FLOPs predict {:.2f}x", smoke.cache_predicted()));
   double vs_predicted = smoke.cache_speedup() / smoke.cache_predicted();
   if (!opt.quick) {
-    const auto paper = RunStepBench(config::Load(cfgdir + "paper.pbtxt"), "configs/paper.pbtxt", 1, 2, cores,
+    const auto paper = RunStepBench(config::Load(cfgdir + "paper.pbtxt"), "configs/paper.pbtxt", 1, 3, cores,
                                     {"pixels", "cache", "cache+ckpt"});
     details += paper.Table() + "\n";
     row("step with cache / without, paper (batch 1)", "cache_speedup_paper", paper.cache_speedup(),
