@@ -144,19 +144,30 @@ nlohmann::json RunSuite(const SuiteOptions& opt, std::string* table) {
                        "--set train.optimizer_sharding={} --log-level warn",
                        Mpirun(), workers + 1, gdlam, cfgdir, w, dir, w, opt.train_steps, batch, shard ? "true" : "false");
   };
-  Sh(train(1, 8, "r1", false), w + "/r1.log");
-  Sh(train(2, 8, "r2", false), w + "/r2.log");
-  Sh(train(2, 8, "s2", true), w + "/s2.log");
-  // The ceiling: two independent single-worker runs at once, each with one worker's share.
-  Sh("( " + train(1, 4, "ca", false) + " & " + train(1, 4, "cb", false) + " & wait )", w + "/ceiling.log");
-  const auto r1 = ReadRate(w + "/r1"), r2 = ReadRate(w + "/r2"), s2 = ReadRate(w + "/s2");
-  const double ceiling = ReadRate(w + "/ca").pairs_per_s + ReadRate(w + "/cb").pairs_per_s;
-  details += fmt::format("data parallel (smoke, global batch 8, 1 thread per worker), per step ms (step / optimizer / exposed comm):\n"
+  // Each configuration twice, interleaved, keeping the faster: this machine's speed drifts by
+  // tens of percent within a minute, and a ratio of two runs minutes apart would measure that.
+  TrainRate r1, r2, s2;
+  double ceiling = 0;
+  const auto best = [](TrainRate* kept, const TrainRate& r) {
+    if (r.pairs_per_s > kept->pairs_per_s) *kept = r;
+  };
+  for (int rep = 0; rep < 2; ++rep) {
+    const std::string k = std::to_string(rep);
+    Sh(train(1, 8, "r1_" + k, false), w + "/r1.log");
+    Sh(train(2, 8, "r2_" + k, false), w + "/r2.log");
+    Sh(train(2, 8, "s2_" + k, true), w + "/s2.log");
+    // The ceiling: two independent single-worker runs at once, each with one worker's share.
+    Sh("( " + train(1, 4, "ca_" + k, false) + " & " + train(1, 4, "cb_" + k, false) + " & wait )", w + "/ceiling.log");
+    best(&r1, ReadRate(w + "/r1_" + k)), best(&r2, ReadRate(w + "/r2_" + k)), best(&s2, ReadRate(w + "/s2_" + k));
+    ceiling = std::max(ceiling, ReadRate(w + "/ca_" + k).pairs_per_s + ReadRate(w + "/cb_" + k).pairs_per_s);
+  }
+  details += fmt::format("data parallel (smoke, global batch 8, 1 thread per worker, {} steps, the faster of 2 runs), per step ms "
+                         "(step / optimizer / exposed comm):\n"
                          "  1+1 replicated {:.1f} pairs/s ({:.1f} / {:.1f} / {:.1f})\n"
                          "  1+2 replicated {:.1f} pairs/s ({:.1f} / {:.1f} / {:.1f})\n"
                          "  1+2 sharded    {:.1f} pairs/s ({:.1f} / {:.1f} / {:.1f})\n"
                          "  2 x 1+1 at once (batch 4 each) {:.1f} pairs/s together\n\n",
-                         r1.pairs_per_s, r1.step_ms, r1.optimizer_ms, r1.exposed_ms, r2.pairs_per_s, r2.step_ms,
+                         opt.train_steps, r1.pairs_per_s, r1.step_ms, r1.optimizer_ms, r1.exposed_ms, r2.pairs_per_s, r2.step_ms,
                          r2.optimizer_ms, r2.exposed_ms, s2.pairs_per_s, s2.step_ms, s2.optimizer_ms, s2.exposed_ms, ceiling);
   row("data-parallel efficiency, 1+2 over 2 x (1+1)", "dp_efficiency", r2.pairs_per_s / (2 * r1.pairs_per_s),
       "replicated optimizer");

@@ -15,7 +15,7 @@ struct SuiteOptions {
   std::string source_dir;  // where configs/ lie
   std::string bin_dir;     // where gdlam and the bench_* programs lie
   bool quick = false;      // skip the paper-config step (minutes)
-  int train_steps = 40;    // per data-parallel run
+  int train_steps = 120;   // per data-parallel run (each configuration runs twice)
 };
 
 /// Runs everything; returns the JSON (keys as the issue names them, plus "machine") and writes
