@@ -181,8 +181,9 @@ nlohmann::json RunSuite(const SuiteOptions& opt, std::string* table) {
   // 4. The bucketed non-blocking allreduce against raw blocking MPI_Allreduce.
   const auto ar = Sh(fmt::format("{} -np 2 {}/bench_allreduce 100", Mpirun(), opt.bin_dir), w + "/allreduce.log");
   details += ar + "\n";
-  row("bucket allreduce / raw MPI_Allreduce bandwidth", "allreduce_vs_raw", Find(ar, R"(\) = ([0-9.]+);)", "ratio"),
-      "target >= 0.9");
+  // At the default bucket size (train.bucket_mb = 25), the one training uses.
+  row("bucket allreduce / raw MPI_Allreduce bandwidth, 25 MB", "allreduce_vs_raw",
+      Find(ar, R"(buckets of\s+25 MB:.*ratio ([0-9.]+))", "25 MB ratio"), "target >= 0.9");
 
   // 5. The loader (one worker's) against what a worker of the 1+2 run consumes.
   const auto data = Sh(fmt::format("{}/bench_data --config {}smoke.pbtxt --seconds 2", opt.bin_dir, cfgdir), w + "/data.log");
