@@ -3,11 +3,11 @@
 //
 // The trainable parameters lie in one flat float space, bucket after bucket (worker/grad_buckets.h
 // decides the buckets). Each bucket is cut into pieces of at most `piece` floats, the unit of one
-// reduce-scatter and one all-gather; each piece is cut into W near-equal contiguous parts, part r
-// to rank r (the first n mod W ranks get one float more). Rank r's shard is its parts of every
-// piece, concatenated in flat order: it holds the averaged gradient and the AdamW moments there.
-// Cutting every piece, not the whole space, keeps each rank's share of every bucket, so a bucket's
-// reduce-scatter can start as soon as backward fills it.
+// all-gather; each piece is cut into W near-equal contiguous parts, part r to rank r (the first
+// n mod W ranks get one float more). Rank r's shard is its parts of every piece, concatenated in
+// flat order: rank r keeps the AdamW moments of those floats and updates them. Cutting every
+// piece, not the whole space, keeps each rank's share of every bucket, so a reduce-scatter (not
+// used with this MPI, DESIGN 2) could start as soon as backward fills a bucket.
 #pragma once
 
 #include <cstddef>

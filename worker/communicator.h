@@ -26,8 +26,9 @@ class Communicator {
   virtual void Wait(int handle) = 0;
   /// A double summed over the workers (blocking).
   virtual double AllreduceSumDouble(double v) = 0;
-  /// Optimizer sharding (sharding/shard_layout.h), `counts[r]` floats per worker. Non-blocking in-place all-gather: worker r's part lies at its offset in `data` on r and
-  /// reaches every worker's `data` at the same offset.
+  /// Optimizer sharding (sharding/shard_layout.h), `counts[r]` floats per worker. Non-blocking
+  /// in-place all-gather: worker r's part lies at its offset in `data` on r and reaches every
+  /// worker's `data` at the same offset.
   virtual int StartAllgather(float* data, const std::vector<int>& counts) = 0;
   /// Blocking gather: worker r's `counts[r]` floats at `send` land one after another, in rank
   /// order, in `recv` on `root` (recv is unused elsewhere).

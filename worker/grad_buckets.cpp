@@ -53,7 +53,7 @@ void GradBuckets::BeginBackward(bool communicate) {
   next_start_ = 0;
   first_start_ = 0;
   std::fill(seen_.begin(), seen_.end(), false);
-  for (auto& b : buckets_) b.ready = 0, b.handles.clear(), b.started = b.done = false;
+  for (auto& b : buckets_) b.ready = 0, b.handle = -1, b.started = b.done = false;
 }
 
 void GradBuckets::OnGrad(int i, const torch::Tensor& grad) {
@@ -76,19 +76,15 @@ void GradBuckets::StartInOrder() {
   while (next_start_ < int(buckets_.size()) && buckets_[size_t(next_start_)].ready == int(buckets_[size_t(next_start_)].params.size())) {
     auto& b = buckets_[size_t(next_start_)];
     if (first_start_ == 0) first_start_ = Now();
-    b.handles.push_back(comm_->StartAllreduceSum(flat_.data() + b.offset, b.size));
+    b.handle = comm_->StartAllreduceSum(flat_.data() + b.offset, b.size);
     b.started = true;
     ++next_start_;
   }
 }
 
 void GradBuckets::Progress() {
-  for (auto& b : buckets_) {
-    if (!b.started || b.done) continue;
-    bool all = true;
-    for (int h : b.handles) all = comm_->Test(h) && all;
-    b.done = all;
-  }
+  for (auto& b : buckets_)
+    if (b.started && !b.done) b.done = comm_->Test(b.handle);
 }
 
 double GradBuckets::FinishBackward() {
@@ -107,10 +103,7 @@ double GradBuckets::FinishBackward() {
   }
   StartInOrder();
   for (auto& b : buckets_)
-    if (!b.done) {
-      for (int h : b.handles) comm_->Wait(h);
-      b.done = true;
-    }
+    if (!b.done) comm_->Wait(b.handle), b.done = true;
   const double t1 = Now();
   comm_total_s_ = first_start_ > 0 ? t1 - first_start_ : 0;
   armed_ = false;

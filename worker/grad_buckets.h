@@ -55,7 +55,7 @@ class GradBuckets {
     size_t offset = 0, size = 0;  // in the flat buffer
     std::vector<int> params;      // [param index]
     int ready = 0;
-    std::vector<int> handles;
+    int handle = -1;
     bool started = false, done = false;
   };
   void OnGrad(int param, const torch::Tensor& grad);

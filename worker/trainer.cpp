@@ -235,35 +235,30 @@ size_t Trainer::optimizer_state_bytes() const {
 
 void Trainer::Save(const std::string& dir, bool write) {
   const int64_t t = sharded_ ? sharded_->step_count() : adamw_->step_count();
-  const size_t n = trainable_.size();
+  const size_t n = 2 * trainable_.size();
   // Datasets in the replicated layout's order: exp_avg:<name>, exp_avg_sq:<name> per parameter.
-  const auto name = [&](size_t k) { return std::string(k % 2 ? "exp_avg_sq:" : "exp_avg:") + trainable_[k / 2].first; };
-  if (!sharded_) {
-    if (!write) return;
-    checkpoints::WriteTensors(dir + "/model.h5", trainable_);
-    checkpoints::WriteTensorsFrom(dir + "/optimizer.h5", 2 * n, [&](size_t k) {
-      return std::pair{name(k), k % 2 ? adamw_->exp_avg_sq()[k / 2] : adamw_->exp_avg()[k / 2]};
-    }, {{"adamw_step", t}});
-    return;
-  }
-  // Sharded: every worker takes part in each tensor's gather onto worker 0, which writes it and
-  // drops it, so a save holds one whole moment at a time. Should the write fail, worker 0 still
-  // completes every gather (the others are in them) before reporting.
-  size_t gathered = 0;
-  const auto next = [&](size_t k) {
-    ++gathered;
-    return std::pair{name(k), sharded_->GatherMoment(k / 2, k % 2 == 1)};
+  // Sharded, each is gathered onto worker 0 as it is written (collective: every worker takes part
+  // in each gather), so a save holds one whole moment at a time.
+  const auto moment = [&](size_t k) {
+    if (sharded_) return sharded_->GatherMoment(k / 2, k % 2 == 1);
+    return k % 2 ? adamw_->exp_avg_sq()[k / 2] : adamw_->exp_avg()[k / 2];
   };
+  size_t done = 0;
   if (!write) {
-    for (size_t k = 0; k < 2 * n; ++k) next(k);
+    if (sharded_)
+      while (done < n) moment(done++);
     return;
   }
-  GDLAM_ASSERT(comm_->rank() == 0, "the sharded moments are gathered on worker 0, not {}", comm_->rank());
+  GDLAM_ASSERT(!sharded_ || comm_->rank() == 0, "the sharded moments are gathered on worker 0, not {}", comm_->rank());
   try {
     checkpoints::WriteTensors(dir + "/model.h5", trainable_);
-    checkpoints::WriteTensorsFrom(dir + "/optimizer.h5", 2 * n, next, {{"adamw_step", t}});
+    checkpoints::WriteTensorsFrom(dir + "/optimizer.h5", n, [&](size_t k) {
+      ++done;
+      return std::pair{std::string(k % 2 ? "exp_avg_sq:" : "exp_avg:") + trainable_[k / 2].first, moment(k)};
+    }, {{"adamw_step", t}});
   } catch (...) {
-    while (gathered < 2 * n) next(gathered);
+    if (sharded_)  // the other workers are in the gathers: complete them before reporting
+      while (done < n) moment(done++);
     throw;
   }
 }
