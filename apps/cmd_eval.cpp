@@ -16,7 +16,10 @@ void AddEval(CLI::App* app, const std::string* level, int* exit_code) {
   auto cfg = std::make_shared<ConfigArgs>();
   cfg->Add(cmd, false);
   cmd->add_option("--checkpoint", a->checkpoint, "checkpoint directory, run directory (newest good) or a run's latest");
-  cmd->add_option("--data", a->data, "held-out episodes (ID) for --checkpoint");
+  cmd->add_option("--data", a->sources, "held-out episodes (ID) for --checkpoint; several (one per mixture source): a "
+                  "report each, and sources.md side by side")
+      ->expected(1)
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
   cmd->add_option("--ood", a->ood, "out-of-distribution episodes (linear probe ID -> OOD)");
   cmd->add_option("--weights", a->weights, "tokenizer model.safetensors the run trained with");
   cmd->add_option("--codes", a->codes, "codes [N, C] from another system (.h5, .npy or headerless CSV)");
@@ -27,6 +30,7 @@ void AddEval(CLI::App* app, const std::string* level, int* exit_code) {
   cmd->add_option("--name", a->name, "model name in the tables");
   cmd->add_option("--out", a->out, "report directory")->required();
   cmd->callback([=] {
+    if (a->sources.size() == 1) a->data = a->sources[0], a->sources.clear();
     a->config_path = cfg->path;
     a->overrides = cfg->overrides;
     *exit_code = eval::RunEval(*a);

@@ -11,7 +11,7 @@
 #include "apps/commands.h"
 #include "common/error.h"       // GDLAM_CHECK
 #include "common/npy.h"         // WriteNpy
-#include "data/video_ingest.h"  // LetterboxRgb
+#include "data/ingest_sink.h"   // LetterboxToRgb
 #include "model/flops.h"        // AnalyticForwardFlops
 #include "model/gdlam_model.h"  // GdlamModel
 #include "model/profile.h"      // FlopCounter, MemoryCounter
@@ -27,7 +27,7 @@ namespace {
 torch::Tensor LoadImage(const std::string& path, int size) {
   cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
   GDLAM_CHECK(!bgr.empty(), "{}: cannot read as an image", path);
-  cv::Mat rgb = data::LetterboxRgb(bgr, size);
+  cv::Mat rgb = data::LetterboxToRgb(bgr, size, false);
   auto t = torch::from_blob(rgb.data, {size, size, 3}, torch::kUInt8).permute({2, 0, 1}).to(torch::kFloat) / 255.0;
   const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({3, 1, 1});
   const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}).view({3, 1, 1});

@@ -37,3 +37,8 @@ target_compile_options(bench_optimizer PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(bench_optimizer PRIVATE gdlam_worker)
 gdlam_use_torch(bench_optimizer)
 set_target_properties(bench_optimizer PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+add_executable(bench_ingest bench_ingest.cpp)
+target_compile_options(bench_ingest PRIVATE ${GDLAM_WARNINGS})
+target_link_libraries(bench_ingest PRIVATE gdlam_data gdlam_config)
+set_target_properties(bench_ingest PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

@@ -45,12 +45,13 @@ int main(int argc, char** argv) {
     const auto dir = (std::filesystem::temp_directory_path() / "gdlam_bench_data").string();
     data::WriteSynthDataset(cfg, dir, data::SynthSplit::kId);
     auto store = data::EpisodeStore::Open(dir);
+    const auto sources = data::Mixture::Single(*store, cfg.data().stride());
     data::LoaderOptions opt;
     opt.per_worker_batch = cfg.train().batch_size();
     opt.state.seed = 1;
     int64_t pairs = 0;
     {
-      data::PairLoader loader(*store, cfg.data(), opt);
+      data::PairLoader loader(*sources, cfg.data(), opt);
       loader.Next();  // threads warm
       t0 = Clock::now();
       while (Since(t0) < seconds) pairs += loader.Next().size;
@@ -64,7 +65,7 @@ int main(int argc, char** argv) {
     const size_t plane = 64 * 64;
     std::vector<float> dst(plane * 3 * 2);
     data::Batch check;
-    data::BuildBatch(*store, index, cfg.data(), opt, 0, &check);
+    data::BuildBatch(*sources, cfg.data(), opt, 0, &check);
     float max_diff = 0;
     int64_t ref_pairs = 0;
     t0 = Clock::now();

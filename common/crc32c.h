@@ -1,4 +1,4 @@
-// CRC-32C (Castagnoli), used by checkpoint manifests and TensorBoard event records.
+// CRC-32C (Castagnoli), used by checkpoint manifests and TFRecord framing (common/tfrecord.h).
 #pragma once
 
 #include <cstddef>

@@ -49,6 +49,15 @@ void CollectOrigins(const gp::Message& msg, const gp::TextFormat::ParseInfoTree*
   const gp::Reflection* r = msg.GetReflection();
   for (int i = 0; i < d->field_count(); ++i) {
     const gp::FieldDescriptor* f = d->field(i);
+    if (f->is_repeated() && f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
+      for (int k = 0; k < r->FieldSize(msg, f); ++k) {
+        const std::string path = fmt::format("{}[{}]", Join(prefix, f->name()), k);
+        const auto loc = tree->GetLocation(f, k);
+        if (loc.line >= 0) (*origins)[path] = fmt::format("{}:{}", file, loc.line + 1);
+        CollectOrigins(r->GetRepeatedMessage(msg, f, k), tree->GetTreeForNested(f, k), file, path, origins);
+      }
+      continue;
+    }
     if (f->is_repeated() || !r->HasField(msg, f)) continue;
     const auto loc = tree->GetLocation(f, -1);
     const std::string path = Join(prefix, f->name());
@@ -157,7 +166,12 @@ void ValidateRanges(const gp::Message& msg, const std::string& prefix, const Ori
   for (int i = 0; i < d->field_count(); ++i) {
     const gp::FieldDescriptor* f = d->field(i);
     const std::string path = Join(prefix, f->name());
-    if (f->is_repeated()) continue;
+    if (f->is_repeated()) {
+      if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE)
+        for (int k = 0; k < r->FieldSize(msg, f); ++k)
+          ValidateRanges(r->GetRepeatedMessage(msg, f, k), fmt::format("{}[{}]", path, k), origins);
+      continue;
+    }
     if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
       ValidateRanges(r->GetMessage(msg, f), path, origins);
       continue;
@@ -212,6 +226,24 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
     const auto& a = static_cast<const pb::Anneal&>(l.GetReflection()->GetMessage(l, f));
     GDLAM_CHECK(a.end_step() == 0 || a.end_step() >= a.begin_step(), "{}: loss.{}.end_step = {} is before begin_step = {}",
                 Origin(o, fmt::format("loss.{}.end_step", name)), name, a.end_step(), a.begin_step());
+  }
+  const auto& d = c.data();
+  if (d.sources_size() > 0) {
+    GDLAM_CHECK(!d.has_feature_cache(), "{}: data.feature_cache serves one dataset; a mixture (data.sources) runs the "
+                "tokenizer", Origin(o, "data.feature_cache"));
+  }
+  for (int k = 0; k < d.sources_size(); ++k) {
+    const auto& s = d.sources(k);
+    const std::string at = fmt::format("data.sources[{}]", k);
+    GDLAM_CHECK(s.stride() == 0 || s.stride_seconds() == 0, "{}: {} sets both stride and stride_seconds; give one",
+                Origin(o, at), at);
+    GDLAM_CHECK(s.action_mean_size() == s.action_std_size(), "{}: {} has {} action_mean and {} action_std values; give "
+                "both with one value per action dimension, or neither", Origin(o, at), at, s.action_mean_size(),
+                s.action_std_size());
+    for (int a = 0; a < s.action_std_size(); ++a)
+      GDLAM_CHECK(std::isfinite(s.action_mean(a)) && std::isfinite(s.action_std(a)) && s.action_std(a) > 0,
+                  "{}: {}.action_std[{}] = {} (mean {}); expected finite values and a positive std", Origin(o, at), at, a,
+                  s.action_std(a), s.action_mean(a));
   }
 }
 
@@ -320,6 +352,10 @@ void FillDefaults(gp::Message* msg) {
   const gp::Reflection* r = msg->GetReflection();
   for (int i = 0; i < d->field_count(); ++i) {
     const gp::FieldDescriptor* f = d->field(i);
+    if (f->is_repeated() && f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
+      for (int k = 0; k < r->FieldSize(*msg, f); ++k) FillDefaults(r->MutableRepeatedMessage(msg, f, k));
+      continue;
+    }
     if (f->is_repeated() || f->name() == "base") continue;
     if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
       FillDefaults(r->MutableMessage(msg, f));

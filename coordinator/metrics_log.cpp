@@ -6,7 +6,7 @@
 #include <cmath>
 #include <filesystem>
 
-#include "common/crc32c.h"    // Crc32c
+#include "common/tfrecord.h"  // WriteTfRecord
 #include "common/error.h"     // GDLAM_CHECK
 #include "proto/event.pb.h"   // tb::Event
 
@@ -15,11 +15,6 @@ namespace gdlam::coordinator {
 namespace {
 double WallTime() { return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(); }
 }  // namespace
-
-uint32_t EventWriter::MaskedCrc(const std::string& bytes) {
-  const uint32_t crc = Crc32c(bytes.data(), bytes.size());
-  return ((crc >> 15) | (crc << 17)) + 0xa282ead8u;
-}
 
 EventWriter::EventWriter(const std::string& run_dir) {
   char host[256] = "host";
@@ -36,13 +31,7 @@ EventWriter::EventWriter(const std::string& run_dir) {
 }
 
 void EventWriter::Write(const std::string& data) {
-  const uint64_t len = data.size();
-  std::string header(reinterpret_cast<const char*>(&len), 8);  // little-endian on every target we build for
-  const uint32_t hcrc = MaskedCrc(header), dcrc = MaskedCrc(data);
-  out_.write(header.data(), 8);
-  out_.write(reinterpret_cast<const char*>(&hcrc), 4);
-  out_.write(data.data(), std::streamsize(data.size()));
-  out_.write(reinterpret_cast<const char*>(&dcrc), 4);
+  WriteTfRecord(out_, data);
   out_.flush();
 }
 

@@ -9,14 +9,12 @@
 
 namespace gdlam::coordinator {
 
-/// TensorBoard's record framing and masked CRC-32C, written with our own Event proto.
+/// TensorBoard's event file: TFRecord framing (common/tfrecord.h) of our own Event proto.
 class EventWriter {
  public:
   explicit EventWriter(const std::string& run_dir);
   void Scalars(int64_t step, const std::map<std::string, double>& values);
   const std::string& path() const { return path_; }
-  /// ((crc >> 15) | (crc << 17)) + 0xa282ead8, as TensorBoard's record reader expects.
-  static uint32_t MaskedCrc(const std::string& bytes);
 
  private:
   void Write(const std::string& event_bytes);

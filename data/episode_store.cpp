@@ -18,6 +18,7 @@ namespace fs = std::filesystem;
 namespace {
 constexpr char kFormat[] = "gdlam-episodes";
 constexpr int64_t kVersion = 1;
+const std::string kMetaPrefix = "meta_";  // Episode::attributes
 }  // namespace
 
 std::string EpisodeFileName(const std::string& prefix, int index) { return fmt::format("{}-{:06d}.h5", prefix, index); }
@@ -92,6 +93,7 @@ void EpisodeFileWriter::Add(const Episode& ep) {
   h5::WriteAttr(g.get(), "fps", std::vector<double>{ep.fps}, where);
   h5::WriteAttr(g.get(), "source", ep.source, where);
   h5::WriteAttr(g.get(), "split", ep.split, where);
+  for (const auto& [key, value] : ep.attributes) h5::WriteAttr(g.get(), kMetaPrefix + key, value, where);
 
   // Per-file action moments; the reader pools them into dataset statistics (Appendix B).
   if (ep.action_dim > 0) {
@@ -261,6 +263,9 @@ void EpisodeStore::Impl::OpenEpisode(hid_t group, const std::string& file, const
   info_e.fps = fps[0];
   info_e.source = h5::ReadAttrString(group, "source", where);
   info_e.split = h5::ReadAttrString(group, "split", where);
+  for (const auto& a : h5::AttrNames(group, where))
+    if (a.compare(0, kMetaPrefix.size(), kMetaPrefix) == 0)
+      info_e.attributes.emplace_back(a.substr(kMetaPrefix.size()), h5::ReadAttrString(group, a, where));
   total_frames += T;
   info.push_back(std::move(info_e));
   data.push_back(std::move(d));
@@ -428,6 +433,7 @@ Episode EpisodeStore::ReadEpisode(int e) const {
   ep.fps = info.fps;
   ep.source = info.source;
   ep.split = info.split;
+  ep.attributes = info.attributes;
   return ep;
 }
 

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace gdlam::data {
@@ -28,6 +29,9 @@ struct Episode {
   double fps = 10;
   std::string source;              // where the frames came from (video path, "synth seed=1")
   std::string split;               // "id", "ood", "ingest", ...
+  // Metadata of the dataset it came from (robomimic's env and total, an RLDS file path), kept
+  // as string attributes "meta_<key>" of the episode group.
+  std::vector<std::pair<std::string, std::string>> attributes;
 };
 
 struct WriterOptions {
@@ -60,6 +64,7 @@ struct EpisodeInfo {
   int64_t num_frames = 0;
   double fps = 0;
   std::string source, split;
+  std::vector<std::pair<std::string, std::string>> attributes;  // Episode::attributes
 };
 
 /// Pooled per-dimension action statistics (Appendix B's mu and sigma).

@@ -166,6 +166,102 @@ std::vector<hsize_t> DatasetDims(hid_t dset, H5T_class_t expect_class, size_t ex
   return dims;
 }
 
+std::vector<std::string> AttrNames(hid_t loc, const std::string& where) {
+#if H5_VERSION_GE(1, 12, 0)
+  H5O_info2_t info;
+  GDLAM_CHECK(H5Oget_info3(loc, &info, H5O_INFO_NUM_ATTRS) >= 0, "{}: damaged object header", where);
+#else
+  H5O_info_t info;
+  GDLAM_CHECK(H5Oget_info2(loc, &info, H5O_INFO_NUM_ATTRS) >= 0, "{}: damaged object header", where);
+#endif
+  std::vector<std::string> names;
+  for (hsize_t i = 0; i < info.num_attrs; ++i) {
+    const ssize_t len = H5Aget_name_by_idx(loc, ".", H5_INDEX_NAME, H5_ITER_INC, i, nullptr, 0, H5P_DEFAULT);
+    GDLAM_CHECK(len > 0 && len < (1 << 16), "{}: cannot list attribute {}", where, i);
+    std::string name(size_t(len) + 1, '\0');
+    GDLAM_CHECK(H5Aget_name_by_idx(loc, ".", H5_INDEX_NAME, H5_ITER_INC, i, name.data(), name.size(), H5P_DEFAULT) >= 0,
+                "{}: cannot list attribute {}", where, i);
+    name.resize(size_t(len));
+    names.push_back(std::move(name));
+  }
+  return names;
+}
+
+namespace {
+// Reads `n` strings of `type` (fixed or variable length) with `read(memtype, buffer)`.
+template <typename Read>
+std::vector<std::string> ReadStringValues(hid_t type, size_t n, const Read& read, const std::string& what) {
+  std::vector<std::string> out;
+  if (H5Tis_variable_str(type) > 0) {
+    Handle mem(H5Tcopy(H5T_C_S1));
+    H5Tset_size(mem.get(), H5T_VARIABLE);
+    H5Tset_cset(mem.get(), H5Tget_cset(type));
+    std::vector<char*> ptrs(n, nullptr);
+    CheckStatus(read(mem.get(), ptrs.data()), what);
+    for (char* p : ptrs) {
+      out.emplace_back(p ? p : "");
+      H5free_memory(p);
+    }
+    return out;
+  }
+  const size_t width = H5Tget_size(type);
+  GDLAM_CHECK(width > 0 && width < (1u << 24), "{} (damaged string type)", what);
+  std::vector<char> buf(width * n + 1, '\0');
+  Handle mem(H5Tcopy(H5T_C_S1));
+  H5Tset_size(mem.get(), width);
+  H5Tset_strpad(mem.get(), H5T_STR_NULLPAD);
+  CheckStatus(read(mem.get(), buf.data()), what);
+  for (size_t i = 0; i < n; ++i) {
+    const char* p = buf.data() + i * width;
+    out.emplace_back(p, strnlen(p, width));
+  }
+  return out;
+}
+}  // namespace
+
+std::string ReadAttrAsText(hid_t loc, const std::string& name, const std::string& where) {
+  Handle attr = OpenAttr(loc, name, where);
+  Handle type(H5Aget_type(attr.get()));
+  const hssize_t n = AttrCount(attr.get());
+  GDLAM_CHECK(type.valid() && n >= 0 && n < (1 << 20), "{}: attribute '{}' is damaged", where, name);
+  const std::string what = fmt::format("{}: cannot read attribute '{}'", where, name);
+  std::vector<std::string> parts;
+  switch (H5Tget_class(type.get())) {
+    case H5T_STRING:
+      parts = ReadStringValues(type.get(), size_t(n), [&](hid_t mem, void* buf) { return H5Aread(attr.get(), mem, buf); },
+                               what);
+      break;
+    case H5T_INTEGER: {
+      std::vector<int64_t> v(static_cast<size_t>(n));
+      CheckStatus(H5Aread(attr.get(), H5T_NATIVE_INT64, v.data()), what);
+      for (auto x : v) parts.push_back(std::to_string(x));
+      break;
+    }
+    case H5T_FLOAT: {
+      std::vector<double> v(static_cast<size_t>(n));
+      CheckStatus(H5Aread(attr.get(), H5T_NATIVE_DOUBLE, v.data()), what);
+      for (auto x : v) parts.push_back(fmt::format("{}", x));
+      break;
+    }
+    default:
+      GDLAM_CHECK(false, "{}: attribute '{}' is neither text nor a number", where, name);
+  }
+  std::string out;
+  for (size_t i = 0; i < parts.size(); ++i) out += (i ? " " : "") + parts[i];
+  return out;
+}
+
+std::vector<std::string> ReadStrings(hid_t dset, const std::string& where) {
+  Handle type(H5Dget_type(dset));
+  GDLAM_CHECK(type.valid() && H5Tget_class(type.get()) == H5T_STRING, "{}: expected a list of strings", where);
+  Handle space(H5Dget_space(dset));
+  const hssize_t n = space.valid() ? H5Sget_simple_extent_npoints(space.get()) : -1;
+  GDLAM_CHECK(n >= 0 && n < (1 << 26), "{}: damaged dataspace", where);
+  return ReadStringValues(type.get(), size_t(n),
+                          [&](hid_t mem, void* buf) { return H5Dread(dset, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, buf); },
+                          where + ": cannot read (damaged file?)");
+}
+
 std::vector<std::string> LinkNames(hid_t group, const std::string& where) {
   H5G_info_t info;
   GDLAM_CHECK(H5Gget_info(group, &info) >= 0, "{}: damaged group", where);

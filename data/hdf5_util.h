@@ -51,6 +51,13 @@ int64_t ReadAttrInt(hid_t loc, const std::string& name, const std::string& where
 std::vector<hsize_t> DatasetDims(hid_t dset, H5T_class_t expect_class, size_t expect_size, bool expect_unsigned,
                                  const std::string& where);
 
+/// Names of the attributes of an object, in name order.
+std::vector<std::string> AttrNames(hid_t loc, const std::string& where);
+/// An attribute of any scalar type as text: strings as they are, numbers as printed.
+std::string ReadAttrAsText(hid_t loc, const std::string& name, const std::string& where);
+/// A 1-D dataset of fixed- or variable-length strings (robomimic's mask lists).
+std::vector<std::string> ReadStrings(hid_t dset, const std::string& where);
+
 /// Names of the links of a group, in name order; UserError naming `where` when it is damaged.
 std::vector<std::string> LinkNames(hid_t group, const std::string& where);
 

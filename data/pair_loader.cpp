@@ -9,27 +9,9 @@
 
 #include "common/error.h"             // GDLAM_CHECK
 #include "data/net_action.h"          // NetRelativeAction, NetFactors
-#include "sharding/sample_order.h"    // WorkerBatch, StepPosition
+#include "sharding/sample_order.h"    // MixtureOrder, StepPosition
 
 namespace gdlam::data {
-
-PairIndex::PairIndex(const EpisodeStore& store, int stride) : stride_(stride) {
-  GDLAM_ASSERT(stride > 0, "stride {}", stride);
-  const auto& eps = store.episodes();
-  for (size_t e = 0; e < eps.size(); ++e) {
-    if (eps[e].num_frames <= stride) continue;  // too short for one pair
-    start_.push_back(total_);
-    episode_.push_back(int(e));
-    total_ += uint64_t(eps[e].num_frames - stride);
-  }
-  GDLAM_CHECK(total_ > 0, "{}: no episode has more than data.stride = {} frames, so there are no pairs", store.path(), stride);
-}
-
-PairIndex::Pair PairIndex::At(uint64_t i) const {
-  GDLAM_ASSERT(i < total_, "pair {} of {}", i, total_);
-  const size_t k = size_t(std::upper_bound(start_.begin(), start_.end(), i) - start_.begin()) - 1;
-  return {episode_[k], int64_t(i - start_[k])};
-}
 
 void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::Normalize normalize, float* dst) {
   // uint8 -> float: x' = (x / 255 - mean_c) / std_c (ImageNet statistics, as DINOv2 expects).
@@ -42,22 +24,9 @@ void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::N
   }
 }
 
-void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
-                uint64_t step, Batch* out) {
-  const int B = opt.per_worker_batch;
-  GDLAM_ASSERT(step >= opt.state.next_step, "step {} before the loader's start {}", step, opt.state.next_step);
-  const uint64_t position = opt.state.position + sharding::StepPosition(step - opt.state.next_step, opt.world, B);
-  FillPairs(store, pairs, data, sharding::WorkerBatch(pairs.size(), opt.state.seed, position, opt.world, opt.rank, B), out,
-            opt.cache);
-  out->step = step;
-  for (int b = 0; b < B; ++b) out->position[size_t(b)] = position + uint64_t(opt.rank) * uint64_t(B) + uint64_t(b);
-}
-
-void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
-               const std::vector<uint64_t>& ids, Batch* out, const FeatureCache* cache) {
-  const int B = int(ids.size()), H = store.height(), W = store.width(), s = pairs.stride();
-  const int A = store.action_dim();
-  const int K = int(store.factor_names().size());
+namespace {
+// Sizes `out` for B pairs of H x W frames with A action and K factor columns.
+void Shape(int B, int H, int W, int A, int K, size_t tokens, Batch* out) {
   const size_t plane = size_t(H) * size_t(W);
   out->size = B;
   out->height = H;
@@ -67,40 +36,75 @@ void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::Data
   out->x_t1.resize(size_t(B) * 3 * plane);
   out->net_action.resize(size_t(B) * size_t(A));
   out->factors.resize(size_t(B) * size_t(K));
-  out->pair = ids;
+  out->pair.resize(size_t(B));
+  out->source.assign(size_t(B), 0);
   out->position.assign(size_t(B), 0);
   out->episode.resize(size_t(B));
   out->t.resize(size_t(B));
-  const size_t tokens = cache ? size_t(cache->tokens() * cache->dim()) : 0;  // floats per frame
   out->u_t.resize(size_t(B) * tokens);
   out->u_t1.resize(size_t(B) * tokens);
+}
 
-  std::vector<uint8_t> frame(plane * 3);
-  const auto& stats = store.action_stats();
-  for (int b = 0; b < B; ++b) {
-    const auto p = pairs.At(ids[size_t(b)]);
-    out->episode[size_t(b)] = p.episode;
-    out->t[size_t(b)] = p.t;
-    for (int which = 0; which < 2; ++which) {
-      store.ReadFrame(p.episode, p.t + (which ? s : 0), frame.data());
-      NormalizeFrame(frame.data(), H, W, data.normalize(), (which ? out->x_t1 : out->x_t).data() + size_t(b) * 3 * plane);
-      if (cache) cache->ReadTokens(p.episode, p.t + (which ? s : 0), (which ? out->u_t1 : out->u_t).data() + size_t(b) * tokens);
-    }
-    // Appendix B over the s steps a_t .. a_{t+s-1} that lead from x_t to x_{t+s}.
-    if (A > 0)
-      NetRelativeAction(store.actions(p.episode).data() + size_t(p.t) * size_t(A), s, A, stats.mean, stats.std,
-                        data.action_eps(), out->net_action.data() + size_t(b) * size_t(A));
-    if (K > 0)
-      NetFactors(store.factors(p.episode).data() + size_t(p.t) * size_t(K), s, store.factor_reduce(),
-                 out->factors.data() + size_t(b) * size_t(K));
+// Sample b of `out`: pair `id` of `store` at the stride of `pairs`. A and K are the batch's
+// columns (0 = none); mean and sd are Appendix B's statistics of the source.
+void FillOne(const EpisodeStore& store, const PairIndex& pairs, const std::vector<double>& mean,
+             const std::vector<double>& sd, const std::vector<std::string>& factor_reduce, const pb::DataConfig& data,
+             uint64_t id, int b, int A, int K, const FeatureCache* cache, std::vector<uint8_t>* frame, Batch* out) {
+  const int H = out->height, W = out->width, s = pairs.stride();
+  const size_t plane = size_t(H) * size_t(W);
+  const size_t tokens = cache ? size_t(cache->tokens() * cache->dim()) : 0;  // floats per frame
+  const auto p = pairs.At(id);
+  out->pair[size_t(b)] = id;
+  out->episode[size_t(b)] = p.episode;
+  out->t[size_t(b)] = p.t;
+  for (int which = 0; which < 2; ++which) {
+    store.ReadFrame(p.episode, p.t + (which ? s : 0), frame->data());
+    NormalizeFrame(frame->data(), H, W, data.normalize(), (which ? out->x_t1 : out->x_t).data() + size_t(b) * 3 * plane);
+    if (cache) cache->ReadTokens(p.episode, p.t + (which ? s : 0), (which ? out->u_t1 : out->u_t).data() + size_t(b) * tokens);
   }
+  // Appendix B over the s steps a_t .. a_{t+s-1} that lead from x_t to x_{t+s}.
+  if (A > 0)
+    NetRelativeAction(store.actions(p.episode).data() + size_t(p.t) * size_t(A), s, A, mean, sd, data.action_eps(),
+                      out->net_action.data() + size_t(b) * size_t(A));
+  if (K > 0)
+    NetFactors(store.factors(p.episode).data() + size_t(p.t) * size_t(K), s, factor_reduce,
+               out->factors.data() + size_t(b) * size_t(K));
+}
+}  // namespace
+
+void BuildBatch(const Mixture& sources, const pb::DataConfig& data, const LoaderOptions& opt, uint64_t step, Batch* out) {
+  const int B = opt.per_worker_batch;
+  GDLAM_ASSERT(step >= opt.state.next_step, "step {} before the loader's start {}", step, opt.state.next_step);
+  const uint64_t position = opt.state.position + sharding::StepPosition(step - opt.state.next_step, opt.world, B);
+  const auto picks = sources.Order(opt.state.seed).WorkerBatch(position, opt.world, opt.rank, B);
+  const int A = sources.action_dim(), K = int(sources.factor_names().size());
+  const FeatureCache* cache = opt.cache;
+  Shape(B, sources.height(), sources.width(), A, K, cache ? size_t(cache->tokens() * cache->dim()) : 0, out);
+  std::vector<uint8_t> frame(size_t(sources.height()) * size_t(sources.width()) * 3);
+  for (int b = 0; b < B; ++b) {
+    const auto& src = sources.source(picks[size_t(b)].source);
+    FillOne(*src.store, src.pairs, src.action_mean, src.action_std, sources.factor_reduce(), data, picks[size_t(b)].pair, b,
+            A, K, cache, &frame, out);
+    out->source[size_t(b)] = picks[size_t(b)].source;
+    out->position[size_t(b)] = position + uint64_t(opt.rank) * uint64_t(B) + uint64_t(b);
+  }
+  out->step = step;
+}
+
+void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
+               const std::vector<uint64_t>& ids, Batch* out, const FeatureCache* cache) {
+  const int B = int(ids.size()), A = store.action_dim(), K = int(store.factor_names().size());
+  Shape(B, store.height(), store.width(), A, K, cache ? size_t(cache->tokens() * cache->dim()) : 0, out);
+  std::vector<uint8_t> frame(size_t(store.height()) * size_t(store.width()) * 3);
+  const auto& stats = store.action_stats();
+  for (int b = 0; b < B; ++b)
+    FillOne(store, pairs, stats.mean, stats.std, store.factor_reduce(), data, ids[size_t(b)], b, A, K, cache, &frame, out);
 }
 
 struct PairLoader::Impl {
-  const EpisodeStore& store;
+  const Mixture& sources;
   pb::DataConfig data;
   LoaderOptions options;
-  PairIndex pairs;
   std::mutex mu;
   std::condition_variable cv;
   std::map<uint64_t, Batch> ready;     // [step]
@@ -109,8 +113,7 @@ struct PairLoader::Impl {
   bool stop = false;
   std::vector<std::thread> threads;
 
-  Impl(const EpisodeStore& s, const pb::DataConfig& d, LoaderOptions o)
-      : store(s), data(d), options(o), pairs(s, d.stride()) {
+  Impl(const Mixture& s, const pb::DataConfig& d, LoaderOptions o) : sources(s), data(d), options(o) {
     next_claim = next_out = o.state.next_step;
   }
 
@@ -125,7 +128,7 @@ struct PairLoader::Impl {
       }
       Batch b;
       try {
-        BuildBatch(store, pairs, data, options, step, &b);
+        BuildBatch(sources, data, options, step, &b);
       } catch (...) {
         std::lock_guard<std::mutex> lock(mu);
         if (!error) error = std::current_exception();
@@ -139,8 +142,8 @@ struct PairLoader::Impl {
   }
 };
 
-PairLoader::PairLoader(const EpisodeStore& store, const pb::DataConfig& data, LoaderOptions options)
-    : impl_(new Impl(store, data, options)) {
+PairLoader::PairLoader(const Mixture& sources, const pb::DataConfig& data, LoaderOptions options)
+    : impl_(new Impl(sources, data, options)) {
   GDLAM_ASSERT(options.world > 0 && options.rank >= 0 && options.rank < options.world && options.per_worker_batch > 0,
                "loader options");
   for (int i = 0; i < data.loader_threads(); ++i) impl_->threads.emplace_back([this] { impl_->Run(); });
@@ -175,7 +178,5 @@ LoaderState PairLoader::state() const {
   return {start.seed, impl_->next_out,
           start.position + sharding::StepPosition(impl_->next_out - start.next_step, o.world, o.per_worker_batch)};
 }
-
-const PairIndex& PairLoader::pairs() const { return impl_->pairs; }
 
 }  // namespace gdlam::data

@@ -1,5 +1,5 @@
-// Pairs (x_t, x_{t+s}) over all episodes (DESIGN 6) and the prefetching loader that turns a
-// worker's share of the global sample order (sharding/) into float batches.
+// The prefetching loader that turns a worker's share of the global sample order (sharding/) over
+// the training sources (data/mixture.h) into float batches of pairs (x_t, x_{t+s}) (DESIGN 6).
 #pragma once
 
 #include <cstdint>
@@ -8,28 +8,11 @@
 
 #include "data/episode_store.h"  // EpisodeStore
 #include "data/feature_cache.h"  // FeatureCache
+#include "data/mixture.h"        // Mixture
+#include "data/pair_index.h"     // PairIndex
 #include "proto/config.pb.h"     // pb::DataConfig
 
 namespace gdlam::data {
-
-/// Every (episode, t) with t + stride inside the episode, numbered episode by episode.
-class PairIndex {
- public:
-  PairIndex(const EpisodeStore& store, int stride);
-  uint64_t size() const { return total_; }
-  int stride() const { return stride_; }
-  struct Pair {
-    int episode;
-    int64_t t;
-  };
-  Pair At(uint64_t i) const;
-
- private:
-  int stride_;
-  std::vector<uint64_t> start_;  // [episode] first pair index
-  std::vector<int> episode_;     // [episode with pairs] its store index
-  uint64_t total_ = 0;
-};
 
 /// One worker's batch. Images are planar and normalised: x_t, x_t1 [B, 3, H, W].
 struct Batch {
@@ -39,7 +22,8 @@ struct Batch {
   std::vector<float> u_t, u_t1;    // [B, P, D] cached tokenizer tokens (data.feature_cache), else empty
   std::vector<float> net_action;   // [B, A] Appendix B net relative action (A = 0: no actions)
   std::vector<float> factors;      // [B, K] pair factors (NetFactors)
-  std::vector<uint64_t> pair;      // [B] pair index
+  std::vector<uint64_t> pair;      // [B] pair index within its source
+  std::vector<int> source;         // [B] source of the mixture (0 for one dataset)
   std::vector<uint64_t> position;  // [B] global sample-stream position (keys per-sample noise)
   std::vector<int> episode;        // [B]
   std::vector<int64_t> t;          // [B] first frame of the pair
@@ -61,17 +45,16 @@ struct LoaderOptions {
 };
 
 /// Builds batches on `data.loader_threads()` threads, up to `data.prefetch_batches()` ahead.
-/// Batch k is a pure function of (store, config, seed, world, rank, k): thread timing never
+/// Batch k is a pure function of (sources, config, seed, world, rank, k): thread timing never
 /// changes what a step sees.
 class PairLoader {
  public:
-  PairLoader(const EpisodeStore& store, const pb::DataConfig& data, LoaderOptions options);
+  PairLoader(const Mixture& sources, const pb::DataConfig& data, LoaderOptions options);
   ~PairLoader();
   /// The next step's batch (blocks until ready). A damaged frame is rethrown here as UserError.
   Batch Next();
   /// State to save: resuming from it yields the batch Next() would return now.
   LoaderState state() const;
-  const PairIndex& pairs() const;
 
   struct Impl;
 
@@ -85,12 +68,11 @@ void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::N
 
 /// Builds the batch of `step` (>= opt.state.next_step) on the calling thread (what the loader
 /// threads run): its global batch starts at position + (step - next_step) * world * per_worker.
-void BuildBatch(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data, const LoaderOptions& opt,
-                uint64_t step, Batch* out);
+void BuildBatch(const Mixture& sources, const pb::DataConfig& data, const LoaderOptions& opt, uint64_t step, Batch* out);
 
 /// Fills `out` with the pairs `ids` (in that order): what BuildBatch does for a step's share, and
 /// what evaluation uses for its held-out pairs. position and step are left 0.
-/// With `cache`, also the pairs' cached tokens u_t, u_t1.
+/// With `cache`, also the pairs' cached tokens u_t, u_t1. Actions use the store's own statistics.
 void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
                const std::vector<uint64_t>& ids, Batch* out, const FeatureCache* cache = nullptr);
 

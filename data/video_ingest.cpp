@@ -7,6 +7,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -166,7 +167,7 @@ bool DecodeVideo(const std::string& path, int size, int64_t max_frames, const Em
         }
       }
       if (consecutive_fail > 0) Flush(&cur, emit);  // a gap: split rather than stitch
-      Push(&cur, index, LetterboxRgb(frame, size), max_frames, emit);
+      Push(&cur, index, LetterboxToRgb(frame, size, false), max_frames, emit);
       ++*decoded;
       consecutive_fail = 0;
       ++index;
@@ -207,7 +208,7 @@ void DecodeFolder(const std::string& dir, int size, int64_t max_frames, const Em
       Flush(&cur, emit);
       continue;
     }
-    Push(&cur, int64_t(i), LetterboxRgb(img, size), max_frames, emit);
+    Push(&cur, int64_t(i), LetterboxToRgb(img, size, false), max_frames, emit);
     ++*decoded;
   }
   Flush(&cur, emit);
@@ -227,21 +228,6 @@ int64_t AnnouncedFrames(const Source& src) {
 }
 
 }  // namespace
-
-cv::Mat LetterboxRgb(const cv::Mat& bgr, int size) {
-  cv::Mat src = bgr;
-  if (src.channels() == 1) cv::cvtColor(bgr, src, cv::COLOR_GRAY2BGR);
-  if (src.channels() == 4) cv::cvtColor(bgr, src, cv::COLOR_BGRA2BGR);
-  if (src.depth() != CV_8U) src.convertTo(src, CV_8U, src.depth() == CV_16U ? 1.0 / 257 : 1.0);
-  const double s = double(size) / std::max(src.cols, src.rows);
-  const int w = std::max(1, int(std::lround(src.cols * s))), h = std::max(1, int(std::lround(src.rows * s)));
-  cv::Mat resized;
-  cv::resize(src, resized, cv::Size(w, h), 0, 0, s < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
-  cv::Mat out(size, size, CV_8UC3, cv::Scalar(0, 0, 0));
-  resized.copyTo(out(cv::Rect((size - w) / 2, (size - h) / 2, w, h)));
-  cv::cvtColor(out, out, cv::COLOR_BGR2RGB);
-  return out;
-}
 
 std::vector<float> ReadActionFile(const std::string& path, int64_t* rows, int* cols) {
   if (fs::path(path).extension() == ".npy") {
@@ -295,6 +281,7 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
   // FFmpeg's own messages ("moov atom not found") would interleave with ours; we report every
   // failure by file name instead. A user's setting of the variable wins.
   ::setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
+  const auto start = std::chrono::steady_clock::now();
   IngestReport report;
   const int size = cfg.data().image_size(), stride = cfg.data().stride();
   const auto sources = ExpandInputs(inputs, &report, options.strict);
@@ -404,6 +391,7 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
   GDLAM_CHECK(report.episodes > 0, "{}: nothing to write: no input gave an episode with more than data.stride = {} frames",
               out_dir, stride);
   report.files = writer.Commit();
+  report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }
 

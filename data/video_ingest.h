@@ -14,29 +14,14 @@
 
 #include <opencv2/core.hpp>   // cv::Mat
 
-#include "proto/config.pb.h"  // pb::Config
+#include "data/ingest_sink.h"  // IngestOptions, IngestReport
+#include "proto/config.pb.h"    // pb::Config
 
 namespace gdlam::data {
-
-struct IngestOptions {
-  bool strict = false;                 // fail the run on the first bad source
-  int64_t max_episode_frames = 2000;   // longer runs are cut into episodes of this length
-};
-
-struct IngestReport {
-  int sources = 0, sources_skipped = 0;
-  int64_t episodes = 0, frames = 0, failed_frames = 0, short_pieces = 0;
-  int files = 0;
-  std::vector<std::string> warnings;   // one line per problem, naming the source
-};
 
 /// Ingests `inputs` into the dataset directory `out_dir` (replaced as a whole on success).
 IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& out_dir, const pb::Config& cfg,
                     const IngestOptions& options);
-
-/// Resizes a BGR image to fit a size x size square keeping its aspect ratio, pads with black,
-/// and returns it as RGB.
-cv::Mat LetterboxRgb(const cv::Mat& bgr, int size);
 
 /// Reads an action table (CSV with an optional header line, or .npy [T, A]); UserError on damage.
 std::vector<float> ReadActionFile(const std::string& path, int64_t* rows, int* cols);

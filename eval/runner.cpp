@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <set>
 
 #include "checkpoints/checkpoint.h"  // ListCheckpoints
 #include "common/atomic_file.h"      // WriteFileAtomic
@@ -21,6 +22,7 @@
 #include "common/progress.h"         // Progress
 #include "common/threads.h"          // ChooseThreads
 #include "config/config.h"           // Load, LoadFromString, ToText
+#include "data/mixture.h"            // SourceStride
 #include "data/pair_loader.h"        // PairIndex, FillPairs
 #include "eval/barber_agakov.h"
 #include "eval/causal.h"
@@ -741,6 +743,7 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   if (ranks.root()) stage = std::make_unique<StagedDir>(args.out);  // bad --out fails before any work
   LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, {});
   m.cfg = ResolveConfig(m.cfg, m.dir, args);
+  if (args.stride > 0) m.cfg.mutable_data()->set_stride(args.stride);
   const pb::EvalConfig& e = m.cfg.eval();
   SetThreads(e, ranks);
   const auto store = data::EpisodeStore::Open(args.data);
@@ -994,6 +997,100 @@ int Guarded(const Ranks& ranks, const std::function<int()>& body) {
 
 }  // namespace
 
+namespace {
+// The stride of held-out store k of n for a run (issue 12): that of the training source with the
+// same path, else of training source k when the run trained on n sources, else data.stride.
+int StrideFor(const pb::DataConfig& run, const std::string& path, size_t k, size_t n, std::string* why) {
+  const auto same = [&](const std::string& a) {
+    std::error_code ec;
+    return fs::equivalent(a, path, ec);
+  };
+  int match = -1;
+  for (int s = 0; s < run.sources_size() && match < 0; ++s)
+    if (same(run.sources(s).path())) match = s, *why = fmt::format("training source {} (same path)", s);
+  if (match < 0 && size_t(run.sources_size()) == n)
+    match = int(k), *why = fmt::format("training source {} (same position among {})", k, n);
+  if (match < 0) {
+    *why = "data.stride";
+    return run.stride();
+  }
+  const auto store = data::EpisodeStore::Open(path);
+  return data::SourceStride(run, match, *store);
+}
+
+// Every number of a report, keyed by its path ("causal.cross_r2.mean"), bookkeeping left out.
+void Flatten(const json& j, const std::string& prefix, std::map<std::string, double>* out) {
+  static const std::set<std::string> skip = {"timings_s", "files", "config", "seeds", "sets", "conventions",
+                                             "notes", "skipped", "source", "model_name"};
+  if (j.is_number()) {
+    (*out)[prefix] = j.get<double>();
+  } else if (j.is_object()) {
+    for (auto it = j.begin(); it != j.end(); ++it)
+      if (prefix.empty() ? !skip.count(it.key()) : true) Flatten(it.value(), prefix.empty() ? it.key() : prefix + "." + it.key(), out);
+  }
+}
+
+int EvalSources(const EvalArgs& args, const Ranks& ranks) {
+  pb::Manifest manifest;
+  std::string why;
+  const std::string dir = ResolveCheckpointDir(args.checkpoint);
+  GDLAM_CHECK(checkpoints::VerifyCheckpoint(dir, &manifest, &why), "{}: {}", dir, why);
+  const pb::Config run = config::LoadFromString(manifest.config_text(), dir + "/manifest.pb (config)", {});
+  if (ranks.root()) {
+    std::error_code ec;
+    fs::create_directories(args.out, ec);
+    GDLAM_CHECK(fs::is_directory(args.out), "--out {}: cannot create the directory: {}", args.out, ec.message());
+  }
+  std::vector<std::string> labels;
+  std::vector<int> strides;
+  std::vector<std::map<std::string, double>> numbers;
+  for (size_t k = 0; k < args.sources.size(); ++k) {
+    EvalArgs a = args;
+    a.sources.clear();
+    a.data = args.sources[k];
+    std::string from;
+    a.stride = StrideFor(run.data(), a.data, k, args.sources.size(), &from);
+    labels.push_back(fmt::format("{}_{}", k, fs::path(a.data).lexically_normal().filename().string()));
+    a.out = (fs::path(args.out) / labels.back()).string();
+    strides.push_back(a.stride);
+    if (ranks.root()) spdlog::info("eval source {} of {}: {} at stride {} ({}) into {}", k + 1, args.sources.size(), a.data,
+                                   a.stride, from, a.out);
+    const int rc = EvalCheckpoint(a, ranks);
+    if (rc != 0) return rc;
+    if (ranks.root()) {
+      std::ifstream in(fs::path(a.out) / "report.json");
+      std::map<std::string, double> flat;
+      Flatten(json::parse(in), "", &flat);
+      numbers.push_back(std::move(flat));
+    }
+  }
+  if (!ranks.root()) return 0;
+  json out = json::object();
+  std::set<std::string> keys;
+  for (size_t k = 0; k < labels.size(); ++k) {
+    out[labels[k]] = {{"data", args.sources[k]}, {"stride", strides[k]}, {"report", labels[k] + "/report.json"},
+                      {"numbers", numbers[k]}};
+    for (const auto& [key, v] : numbers[k]) keys.insert(key);
+  }
+  std::string md = "# Evaluation per source\n\nOne whole evaluation per held-out store (`gdlam eval --data` given "
+                   "several times); each directory holds its report.md.\n\n| number |";
+  for (const auto& l : labels) md += " " + l + " |";
+  md += "\n|---|";
+  for (size_t k = 0; k < labels.size(); ++k) md += "---|";
+  md += "\n| stride |";
+  for (int s : strides) md += fmt::format(" {} |", s);
+  for (const auto& key : keys) {
+    md += "\n| " + key + " |";
+    for (const auto& n : numbers) md += n.count(key) ? fmt::format(" {:.4g} |", n.at(key)) : " |";
+  }
+  md += "\n";
+  WriteFileAtomic((fs::path(args.out) / "sources.json").string(), out.dump(2) + "\n");
+  WriteFileAtomic((fs::path(args.out) / "sources.md").string(), md);
+  std::printf("eval: %zu sources evaluated; side by side in %s/sources.md\n", labels.size(), args.out.c_str());
+  return 0;
+}
+}  // namespace
+
 int RunEval(const EvalArgs& args) {
   GDLAM_CHECK(args.checkpoint.empty() != args.codes.empty(), "gdlam eval takes exactly one of --checkpoint and --codes");
   GDLAM_CHECK(!args.out.empty(), "gdlam eval needs --out (the report directory)");
@@ -1001,6 +1098,7 @@ int RunEval(const EvalArgs& args) {
   if (!ranks.root()) spdlog::set_level(spdlog::level::warn);  // rank 0 reports progress
   return Guarded(ranks, [&] {
     if (!args.codes.empty()) return ranks.root() ? EvalCodes(args) : 0;
+    if (!args.sources.empty()) return EvalSources(args, ranks);
     return EvalCheckpoint(args, ranks);
   });
 }

@@ -12,6 +12,11 @@ struct EvalArgs {
   // Checkpoint form.
   std::string checkpoint;   // checkpoint dir, run dir or a run's `latest`
   std::string data, ood;    // held-out episode stores (ood optional)
+  // --data given more than once (issue 12): one whole evaluation per store, into <out>/<k>_<name>,
+  // each at the stride of the training source it belongs to, and sources.md / sources.json with
+  // every store's numbers side by side.
+  std::vector<std::string> sources;
+  int stride = 0;           // pair stride; 0 = the run's data.stride
   std::string weights;      // tokenizer weights (else model.tokenizer.weights)
   // Codes form (no model).
   std::string codes, factors, codes_key, factors_key, groups;

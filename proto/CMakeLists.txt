@@ -1,5 +1,5 @@
 # Schemas (DESIGN 3): config, dataset metadata. Generated code is its own library.
-set(PROTOS options.proto config.proto messages.proto checkpoint.proto event.proto)
+set(PROTOS options.proto config.proto messages.proto checkpoint.proto event.proto tf_example.proto)
 protobuf_generate_cpp(PROTO_SRCS PROTO_HDRS ${PROTOS})
 add_library(gdlam_proto STATIC ${PROTO_SRCS} ${PROTO_HDRS})
 # Generated headers are included as "proto/config.pb.h".

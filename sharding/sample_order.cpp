@@ -1,5 +1,7 @@
 #include "sharding/sample_order.h"
 
+#include <utility>
+
 #include "common/error.h"  // GDLAM_ASSERT
 
 namespace gdlam::sharding {
@@ -57,6 +59,40 @@ std::vector<uint64_t> WorkerBatch(uint64_t n, uint64_t seed, uint64_t position, 
     if (p / n != epoch) perm = EpochPermutation(n, seed, epoch = p / n);  // batch straddles epochs
     out.push_back(perm(p % n));
   }
+  return out;
+}
+
+MixtureOrder::MixtureOrder(std::vector<uint64_t> sizes, std::vector<double> weights, uint64_t seed)
+    : sizes_(std::move(sizes)), seed_(seed) {
+  GDLAM_ASSERT(!sizes_.empty() && sizes_.size() == weights.size(), "{} sources, {} weights", sizes_.size(), weights.size());
+  double total = 0;
+  for (size_t s = 0; s < sizes_.size(); ++s) {
+    GDLAM_ASSERT(sizes_[s] > 0 && weights[s] > 0, "source {}: {} pairs, weight {}", s, sizes_[s], weights[s]);
+    total += weights[s];
+  }
+  double run = 0;
+  for (double w : weights) cumulative_.push_back((run += w) / total);
+  cumulative_.back() = 1.0;
+}
+
+MixtureOrder::Pick MixtureOrder::At(uint64_t position) const {
+  int s = 0;
+  if (sizes_.size() > 1) {
+    // 53 random bits of (seed, position) as a uniform draw in [0, 1).
+    const double u = double(Mix(seed_ ^ Mix(position ^ 0x243f6a8885a308d3ull)) >> 11) * 0x1.0p-53;
+    while (u >= cumulative_[size_t(s)]) ++s;
+  }
+  // Source 0 keeps the run's seed, so a one-source mixture is the single-source stream.
+  const uint64_t seed = s == 0 ? seed_ : seed_ ^ Mix(uint64_t(s) * 0x9e3779b97f4a7c15ull);
+  return {s, SampleAt(sizes_[size_t(s)], seed, position)};
+}
+
+std::vector<MixtureOrder::Pick> MixtureOrder::WorkerBatch(uint64_t position, int world, int rank, int per_worker) const {
+  GDLAM_ASSERT(world > 0 && rank >= 0 && rank < world && per_worker > 0, "world {} rank {} batch {}", world, rank, per_worker);
+  std::vector<Pick> out;
+  out.reserve(size_t(per_worker));
+  const uint64_t first = position + uint64_t(rank) * uint64_t(per_worker);
+  for (int i = 0; i < per_worker; ++i) out.push_back(At(first + uint64_t(i)));
   return out;
 }
 

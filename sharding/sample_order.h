@@ -36,6 +36,29 @@ uint64_t SampleAt(uint64_t n, uint64_t seed, uint64_t position);
 /// batch starts at `position`: stream positions position + rank*per_worker + [0, per_worker).
 std::vector<uint64_t> WorkerBatch(uint64_t n, uint64_t seed, uint64_t position, int world, int rank, int per_worker);
 
+/// A weighted mixture of sources (issue 12), a pure function of (sizes, weights, seed, position)
+/// like the single-source stream: position p draws source s with probability w_s / sum(w) from a
+/// keyed hash of (seed, p), then the pair of s at p in s's own stream, SampleAt(n_s, seed_s, p),
+/// so within any n_s consecutive positions a source repeats no pair. One source gives exactly
+/// the single-source stream.
+class MixtureOrder {
+ public:
+  MixtureOrder(std::vector<uint64_t> sizes, std::vector<double> weights, uint64_t seed);
+  struct Pick {
+    int source;
+    uint64_t pair;  // index into that source's pairs
+  };
+  Pick At(uint64_t position) const;
+  /// Worker `rank`'s picks for the step whose global batch starts at `position` (as WorkerBatch).
+  std::vector<Pick> WorkerBatch(uint64_t position, int world, int rank, int per_worker) const;
+  int sources() const { return int(sizes_.size()); }
+
+ private:
+  std::vector<uint64_t> sizes_;
+  std::vector<double> cumulative_;  // [s] normalised running sum of the weights, last = 1
+  uint64_t seed_;
+};
+
 /// Global stream position at which training step `step` starts (step * world * per_worker).
 inline uint64_t StepPosition(uint64_t step, int world, int per_worker) {
   return step * uint64_t(world) * uint64_t(per_worker);

@@ -6,6 +6,7 @@ gdlam_test(test_synth_world SOURCES test_synth_world.cpp DEPS gdlam_data gdlam_c
 gdlam_test(test_sharding SOURCES test_sharding.cpp DEPS gdlam_sharding)
 gdlam_test(test_pair_loader SOURCES test_pair_loader.cpp DEPS gdlam_data gdlam_config)
 gdlam_test(test_video_ingest SOURCES test_video_ingest.cpp DEPS gdlam_data gdlam_config)
+gdlam_test(test_ingest_formats SOURCES test_ingest_formats.cpp DEPS gdlam_data gdlam_config)
 # The gdlam command end to end: errors are one line and a non-zero exit.
 add_test(NAME cli_errors COMMAND ${CMAKE_COMMAND} -DGDLAM=$<TARGET_FILE:gdlam> -DSRC=${PROJECT_SOURCE_DIR}
          -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_work -P ${CMAKE_CURRENT_SOURCE_DIR}/cli_errors.cmake)
@@ -43,7 +44,8 @@ add_executable(train_check train_check.cpp)
 target_compile_options(train_check PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(train_check PRIVATE gdlam_coordinator gdlam_checkpoints)
 gdlam_use_torch(train_check)
-foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonfinite commitfail cache sharding)
+foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonfinite commitfail cache sharding
+             mixture)
   add_test(NAME train_${case}
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:train_check>
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/train_${case})

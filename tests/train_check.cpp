@@ -13,7 +13,7 @@
 #include <fstream>
 
 #include "checkpoints/checkpoint.h"   // ReadTensors, VerifyCheckpoint, ListCheckpoints
-#include "coordinator/metrics_log.h"  // EventWriter::MaskedCrc
+#include "common/tfrecord.h"          // TfRecordReader
 #include "proto/event.pb.h"           // tb::Event
 
 namespace fs = std::filesystem;
@@ -43,27 +43,15 @@ static int Metrics(const std::string& dir, int steps) {
 static int Events(const std::string& dir, int steps) {
   for (const auto& e : fs::directory_iterator(dir)) {
     if (e.path().filename().string().rfind("events.out.tfevents.", 0) != 0) continue;
-    std::ifstream in(e.path(), std::ios::binary);
-    std::string all((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    size_t off = 0;
+    TfRecordReader reader(e.path().string());
     int records = 0, scalars = 0;
-    while (off < all.size()) {
-      if (all.size() - off < 12) return Fail("truncated record header");
-      const std::string header = all.substr(off, 8);
-      uint64_t len;
-      uint32_t hcrc, dcrc;
-      std::memcpy(&len, header.data(), 8);
-      std::memcpy(&hcrc, all.data() + off + 8, 4);
-      if (hcrc != coordinator::EventWriter::MaskedCrc(header)) return Fail("bad length CRC");
-      if (all.size() - off < 16 + len) return Fail("truncated record");
-      const std::string data = all.substr(off + 12, len);
-      std::memcpy(&dcrc, all.data() + off + 12 + len, 4);
-      if (dcrc != coordinator::EventWriter::MaskedCrc(data)) return Fail("bad data CRC");
+    std::string data;
+    for (TfRecordReader::Status st; (st = reader.Next(&data)) != TfRecordReader::Status::kEnd;) {
+      if (st != TfRecordReader::Status::kOk) return Fail(TfRecordStatusText(st));
       tb::Event ev;
       if (!ev.ParseFromString(data)) return Fail("record is not an Event");
       if (records == 0 && ev.file_version() != "brain.Event:2") return Fail("first record lacks file_version");
       for (const auto& v : ev.summary().value()) scalars += v.tag() == "loss/total";
-      off += 16 + len;
       ++records;
     }
     std::printf("events: %d records, %d loss/total scalars in %s\n", records, scalars, e.path().filename().c_str());

@@ -174,6 +174,21 @@ commitfail)  # a checkpoint that cannot be committed ends the whole job with the
   [ $(( $(date +%s) - start )) -lt 100 ] || fail "the job hung"
   echo "$out" | grep -q "gdlam: error: .*latest: cannot rename" || fail "reason not reported: $out"
   ;;
+mixture)  # a 3:1 mixture of two worlds (issue 12), the second 0.3 s ahead: inspect shows it; 20 steps straight
+          # vs 10, stop, resume, 10: byte-identical parameters and moments
+  "$gdlam" synth --config "$src/configs/smoke.pbtxt" --set synth.seed=5 --set synth.num_episodes=6 --out data2 \
+    --log-level warn >/dev/null
+  printf 'base: "%s"\ndata {\n  sources { path: "%s" weight: 3 }\n  sources { path: "%s" weight: 1 stride_seconds: 0.3 }\n}\n' \
+    "$src/configs/smoke.pbtxt" "$work/data" "$work/data2" > mix.pbtxt
+  "$gdlam" inspect --config mix.pbtxt | tee inspect.txt
+  grep -q "75.0%" inspect.txt && grep -q "3 (0.30 s)" inspect.txt || fail "inspect does not show the mixture's shares and strides"
+  m=(--config mix.pbtxt --set train.steps=20 --set train.checkpoint_every=10)
+  mpi 3 "${m[@]}" --run-dir straight 2>&1 | tee straight.log
+  grep -q "data source 1: $work/data2 (25.0% of pairs, stride 3" straight.log || fail "the workers did not read both sources"
+  mpi 3 "${m[@]}" --log-level warn --run-dir split --stop-at-step 10
+  mpi 3 "${m[@]}" --log-level warn --run-dir split --resume auto
+  "$check" compare straight/step-000000020 split/step-000000020 0
+  ;;
 *) fail "unknown case $case" ;;
 esac
 echo "PASS: $case"

@@ -30,7 +30,7 @@ bool InjectNonFinite(int rank, int64_t step) {
 
 }  // namespace
 
-Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::EpisodeStore& store,
+Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::Mixture& sources,
                  data::LoaderState start)
     : cfg_(cfg), comm_(comm) {
   const int W = comm->size();
@@ -71,10 +71,11 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
   lo.per_worker_batch = per_worker;
   lo.state = start;
   if (!cfg.data().feature_cache().empty()) {  // tokens from gdlam precompute: the tokenizer is skipped
-    cache_ = data::FeatureCache::Open(cfg.data().feature_cache(), store, FeatureIdentityOf(model_, cfg));
+    // One dataset only: config.cpp refuses a cache with data.sources.
+    cache_ = data::FeatureCache::Open(cfg.data().feature_cache(), *sources.source(0).store, FeatureIdentityOf(model_, cfg));
     lo.cache = cache_.get();
   }
-  loader_ = std::make_unique<data::PairLoader>(store, cfg.data(), lo);
+  loader_ = std::make_unique<data::PairLoader>(sources, cfg.data(), lo);
 }
 
 void Trainer::SyncParameters() {
@@ -113,8 +114,9 @@ model::StepNoise Trainer::Noise(const data::Batch& b) const {
     const bool action = oracle == pb::TrainConfig::ACTION;
     const auto& v = action ? b.net_action : b.factors;
     GDLAM_CHECK(!v.empty() && v.size() % size_t(b.size) == 0,
-                "train.oracle_code = {}: data.path {} has no {} per pair", action ? "ACTION" : "FACTORS",
-                cfg_.data().path(), action ? "actions" : "ground-truth factors (synthetic data only)");
+                "train.oracle_code = {}: the training data ({}) have no {} per pair", action ? "ACTION" : "FACTORS",
+                cfg_.data().sources_size() ? "data.sources" : cfg_.data().path(),
+                action ? "common actions" : "ground-truth factors (synthetic data only)");
     noise.oracle = torch::from_blob(const_cast<float*>(v.data()), {b.size, int64_t(v.size()) / b.size}, torch::kFloat).clone();
   }
   return noise;

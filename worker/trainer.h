@@ -7,7 +7,7 @@
 #include <memory>
 #include <string>
 
-#include "data/episode_store.h"   // EpisodeStore
+#include "data/mixture.h"         // Mixture
 #include "data/pair_loader.h"     // PairLoader, LoaderState
 #include "model/gdlam_model.h"    // GdlamModel
 #include "proto/config.pb.h"      // pb::Config
@@ -23,7 +23,7 @@ class Trainer {
  public:
   /// Builds the model (same seed on every worker), the loader at `start`, the optimizer and the
   /// gradient buckets.
-  Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::EpisodeStore& store,
+  Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::Mixture& sources,
           data::LoaderState start);
   /// Worker 0's parameters to everyone, then a checksum check that all workers hold the same.
   void SyncParameters();

@@ -10,7 +10,7 @@
 
 #include "common/error.h"          // UserError
 #include "common/threads.h"        // ChooseThreads
-#include "data/episode_store.h"    // EpisodeStore
+#include "data/mixture.h"          // Mixture
 #include "proto/messages.pb.h"     // pb::StepPlan, pb::StepReport, pb::StartInfo
 #include "worker/communicator.h"   // MakeMpiCommunicator
 #include "worker/mpi_check.h"      // MPI_CHECK
@@ -51,11 +51,15 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
   if (start.has_error()) return 1;  // the coordinator reports it
 
   pb::StepReport failure;
-  std::unique_ptr<data::EpisodeStore> store;
+  std::unique_ptr<data::Mixture> sources;
   std::unique_ptr<Trainer> trainer;
   try {
-    store = data::EpisodeStore::Open(cfg.data().path());
-    trainer = std::make_unique<Trainer>(cfg, args.weights, comm.get(), *store,
+    sources = data::Mixture::Open(cfg.data());
+    if (rank == 0 && sources->size() > 1)
+      for (int s = 0; s < sources->size(); ++s)
+        spdlog::info("data source {}: {} ({:.1f}% of pairs, stride {}, {} pairs)", s, sources->source(s).name,
+                     100 * sources->source(s).share, sources->source(s).pairs.stride(), sources->source(s).pairs.size());
+    trainer = std::make_unique<Trainer>(cfg, args.weights, comm.get(), *sources,
                                         data::LoaderState{cfg.train().seed(), uint64_t(start.start_step()), start.position()});
     if (!start.checkpoint_dir().empty()) trainer->Load(start.checkpoint_dir());
   } catch (const std::exception& e) {
