@@ -69,20 +69,21 @@ int main(int argc, char** argv) {
     const double total = double(episodes) * frames;
     struct Row {
       std::string format, source;
-      double ingest_fps, decode_fps;
+      double ingest_fps, decode_fps, letterbox_share, write_share;
     };
     std::vector<Row> rows;
-    auto measure = [&](const std::string& format, const std::string& source, const std::function<int64_t()>& ingest,
-                       const std::function<int64_t()>& decode) {
+    auto measure = [&](const std::string& format, const std::string& source,
+                       const std::function<data::IngestReport()>& ingest, const std::function<int64_t()>& decode) {
       auto t0 = Clock::now();
-      const int64_t n = ingest();
+      const data::IngestReport r = ingest();
+      const int64_t n = r.frames;
       const double ingest_s = Since(t0);
       t0 = Clock::now();
       const int64_t m = decode();
       const double decode_s = Since(t0);
       GDLAM_CHECK(n == int64_t(total) && m == int64_t(total), "{}: ingested {} and decoded {} of {} frames", format, n, m,
                   total);
-      rows.push_back({format, source, n / ingest_s, m / decode_s});
+      rows.push_back({format, source, n / ingest_s, m / decode_s, r.letterbox_s / ingest_s, r.write_s / ingest_s});
     };
 
     // robomimic / LIBERO: 128x128 uint8 frames in HDF5.
@@ -106,7 +107,7 @@ int main(int argc, char** argv) {
       const std::string file = (root / "libero.hdf5").string();
       data::WriteRobomimic(file, demos, "{}", {});
       measure("robomimic", "128x128 HDF5 (deflate 4)",
-              [&] { return data::IngestRobomimic({file}, (root / "o1").string(), cfg, {}, {}).frames; },
+              [&] { return data::IngestRobomimic({file}, (root / "o1").string(), cfg, {}, {}); },
               [&] {
                 int64_t n = 0;
                 hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
@@ -138,7 +139,7 @@ int main(int argc, char** argv) {
       const std::string dir = (root / "bridge").string();
       data::WriteRlds(dir, "bridge", eps, 2, "image_0", "jpeg", 256, 256);
       measure("rlds", "256x256 JPEG, 2 shards",
-              [&] { return data::IngestRlds({dir}, (root / "o2").string(), cfg, {}, {}).frames; },
+              [&] { return data::IngestRlds({dir}, (root / "o2").string(), cfg, {}, {}); },
               [&] {
                 int64_t n = 0;
                 for (int s = 0; s < 2; ++s) {
@@ -179,23 +180,27 @@ int main(int argc, char** argv) {
         }
         return n;
       };
-      measure("lerobot", "480x640 mp4v", [&] { return data::IngestLerobot({dir}, (root / "o3").string(), cfg, {}, {}).frames; },
+      measure("lerobot", "480x640 mp4v", [&] { return data::IngestLerobot({dir}, (root / "o3").string(), cfg, {}, {}); },
               decode);
-      measure("video", "the same mp4 files", [&] { return data::Ingest(videos, (root / "o4").string(), cfg, {}).frames; },
+      measure("video", "the same mp4 files", [&] { return data::Ingest(videos, (root / "o4").string(), cfg, {}); },
               decode);
     }
     if (as_json) {
       std::printf("{");
       for (size_t i = 0; i < rows.size(); ++i)
-        std::printf("%s\"%s\": {\"ingest_fps\": %.1f, \"decode_fps\": %.1f, \"ingest_vs_decode\": %.3f}", i ? ", " : "",
-                    rows[i].format.c_str(), rows[i].ingest_fps, rows[i].decode_fps, rows[i].ingest_fps / rows[i].decode_fps);
+        std::printf("%s\"%s\": {\"ingest_fps\": %.1f, \"decode_fps\": %.1f, \"ingest_vs_decode\": %.3f, "
+                    "\"letterbox_share\": %.3f, \"write_share\": %.3f}", i ? ", " : "", rows[i].format.c_str(),
+                    rows[i].ingest_fps, rows[i].decode_fps, rows[i].ingest_fps / rows[i].decode_fps, rows[i].letterbox_share,
+                    rows[i].write_share);
       std::printf("}\n");
     } else {
       std::printf("ingest into %dx%d, %d episodes x %d frames per format, one thread\n", size, size, episodes, frames);
-      std::printf("%-10s %-26s %12s %14s %8s\n", "format", "source", "ingest f/s", "decode f/s", "ratio");
+      std::printf("%-10s %-26s %12s %14s %8s %11s %8s\n", "format", "source", "ingest f/s", "decode f/s", "ratio",
+                  "letterbox", "write");
       for (const auto& r : rows)
-        std::printf("%-10s %-26s %12.0f %14.0f %8.2f\n", r.format.c_str(), r.source.c_str(), r.ingest_fps, r.decode_fps,
-                    r.ingest_fps / r.decode_fps);
+        std::printf("%-10s %-26s %12.0f %14.0f %8.2f %10.0f%% %7.0f%%\n", r.format.c_str(), r.source.c_str(), r.ingest_fps,
+                    r.decode_fps, r.ingest_fps / r.decode_fps, 100 * r.letterbox_share, 100 * r.write_share);
+      std::printf("(letterbox, write: shares of the ingest time; the rest is reading and decoding)\n");
     }
     fs::remove_all(root);
   } catch (const UserError& e) {

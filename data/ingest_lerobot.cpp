@@ -110,7 +110,7 @@ class DatasetReader {
       return skip("missing video", video + " cannot be opened");
     }
     if (!sink_->Begin(where, A, fps_, {{"dataset", root_.string()}, {"episode_index", std::to_string(e.index)},
-                                       {"camera", camera_}, {"tasks", e.tasks}, {"video", video}})) {
+                                       {"camera", camera_}, {"tasks", e.tasks}, {"video", video}}, e.length)) {
       ++report_->items_skipped;
       return;
     }

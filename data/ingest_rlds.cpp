@@ -225,7 +225,7 @@ class DatasetReader {
     const auto path = f.find("episode_metadata/file_path");
     if (path != f.end() && path->second.has_bytes_list() && path->second.bytes_list().value_size() == 1)
       attrs.emplace_back("file_path", path->second.bytes_list().value(0));
-    if (!sink_->Begin(where, action_dim_, format_.fps, std::move(attrs))) {
+    if (!sink_->Begin(where, action_dim_, format_.fps, std::move(attrs), T)) {
       ++report_->items_skipped;
       return;
     }

@@ -135,7 +135,7 @@ class FileReader {
     attrs.emplace_back("file", path_);
     attrs.emplace_back("demo", demo);
     attrs.emplace_back("camera", cam);
-    if (!sink_->Begin(where, int(A), format_.fps, std::move(attrs))) {
+    if (!sink_->Begin(where, int(A), format_.fps, std::move(attrs), int64_t(T))) {
       ++report_->items_skipped;
       return;
     }

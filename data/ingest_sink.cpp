@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cctype>
+#include <chrono>
 #include <cmath>
 #include <cstring>
 
@@ -92,7 +93,7 @@ void IngestSink::Problem(const std::string& reason, const std::string& message) 
 }
 
 bool IngestSink::Begin(const std::string& name, int action_dim, double fps,
-                       std::vector<std::pair<std::string, std::string>> attributes) {
+                       std::vector<std::pair<std::string, std::string>> attributes, int64_t expected_frames) {
   GDLAM_ASSERT(name_.empty(), "IngestSink::Begin({}) inside {}", name, name_);
   if (action_dim_ >= 0 && action_dim != action_dim_) {
     Problem("action dimension differs",
@@ -112,6 +113,11 @@ bool IngestSink::Begin(const std::string& name, int action_dim, double fps,
   cur_.fps = fps > 0 && std::isfinite(fps) ? fps : default_fps_;
   cur_.split = "ingest";
   cur_.attributes = std::move(attributes);
+  const int64_t reserve = std::min(expected_frames, options_.max_episode_frames);
+  if (reserve > 0) {
+    cur_.frames.reserve(size_t(reserve) * size_t(size_) * size_t(size_) * 3);
+    cur_.actions.reserve(size_t(reserve) * size_t(std::max(action_dim, 0)));
+  }
   return true;
 }
 
@@ -119,11 +125,13 @@ void IngestSink::Frame(int64_t index, const cv::Mat& image, bool rgb, const floa
   GDLAM_ASSERT(!name_.empty(), "IngestSink::Frame outside an episode");
   if (cur_.num_frames > 0 && index != first_ + cur_.num_frames) Flush();  // frames skipped: a gap
   if (cur_.num_frames == 0) first_ = index;
+  const auto t0 = std::chrono::steady_clock::now();
   const cv::Mat rgb_image = LetterboxToRgb(image, size_, rgb);
   const size_t plane = size_t(size_) * size_t(size_) * 3;
   GDLAM_ASSERT(rgb_image.isContinuous() && rgb_image.total() * rgb_image.elemSize() == plane, "letterbox size");
   cur_.frames.insert(cur_.frames.end(), rgb_image.data, rgb_image.data + plane);
   if (cur_.action_dim > 0) cur_.actions.insert(cur_.actions.end(), action, action + cur_.action_dim);
+  report_->letterbox_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   ++cur_.num_frames;
   if (cur_.num_frames >= options_.max_episode_frames) Flush();
 }
@@ -147,7 +155,9 @@ void IngestSink::Flush() {
     spdlog::info("{}", msg);
   } else {
     cur_.source = fmt::format("{} frames {}..{}", name_, first_, first_ + n - 1);
+    const auto t0 = std::chrono::steady_clock::now();
     writer_.Add(cur_);
+    report_->write_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     ++report_->episodes;
     report_->frames += n;
     ++given_;

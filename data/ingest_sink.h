@@ -30,6 +30,7 @@ struct IngestReport {
   int64_t episodes = 0, frames = 0, failed_frames = 0, short_pieces = 0;
   int files = 0;
   double seconds = 0;
+  double letterbox_s = 0, write_s = 0;     // of which: letterboxing frames, writing episodes
   std::map<std::string, int64_t> skipped;  // reason ("bad CRC", "missing key") -> count
   std::vector<std::string> warnings;       // one line per problem, naming the source
 };
@@ -48,8 +49,9 @@ class IngestSink {
   /// Starts an episode of a source. `name` goes into Episode::source with the frame range;
   /// action_dim 0 = no actions. Every episode of a dataset has the same action_dim.
   /// False (and a Problem) when its action_dim differs from the dataset's: skip the episode.
+  /// `expected_frames` (when the reader knows it) sizes the episode's buffer once.
   bool Begin(const std::string& name, int action_dim, double fps,
-             std::vector<std::pair<std::string, std::string>> attributes = {});
+             std::vector<std::pair<std::string, std::string>> attributes = {}, int64_t expected_frames = 0);
   /// Frame `index` of the source episode: an 8-bit image of any size (RGB when `rgb`, else BGR,
   /// as OpenCV decodes), and its action row (action_dim floats, or nullptr without actions).
   void Frame(int64_t index, const cv::Mat& image, bool rgb, const float* action);

@@ -19,7 +19,7 @@
 
 #include "common/error.h"         // GDLAM_CHECK, UserError
 #include "common/npy.h"           // ReadNpy
-#include "data/dataset_writer.h"  // DatasetWriter
+#include "data/ingest_sink.h"     // IngestSink
 
 namespace gdlam::data {
 
@@ -49,12 +49,6 @@ std::vector<fs::path> ImagesIn(const fs::path& dir) {
   return out;
 }
 
-// One readable run of frames from a source; `first` is the source frame index of frames[0].
-struct Piece {
-  int64_t first = 0;
-  std::vector<cv::Mat> frames;  // RGB, size x size
-};
-
 struct Source {
   std::string path;
   bool is_folder = false;
@@ -80,6 +74,7 @@ std::vector<Source> ExpandInputs(const std::vector<std::string>& inputs, IngestR
     spdlog::warn("{}", msg);
     ++report->sources;
     ++report->sources_skipped;
+    ++report->skipped["missing input"];
   };
   for (const auto& in : inputs) {
     std::error_code ec;
@@ -111,41 +106,31 @@ std::vector<Source> ExpandInputs(const std::vector<std::string>& inputs, IngestR
   return out;
 }
 
-// What a decoder hands on: a run of frames, closed at a gap, at the end, or when it reaches
-// the episode length limit (then the next run continues it without a gap).
-using Emit = std::function<void(Piece&&)>;
+// What a decoder hands each frame to: the source frame index and the BGR image as decoded.
+// `gap` marks frames missing before the next one; `stop` returns true when no more are wanted.
+struct FrameSink {
+  std::function<void(int64_t index, const cv::Mat& bgr)> frame;
+  std::function<void()> gap;
+  std::function<bool(int64_t index)> stop;
+};
 
-// Appends a frame to `cur`, handing the run on when it is full.
-void Push(Piece* cur, int64_t index, cv::Mat rgb, int64_t max_frames, const Emit& emit) {
-  if (cur->frames.empty()) cur->first = index;
-  cur->frames.push_back(std::move(rgb));
-  if (int64_t(cur->frames.size()) >= max_frames) {
-    emit(std::move(*cur));
-    *cur = Piece();
-  }
-}
-
-void Flush(Piece* cur, const Emit& emit) {
-  if (!cur->frames.empty()) emit(std::move(*cur));
-  *cur = Piece();
-}
-
-// Decodes a video, handing on runs split at decode failures, so memory stays bounded by one
-// episode whatever the video's length. Returns false when the file is not a readable video.
-bool DecodeVideo(const std::string& path, int size, int64_t max_frames, const Emit& emit, double* fps, int64_t* decoded,
-                 int64_t* failed, std::vector<std::string>* notes) {
+// Decodes a video frame by frame into `out`, so memory stays bounded by one episode whatever the
+// video's length. `on_open` gets the frame rate first. Returns false when the file is not a
+// readable video.
+bool DecodeVideo(const std::string& path, const std::function<void(double fps)>& on_open, const FrameSink& out,
+                 int64_t* decoded, int64_t* failed, std::vector<std::string>* notes) {
   cv::VideoCapture cap;
   try {
     if (!cap.open(path, cv::CAP_FFMPEG)) return false;
   } catch (const cv::Exception&) {
     return false;
   }
-  *fps = cap.get(cv::CAP_PROP_FPS);
+  const double fps = cap.get(cv::CAP_PROP_FPS);
+  on_open(fps);
   const int64_t announced = int64_t(cap.get(cv::CAP_PROP_FRAME_COUNT));
   int64_t index = 0, consecutive_fail = 0;
-  Piece cur;
   cv::Mat frame;
-  while (true) {
+  while (!out.stop(index)) {
     bool ok = false;
     try {
       ok = cap.read(frame) && !frame.empty();
@@ -157,17 +142,18 @@ bool DecodeVideo(const std::string& path, int size, int64_t max_frames, const Em
       // number each frame by its timestamp. AVI timestamps count packets, so a cut there shows
       // only as fewer frames than announced (reported below).
       const double msec = cap.get(cv::CAP_PROP_POS_MSEC);
-      if (*fps > 0 && msec > 0) {
-        const int64_t by_time = std::llround(msec * *fps / 1000.0);
+      if (fps > 0 && msec > 0) {
+        const int64_t by_time = std::llround(msec * fps / 1000.0);
         if (by_time > index) {
           *failed += by_time - index;
           notes->push_back(fmt::format("{}: frames {}..{} are missing; episode split there", path, index, by_time - 1));
           consecutive_fail = 1;  // forces the split below
           index = by_time;
+          if (out.stop(index)) break;
         }
       }
-      if (consecutive_fail > 0) Flush(&cur, emit);  // a gap: split rather than stitch
-      Push(&cur, index, LetterboxToRgb(frame, size, false), max_frames, emit);
+      if (consecutive_fail > 0) out.gap();  // a gap: split rather than stitch
+      out.frame(index, frame);
       ++*decoded;
       consecutive_fail = 0;
       ++index;
@@ -185,18 +171,16 @@ bool DecodeVideo(const std::string& path, int size, int64_t max_frames, const Em
       break;
     }
   }
-  Flush(&cur, emit);
-  if (*decoded > 0 && announced > 0 && *decoded < announced && notes->empty())
+  if (*decoded > 0 && announced > 0 && *decoded < announced && notes->empty() && !out.stop(index))
     notes->push_back(fmt::format("{}: decoded {} of {} announced frames; if frames are missing inside the file, an action "
                                  "file for it may be out of step after them", path, *decoded, announced));
   return true;
 }
 
-void DecodeFolder(const std::string& dir, int size, int64_t max_frames, const Emit& emit, int64_t* decoded,
-                  int64_t* failed, std::vector<std::string>* notes) {
+void DecodeFolder(const std::string& dir, const FrameSink& out, int64_t* decoded, int64_t* failed,
+                  std::vector<std::string>* notes) {
   const auto images = ImagesIn(dir);
-  Piece cur;
-  for (size_t i = 0; i < images.size(); ++i) {
+  for (size_t i = 0; i < images.size() && !out.stop(int64_t(i)); ++i) {
     cv::Mat img;
     try {
       img = cv::imread(images[i].string(), cv::IMREAD_COLOR);
@@ -205,13 +189,12 @@ void DecodeFolder(const std::string& dir, int size, int64_t max_frames, const Em
     if (img.empty()) {
       ++*failed;
       notes->push_back(fmt::format("{}: cannot decode image, episode split here", images[i].string()));
-      Flush(&cur, emit);
+      out.gap();
       continue;
     }
-    Push(&cur, int64_t(i), LetterboxToRgb(img, size, false), max_frames, emit);
+    out.frame(int64_t(i), img);
     ++*decoded;
   }
-  Flush(&cur, emit);
 }
 
 // Frames a source announces before decoding (video frame count, images in a folder); -1 unknown.
@@ -283,29 +266,22 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
   ::setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
   const auto start = std::chrono::steady_clock::now();
   IngestReport report;
-  const int size = cfg.data().image_size(), stride = cfg.data().stride();
   const auto sources = ExpandInputs(inputs, &report, options.strict);
-  DatasetWriter writer(out_dir, cfg.data().episodes_per_file(),
-                       WriterOptions{cfg.data().chunk_frames(), cfg.data().compression_level()});
+  IngestSink sink(out_dir, cfg, options, &report);
   // Decided before decoding, so the outcome does not depend on the order of the inputs: the
   // dataset has actions when any source has an action file.
   const bool with_actions = std::any_of(sources.begin(), sources.end(), [](const Source& s) { return !s.action_file.empty(); });
-  int action_dim = -1;
-  std::string action_dim_from;
   for (const auto& src : sources) {
     ++report.sources;
     std::vector<std::string> notes;
-    double fps = 0;
     int64_t decoded = 0, failed = 0;
-    auto skip = [&](const std::string& msg) {
-      if (options.strict) throw UserError(msg);
-      report.warnings.push_back(msg);
-      spdlog::warn("{}", msg);
+    auto skip = [&](const std::string& reason, const std::string& msg) {
       ++report.sources_skipped;
+      sink.Problem(reason, msg);
     };
     if (with_actions && src.action_file.empty()) {
-      skip(fmt::format("{}: has no action file while other inputs have one; skipped (ingest action-free videos into "
-                       "another dataset)", src.path));
+      skip("no action file", fmt::format("{}: has no action file while other inputs have one; skipped (ingest "
+                                         "action-free videos into another dataset)", src.path));
       continue;
     }
     // Actions are read and checked before any frame is decoded.
@@ -319,78 +295,45 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
         GDLAM_CHECK(announced < 0 || rows >= announced,
                     "{}: {} action rows, but {} announces {} frames (one row per frame expected)", src.action_file, rows,
                     src.path, announced);
-        GDLAM_CHECK(action_dim < 0 || cols == action_dim, "{}: {} action columns, but {} has {}", src.action_file, cols,
-                    action_dim_from, action_dim);
       } catch (const UserError& e) {
-        skip(std::string(e.what()) + "; skipped");
+        skip("bad actions", std::string(e.what()) + "; skipped");
         continue;
       }
     }
     const int adim = src.action_file.empty() ? 0 : cols;
-    const int64_t episodes_before = report.episodes;
-
-    // Each run the decoder hands on becomes one episode, written at once.
-    bool actions_ran_out = false;
-    const Emit write = [&](Piece&& piece) {
-      const int64_t n = int64_t(piece.frames.size());
-      if (actions_ran_out) return;
-      if (adim > 0 && piece.first + n > rows) {
-        actions_ran_out = true;
-        const auto msg = fmt::format("{}: {} action rows, but {} has more frames; frames from {} on are dropped",
-                                     src.action_file, rows, src.path, std::max(piece.first, rows));
-        if (options.strict) throw UserError(msg);
-        report.warnings.push_back(msg);
-        spdlog::warn("{}", msg);
-        return;
-      }
-      if (n <= stride) {
-        ++report.short_pieces;
-        const auto msg = fmt::format("{}: frames {}..{} ({} frames) are fewer than data.stride + 1 = {}; skipped", src.path,
-                                     piece.first, piece.first + n - 1, n, stride + 1);
-        report.warnings.push_back(msg);
-        spdlog::info("{}", msg);
-        return;
-      }
-      Episode ep;
-      ep.num_frames = n;
-      ep.height = ep.width = size;
-      const size_t plane = size_t(size) * size_t(size) * 3;
-      ep.frames.resize(size_t(n) * plane);
-      for (int64_t i = 0; i < n; ++i) std::memcpy(ep.frames.data() + size_t(i) * plane, piece.frames[size_t(i)].data, plane);
-      piece.frames.clear();
-      ep.action_dim = adim;
-      if (adim > 0) ep.actions.assign(actions.begin() + piece.first * adim, actions.begin() + (piece.first + n) * adim);
-      ep.fps = fps > 0 && std::isfinite(fps) ? fps : cfg.data().default_fps();
-      ep.source = fmt::format("{} frames {}..{}", src.path, piece.first, piece.first + n - 1);
-      ep.split = "ingest";
-      writer.Add(ep);
-      ++report.episodes;
-      report.frames += n;
-    };
+    bool began = false, ran_out = false;
+    const FrameSink out{
+        [&](int64_t index, const cv::Mat& bgr) {
+          sink.Frame(index, bgr, false, adim > 0 ? actions.data() + size_t(index) * size_t(adim) : nullptr);
+        },
+        [&] { sink.Gap(); },
+        [&](int64_t index) {
+          if (!began) return true;
+          if (adim == 0 || index < rows || ran_out) return ran_out;
+          ran_out = true;  // more frames than action rows: the rest has no action
+          sink.Problem("actions ran out", fmt::format("{}: {} action rows, but {} has more frames; frames from {} on are "
+                                                      "dropped", src.action_file, rows, src.path, rows));
+          return true;
+        }};
+    auto begin = [&](double fps) { began = sink.Begin(src.path, adim, fps); };
     if (src.is_folder) {
-      DecodeFolder(src.path, size, options.max_episode_frames, write, &decoded, &failed, &notes);
-    } else if (!DecodeVideo(src.path, size, options.max_episode_frames, write, &fps, &decoded, &failed, &notes)) {
-      skip(fmt::format("{}: cannot be opened as a video (empty, not a video, or an unsupported codec); skipped", src.path));
+      begin(0);
+      if (began) DecodeFolder(src.path, out, &decoded, &failed, &notes);
+    } else if (!DecodeVideo(src.path, begin, out, &decoded, &failed, &notes)) {
+      skip("not a video", fmt::format("{}: cannot be opened as a video (empty, not a video, or an unsupported codec); "
+                                      "skipped", src.path));
       continue;
     }
-    for (const auto& n : notes) {
-      if (options.strict) throw UserError(n);
-      report.warnings.push_back(n);
-      spdlog::warn("{}", n);
+    if (!began) {
+      ++report.sources_skipped;
+      continue;
     }
+    sink.End();
+    for (const auto& n : notes) sink.Problem("decode problem", n);
     report.failed_frames += failed;
-    if (decoded == 0) {
-      skip(fmt::format("{}: no frame could be decoded; skipped", src.path));
-      continue;
-    }
-    if (report.episodes > episodes_before && action_dim < 0) {
-      action_dim = adim;
-      action_dim_from = src.action_file.empty() ? src.path : src.action_file;
-    }
+    if (decoded == 0) skip("nothing decoded", fmt::format("{}: no frame could be decoded; skipped", src.path));
   }
-  GDLAM_CHECK(report.episodes > 0, "{}: nothing to write: no input gave an episode with more than data.stride = {} frames",
-              out_dir, stride);
-  report.files = writer.Commit();
+  sink.Commit();
   report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }
