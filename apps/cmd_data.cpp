@@ -149,14 +149,16 @@ void InspectMixture(const pb::Config& cfg) {
               (unsigned long long)mix->total_pairs(), mix->width(), mix->height(),
               mix->action_dim() > 0 ? fmt::format("{}-D in every source", mix->action_dim()).c_str()
                                     : "not common to all sources (batches carry none)");
-  std::printf("  %-3s %-40s %8s %8s %9s %7s %9s %10s\n", "#", "path", "weight", "drawn", "episodes", "fps", "stride",
+  int w = 4;
+  for (int s = 0; s < mix->size(); ++s) w = std::max(w, int(mix->source(s).name.size()));
+  std::printf("  %-3s %-*s %8s %8s %9s %7s %11s %10s\n", "#", w, "path", "weight", "drawn", "episodes", "fps", "stride",
               "pairs");
   for (int s = 0; s < mix->size(); ++s) {
     const auto& src = mix->source(s);
     const int stride = src.pairs.stride();
     const std::string fps = src.fps > 0 ? fmt::format("{:g}", src.fps) : "mixed";
     const std::string st = src.fps > 0 ? fmt::format("{} ({:.2f} s)", stride, stride / src.fps) : std::to_string(stride);
-    std::printf("  %-3d %-40s %7.1f%% %7.1f%% %9zu %7s %9s %10llu\n", s, src.name.c_str(), 100 * src.share,
+    std::printf("  %-3d %-*s %7.1f%% %7.1f%% %9zu %7s %11s %10llu\n", s, w, src.name.c_str(), 100 * src.share,
                 100.0 * double(drawn[size_t(s)]) / double(N), src.store->episodes().size(), fps.c_str(), st.c_str(),
                 (unsigned long long)src.pairs.size());
   }

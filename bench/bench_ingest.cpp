@@ -1,11 +1,11 @@
 // Ingest throughput per format (issue 12), as ratios measured side by side in one run: frames/s
 // of `gdlam ingest --format F` into the episode store against reading and decoding the same
 // frames alone (robomimic: HDF5 reads; rlds: cv::imdecode of the records' JPEGs; lerobot and
-// video: cv::VideoCapture). The rest of ingest's time is letterboxing, deflate and HDF5 writes.
+// video: cv::VideoCapture). The rest of ingest's time is letterboxing (OpenCV's thread pool) and
+// the writer thread's deflate (on up to 4 threads) and HDF5 writes, which run beside the reading.
 // Sources are synthetic-world episodes written in each published layout at a typical size:
 // robomimic 128x128 (LIBERO), RLDS 256x256 JPEG (Bridge V2), LeRobot 480x640 mp4 (ALOHA).
 // Usage: bench_ingest [--episodes 8] [--frames 50] [--image-size 224] [--json]
-#include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
@@ -61,7 +61,6 @@ int main(int argc, char** argv) {
     else if (i + 1 < argc && !std::strcmp(argv[i], "--image-size")) size = std::atoi(argv[++i]);
   }
   try {
-    cv::setNumThreads(1);
     const fs::path root = fs::temp_directory_path() / "gdlam_bench_ingest";
     fs::remove_all(root);
     fs::create_directories(root);
@@ -194,13 +193,15 @@ int main(int argc, char** argv) {
                     rows[i].write_share);
       std::printf("}\n");
     } else {
-      std::printf("ingest into %dx%d, %d episodes x %d frames per format, one thread\n", size, size, episodes, frames);
+      std::printf("ingest into %dx%d, %d episodes x %d frames per format, threads as gdlam ingest uses them\n", size, size,
+                  episodes, frames);
       std::printf("%-10s %-26s %12s %14s %8s %11s %8s\n", "format", "source", "ingest f/s", "decode f/s", "ratio",
                   "letterbox", "write");
       for (const auto& r : rows)
         std::printf("%-10s %-26s %12.0f %14.0f %8.2f %10.0f%% %7.0f%%\n", r.format.c_str(), r.source.c_str(), r.ingest_fps,
                     r.decode_fps, r.ingest_fps / r.decode_fps, 100 * r.letterbox_share, 100 * r.write_share);
-      std::printf("(letterbox, write: shares of the ingest time; the rest is reading and decoding)\n");
+      std::printf("(letterbox: share of the ingest time; write: time of the writer thread, which runs beside the\n"
+                  " reading, as a share of the ingest time)\n");
     }
     fs::remove_all(root);
   } catch (const UserError& e) {

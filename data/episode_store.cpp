@@ -6,6 +6,7 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
+#include <thread>
 
 #include "common/atomic_file.h"  // AtomicFile
 #include "common/error.h"        // GDLAM_CHECK, GDLAM_ASSERT
@@ -72,7 +73,11 @@ void EpisodeFileWriter::Add(const Episode& ep) {
   GDLAM_CHECK(g.valid(), "{}: cannot create group", where);
   const hsize_t cf = std::min<hsize_t>(hsize_t(s_->options.chunk_frames), std::max<hsize_t>(T, 1));
   const int level = s_->options.compression_level;
-  h5::WriteDataset(g.get(), "frames", H5T_NATIVE_UINT8, {T, H, W, 3}, ep.frames.data(), {cf, H, W, 3}, level, where);
+  if (cf == 1 && level > 0)  // the default layout: compress outside HDF5's lock, on up to 4 threads
+    h5::WriteDeflatedFrames(g.get(), "frames", {T, H, W, 3}, ep.frames.data(), level,
+                            int(std::clamp(std::thread::hardware_concurrency(), 1u, 4u)), where);
+  else
+    h5::WriteDataset(g.get(), "frames", H5T_NATIVE_UINT8, {T, H, W, 3}, ep.frames.data(), {cf, H, W, 3}, level, where);
   if (ep.action_dim > 0)
     h5::WriteDataset(g.get(), "actions", H5T_NATIVE_FLOAT, {T, hsize_t(ep.action_dim)}, ep.actions.data(), {}, 0, where);
   if (!ep.factor_names.empty()) {

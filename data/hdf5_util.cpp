@@ -1,7 +1,10 @@
 #include "data/hdf5_util.h"
 
+#include <zlib.h>
+
 #include <algorithm>
 #include <cstring>
+#include <thread>
 
 #include "common/error.h"  // GDLAM_CHECK
 
@@ -70,6 +73,46 @@ void WriteDataset(hid_t loc, const std::string& name, hid_t type, const std::vec
                       fmt::format("{}: cannot create dataset '{}'", where, name));
   CheckStatus(H5Dwrite(dset.get(), type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data),
               fmt::format("{}: cannot write dataset '{}' (disk full?)", where, name));
+}
+
+void WriteDeflatedFrames(hid_t loc, const std::string& name, const std::vector<hsize_t>& dims, const uint8_t* data,
+                         int level, int threads, const std::string& where) {
+  GDLAM_ASSERT(!dims.empty() && level > 0 && threads > 0, "{}: WriteDeflatedFrames arguments", where);
+  const size_t T = size_t(dims[0]);
+  size_t frame = 1;
+  for (size_t i = 1; i < dims.size(); ++i) frame *= size_t(dims[i]);
+  std::vector<hsize_t> chunk = dims;
+  chunk[0] = 1;
+  Handle space = Check(H5Screate_simple(int(dims.size()), dims.data(), nullptr), where + ": cannot create dataspace");
+  Handle dcpl = Check(H5Pcreate(H5P_DATASET_CREATE), where + ": H5Pcreate failed");
+  H5Pset_obj_track_times(dcpl.get(), 0);
+  CheckStatus(H5Pset_chunk(dcpl.get(), int(chunk.size()), chunk.data()), where + ": cannot set chunking");
+  CheckStatus(H5Pset_deflate(dcpl.get(), unsigned(level)), where + ": cannot set deflate");
+  Handle dset = Check(H5Dcreate2(loc, name.c_str(), H5T_NATIVE_UINT8, space.get(), H5P_DEFAULT, dcpl.get(), H5P_DEFAULT),
+                      fmt::format("{}: cannot create dataset '{}'", where, name));
+  // Frames t = w, w + n, ... on thread w; each frame its own zlib stream, as the filter makes.
+  std::vector<std::vector<uint8_t>> packed(T);
+  std::vector<int> rc(T, Z_OK);
+  auto work = [&](size_t w, size_t n) {
+    for (size_t t = w; t < T; t += n) {
+      uLongf len = compressBound(uLong(frame));
+      packed[t].resize(size_t(len));
+      rc[t] = compress2(packed[t].data(), &len, data + t * frame, uLong(frame), level);
+      packed[t].resize(size_t(len));
+    }
+  };
+  const size_t n = std::max<size_t>(1, std::min<size_t>(size_t(threads), T));
+  std::vector<std::thread> pool;
+  for (size_t w = 1; w < n; ++w) pool.emplace_back(work, w, n);
+  work(0, n);
+  for (auto& th : pool) th.join();
+  for (size_t t = 0; t < T; ++t) {
+    GDLAM_CHECK(rc[t] == Z_OK, "{}: zlib could not compress frame {}", where, t);
+    std::vector<hsize_t> offset(dims.size(), 0);
+    offset[0] = hsize_t(t);
+    CheckStatus(H5Dwrite_chunk(dset.get(), H5P_DEFAULT, 0, offset.data(), packed[t].size(), packed[t].data()),
+                fmt::format("{}: cannot write frame {} of '{}' (disk full?)", where, t, name));
+  }
 }
 
 void WriteAttr(hid_t loc, const std::string& name, const std::string& value, const std::string& where) {

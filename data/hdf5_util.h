@@ -35,6 +35,13 @@ class Handle {
 void WriteDataset(hid_t loc, const std::string& name, hid_t type, const std::vector<hsize_t>& dims,
                   const void* data, const std::vector<hsize_t>& chunk, int level, const std::string& where);
 
+/// Writes uint8 frames [T, ...] as a dataset of one frame per chunk with deflate `level` > 0: the
+/// frames are compressed with zlib on up to `threads` threads outside HDF5 (its thread-safe build
+/// runs every call, filters included, behind one lock) and stored with H5Dwrite_chunk. The chunks
+/// are what HDF5's own deflate filter writes (a zlib stream); any HDF5 reader reads them.
+void WriteDeflatedFrames(hid_t loc, const std::string& name, const std::vector<hsize_t>& dims, const uint8_t* data,
+                         int level, int threads, const std::string& where);
+
 void WriteAttr(hid_t loc, const std::string& name, const std::string& value, const std::string& where);
 void WriteAttr(hid_t loc, const std::string& name, const std::vector<std::string>& values, const std::string& where);
 void WriteAttr(hid_t loc, const std::string& name, const std::vector<double>& values, const std::string& where);

@@ -188,7 +188,13 @@ IngestReport IngestLerobot(const std::vector<std::string>& roots, const std::str
   int64_t total = 0;
   for (const auto& r : roots) {
     ++report.sources;
-    readers.push_back(std::make_unique<DatasetReader>(r, format, &sink, &report));
+    try {
+      readers.push_back(std::make_unique<DatasetReader>(r, format, &sink, &report));
+    } catch (const UserError& e) {  // its metadata are missing or damaged: the whole folder
+      ++report.sources_skipped;
+      sink.Problem("damaged dataset", std::string(e.what()) + "; dataset skipped");
+      continue;
+    }
     for (const auto& e : readers.back()->episodes()) total += e.length;
   }
   Progress progress("ingest lerobot", double(total), "frames");

@@ -268,7 +268,14 @@ IngestReport IngestRlds(const std::vector<std::string>& dirs, const std::string&
   std::vector<std::unique_ptr<DatasetReader>> readers;
   uint64_t total = 0;
   for (const auto& d : dirs) {
-    readers.push_back(std::make_unique<DatasetReader>(d, format, &sink, &report));
+    try {
+      readers.push_back(std::make_unique<DatasetReader>(d, format, &sink, &report));
+    } catch (const UserError& e) {  // its metadata are missing or damaged: the whole directory
+      ++report.sources;
+      ++report.sources_skipped;
+      sink.Problem("damaged dataset", std::string(e.what()) + "; dataset skipped");
+      continue;
+    }
     for (const auto& s : readers.back()->shards()) total += uint64_t(fs::file_size(s));
   }
   Progress progress("ingest rlds", double(total) / 1e6, "MB");

@@ -83,7 +83,54 @@ IngestSink::IngestSink(const std::string& out_dir, const pb::Config& cfg, const 
       report_(report),
       default_fps_(cfg.data().default_fps()),
       writer_(out_dir, cfg.data().episodes_per_file(),
-              WriterOptions{cfg.data().chunk_frames(), cfg.data().compression_level()}) {}
+              WriterOptions{cfg.data().chunk_frames(), cfg.data().compression_level()}) {
+  thread_ = std::thread([this] { WriteLoop(); });
+}
+
+IngestSink::~IngestSink() {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    stop_ = true;
+  }
+  cv_.notify_all();
+  thread_.join();  // before writer_ goes (it removes an uncommitted staging directory)
+}
+
+void IngestSink::WriteLoop() {
+  std::unique_lock<std::mutex> lock(mu_);
+  while (true) {
+    cv_.wait(lock, [&] { return stop_ || pending_; });
+    if (!pending_) return;  // stopped with nothing left
+    std::unique_ptr<Episode> ep = std::move(pending_);
+    lock.unlock();
+    const auto t0 = std::chrono::steady_clock::now();
+    std::exception_ptr error;
+    try {
+      writer_.Add(*ep);
+    } catch (...) {
+      error = std::current_exception();
+    }
+    ep.reset();
+    lock.lock();
+    write_s_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (error && !error_) error_ = error;
+    busy_ = false;
+    cv_.notify_all();
+  }
+}
+
+void IngestSink::WaitIdle(std::unique_lock<std::mutex>* lock) {
+  cv_.wait(*lock, [&] { return !busy_; });
+  if (error_) std::rethrow_exception(error_);  // a write failed (disk full?): stop here
+}
+
+void IngestSink::Hand(Episode episode) {
+  std::unique_lock<std::mutex> lock(mu_);
+  WaitIdle(&lock);
+  pending_ = std::make_unique<Episode>(std::move(episode));
+  busy_ = true;
+  cv_.notify_all();
+}
 
 void IngestSink::Problem(const std::string& reason, const std::string& message) {
   if (options_.strict) throw UserError(message);
@@ -113,12 +160,15 @@ bool IngestSink::Begin(const std::string& name, int action_dim, double fps,
   cur_.fps = fps > 0 && std::isfinite(fps) ? fps : default_fps_;
   cur_.split = "ingest";
   cur_.attributes = std::move(attributes);
-  const int64_t reserve = std::min(expected_frames, options_.max_episode_frames);
-  if (reserve > 0) {
-    cur_.frames.reserve(size_t(reserve) * size_t(size_) * size_t(size_) * 3);
-    cur_.actions.reserve(size_t(reserve) * size_t(std::max(action_dim, 0)));
-  }
+  reserve_ = std::max<int64_t>(0, std::min(expected_frames, options_.max_episode_frames));
+  Reserve();
   return true;
+}
+
+void IngestSink::Reserve() {
+  if (reserve_ == 0) return;
+  cur_.frames.reserve(size_t(reserve_) * size_t(size_) * size_t(size_) * 3);
+  cur_.actions.reserve(size_t(reserve_) * size_t(std::max(cur_.action_dim, 0)));
 }
 
 void IngestSink::Frame(int64_t index, const cv::Mat& image, bool rgb, const float* action) {
@@ -155,12 +205,20 @@ void IngestSink::Flush() {
     spdlog::info("{}", msg);
   } else {
     cur_.source = fmt::format("{} frames {}..{}", name_, first_, first_ + n - 1);
-    const auto t0 = std::chrono::steady_clock::now();
-    writer_.Add(cur_);
-    report_->write_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    Episode next;  // the same metadata, a fresh buffer: cur_'s goes to the writer thread
+    next.height = cur_.height;
+    next.width = cur_.width;
+    next.action_dim = cur_.action_dim;
+    next.fps = cur_.fps;
+    next.split = cur_.split;
+    next.attributes = cur_.attributes;
+    Hand(std::move(cur_));
+    cur_ = std::move(next);
+    Reserve();
     ++report_->episodes;
     report_->frames += n;
     ++given_;
+    return;
   }
   cur_.frames.clear();
   cur_.actions.clear();
@@ -170,6 +228,11 @@ void IngestSink::Flush() {
 void IngestSink::Commit() {
   GDLAM_CHECK(report_->episodes > 0, "{}: nothing to write: no input gave an episode with more than data.stride = {} frames",
               out_dir_, stride_);
+  {
+    std::unique_lock<std::mutex> lock(mu_);
+    WaitIdle(&lock);
+    report_->write_s = write_s_;
+  }
   report_->files = writer_.Commit();
 }
 

@@ -1,13 +1,18 @@
 // What every ingest format hands its frames to (issue 12): letterboxing to data.image_size,
 // episodes cut at a gap or at the length limit, the stride check, the dataset writer, and the
-// report. Memory: the frames of one episode. Problems are named by the reader (file, record or
-// demo) and either skipped and counted by reason, or thrown when strict.
+// report. Problems are named by the reader (file, record or demo) and either skipped and counted
+// by reason, or thrown when strict. Episodes are compressed and written on a background thread
+// while the reader fills the next one, so memory is two episodes at most.
 #pragma once
 
+#include <condition_variable>
 #include <cstdint>
+#include <exception>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <string>
+#include <thread>
 #include <utility>
 #include <vector>
 
@@ -30,7 +35,8 @@ struct IngestReport {
   int64_t episodes = 0, frames = 0, failed_frames = 0, short_pieces = 0;
   int files = 0;
   double seconds = 0;
-  double letterbox_s = 0, write_s = 0;     // of which: letterboxing frames, writing episodes
+  double letterbox_s = 0;                  // of which: letterboxing frames
+  double write_s = 0;                      // compressing and writing, on a thread beside the reading
   std::map<std::string, int64_t> skipped;  // reason ("bad CRC", "missing key") -> count
   std::vector<std::string> warnings;       // one line per problem, naming the source
 };
@@ -41,6 +47,9 @@ std::string Summary(const IngestReport& r, const std::string& out_dir, int image
 class IngestSink {
  public:
   IngestSink(const std::string& out_dir, const pb::Config& cfg, const IngestOptions& options, IngestReport* report);
+  ~IngestSink();
+  IngestSink(const IngestSink&) = delete;
+  IngestSink& operator=(const IngestSink&) = delete;
 
   /// A problem with `reason` (a short category) described by `message` (naming file and record):
   /// thrown as UserError when strict, else logged, kept in the report and counted.
@@ -65,6 +74,10 @@ class IngestSink {
 
  private:
   void Flush();
+  void Reserve();              // cur_'s buffers for reserve_ frames
+  void Hand(Episode episode);  // to the writer thread, once it is idle
+  void WaitIdle(std::unique_lock<std::mutex>* lock);
+  void WriteLoop();
   std::string out_dir_;
   int size_, stride_;
   IngestOptions options_;
@@ -73,9 +86,17 @@ class IngestSink {
   DatasetWriter writer_;
   Episode cur_;
   std::string name_;
-  int64_t first_ = 0, given_ = 0;
+  int64_t first_ = 0, given_ = 0, reserve_ = 0;
   int action_dim_ = -1;        // of the dataset, once one episode is written
   std::string action_dim_from_;
+  // The writer thread and its one episode in flight.
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::unique_ptr<Episode> pending_;
+  bool busy_ = false, stop_ = false;
+  double write_s_ = 0;
+  std::exception_ptr error_;
+  std::thread thread_;
 };
 
 /// Letterboxes an 8-bit image (1, 3 or 4 channels; RGB order when `rgb`) into a size x size RGB

@@ -15,7 +15,8 @@ PairIndex::PairIndex(const EpisodeStore& store, int stride) : stride_(stride) {
     episode_.push_back(int(e));
     total_ += uint64_t(eps[e].num_frames - stride);
   }
-  GDLAM_CHECK(total_ > 0, "{}: no episode has more than data.stride = {} frames, so there are no pairs", store.path(), stride);
+  GDLAM_CHECK(total_ > 0, "{}: no episode has more than {} frames (the pair stride, data.stride or the source's), so "
+              "there are no pairs", store.path(), stride);
 }
 
 PairIndex::Pair PairIndex::At(uint64_t i) const {

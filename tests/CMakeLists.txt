@@ -57,7 +57,7 @@ endforeach()
 add_executable(eval_check eval_check.cpp)
 target_compile_options(eval_check PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(eval_check PRIVATE gdlam_data gdlam_config gdlam_common)
-foreach(case checkpoint mpi codes encode badinput flip diagnose study)
+foreach(case checkpoint mpi codes encode badinput flip diagnose study sources)
   add_test(NAME eval_${case}
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/eval_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:eval_check>
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/eval_${case})

@@ -315,6 +315,20 @@ study)  # the CI miniature of scripts/study.sh: two variants, a few steps, table
   bash "$src/scripts/study.sh" --tables-only > study3.log 2>&1 || fail "study.sh --tables-only: $(cat study3.log)"
   diff <(tail -n +2 tables-1.md) <(tail -n +2 "$STUDY_OUT/tables.md") || fail "the tables changed without the runs"
   ;;
+sources)  # --data given twice (issue 12): a report per store at its training source's stride, side by side
+  synth data
+  synth data2 --set synth.seed=7
+  printf 'base: "%s"\ndata {\n  sources { path: "%s" weight: 2 }\n  sources { path: "%s" weight: 1 stride: 3 }\n}\n' \
+    "$smoke" "$work/data" "$work/data2" > mix.pbtxt
+  mpirun "${flags[@]}" -np 2 "$gdlam" train --config mix.pbtxt --set train.steps=3 --set train.checkpoint_every=3 \
+    --run-dir run --log-level warn
+  ev log --checkpoint run --data data --data data2 --out ev
+  for k in 0_data 1_data2; do [ -s ev/$k/report.json ] && [ -s ev/$k/report.md ] || fail "no report in ev/$k"; done
+  grep -qF "| stride | 2 | 3 |" ev/sources.md || fail "sources.md lacks the strides 2 and 3: $(head -8 ev/sources.md)"
+  grep -q "^| causal\.cross_r2" ev/sources.md || fail "sources.md lacks causal.cross_r2"
+  [ "$("$check" get ev/sources.json 1_data2.stride)" = 3 ] || fail "source 1 evaluated at stride $("$check" get ev/sources.json 1_data2.stride)"
+  [ "$("$check" get ev/1_data2/report.json sets.causal)" = 16 ] || fail "source 1's report has no causal set"
+  ;;
 flip)  # a run whose newest checkpoint is damaged: eval and encode use the previous one, with a warning
   prepare
   flip run/step-000000006/model.h5

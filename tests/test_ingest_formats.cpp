@@ -295,9 +295,12 @@ TEST_F(FormatTest, RldsDamageIsNamedAndSkipped) {
   IngestOptions strict;
   strict.strict = true;
   EXPECT_THROW(IngestRlds({dir}, Path("strict"), cfg_, {}, strict), UserError);
-  // A directory without features.json is one clear error.
+  // A directory without its metadata is skipped by name beside a good one, and fails when strict.
   fs::create_directories(Path("empty"));
-  EXPECT_THROW(IngestRlds({Path("empty")}, Path("x"), cfg_, {}, {}), UserError);
+  const auto both = IngestRlds({Path("empty"), dir}, Path("both"), cfg_, {}, {});
+  EXPECT_EQ(both.skipped.at("damaged dataset"), 1);
+  EXPECT_EQ(both.episodes, r.episodes);
+  EXPECT_THROW(IngestRlds({Path("empty")}, Path("x"), cfg_, {}, strict), UserError);
 }
 
 // ---------------------------------------------------------------------------------------------

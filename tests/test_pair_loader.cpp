@@ -225,8 +225,9 @@ TEST_F(MixtureTest, StridesSharesAndStatisticsPerSource) {
     const auto pick = order.At(p);
     ASSERT_LT(pick.pair, mix_->source(pick.source).pairs.size());
     ++count[size_t(pick.source)];
-    if (p < mix_->source(pick.source).pairs.size())
+    if (p < mix_->source(pick.source).pairs.size()) {
       EXPECT_TRUE(seen[size_t(pick.source)].insert(pick.pair).second) << "source " << pick.source << " position " << p;
+    }
   }
   for (int s = 0; s < 3; ++s) {
     const double w = mix_->source(s).share, se = std::sqrt(w * (1 - w) / N);
