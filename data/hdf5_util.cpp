@@ -209,6 +209,23 @@ std::vector<hsize_t> DatasetDims(hid_t dset, H5T_class_t expect_class, size_t ex
   return dims;
 }
 
+namespace {
+// Names 0 .. n-1 from an H5*get_name_by_idx call `get(i, buffer, size)` (length without buffer).
+template <typename Get>
+std::vector<std::string> NamesByIndex(hsize_t n, const Get& get, const std::string& what) {
+  std::vector<std::string> names;
+  for (hsize_t i = 0; i < n; ++i) {
+    const ssize_t len = get(i, nullptr, 0);
+    GDLAM_CHECK(len > 0 && len < (1 << 16), "{} {}", what, i);
+    std::string name(size_t(len) + 1, '\0');
+    GDLAM_CHECK(get(i, name.data(), name.size()) >= 0, "{} {}", what, i);
+    name.resize(size_t(len));
+    names.push_back(std::move(name));
+  }
+  return names;
+}
+}  // namespace
+
 std::vector<std::string> AttrNames(hid_t loc, const std::string& where) {
 #if H5_VERSION_GE(1, 12, 0)
   H5O_info2_t info;
@@ -217,17 +234,9 @@ std::vector<std::string> AttrNames(hid_t loc, const std::string& where) {
   H5O_info_t info;
   GDLAM_CHECK(H5Oget_info2(loc, &info, H5O_INFO_NUM_ATTRS) >= 0, "{}: damaged object header", where);
 #endif
-  std::vector<std::string> names;
-  for (hsize_t i = 0; i < info.num_attrs; ++i) {
-    const ssize_t len = H5Aget_name_by_idx(loc, ".", H5_INDEX_NAME, H5_ITER_INC, i, nullptr, 0, H5P_DEFAULT);
-    GDLAM_CHECK(len > 0 && len < (1 << 16), "{}: cannot list attribute {}", where, i);
-    std::string name(size_t(len) + 1, '\0');
-    GDLAM_CHECK(H5Aget_name_by_idx(loc, ".", H5_INDEX_NAME, H5_ITER_INC, i, name.data(), name.size(), H5P_DEFAULT) >= 0,
-                "{}: cannot list attribute {}", where, i);
-    name.resize(size_t(len));
-    names.push_back(std::move(name));
-  }
-  return names;
+  return NamesByIndex(info.num_attrs, [&](hsize_t i, char* buf, size_t size) {
+    return H5Aget_name_by_idx(loc, ".", H5_INDEX_NAME, H5_ITER_INC, i, buf, size, H5P_DEFAULT);
+  }, where + ": cannot list attribute");
 }
 
 namespace {
@@ -308,17 +317,9 @@ std::vector<std::string> ReadStrings(hid_t dset, const std::string& where) {
 std::vector<std::string> LinkNames(hid_t group, const std::string& where) {
   H5G_info_t info;
   GDLAM_CHECK(H5Gget_info(group, &info) >= 0, "{}: damaged group", where);
-  std::vector<std::string> names;
-  for (hsize_t i = 0; i < info.nlinks; ++i) {
-    const ssize_t len = H5Lget_name_by_idx(group, ".", H5_INDEX_NAME, H5_ITER_INC, i, nullptr, 0, H5P_DEFAULT);
-    GDLAM_CHECK(len > 0 && len < (1 << 16), "{}: cannot list member {}", where, i);
-    std::string name(size_t(len) + 1, '\0');
-    GDLAM_CHECK(H5Lget_name_by_idx(group, ".", H5_INDEX_NAME, H5_ITER_INC, i, name.data(), name.size(), H5P_DEFAULT) >= 0,
-                "{}: cannot list member {}", where, i);
-    name.resize(size_t(len));
-    names.push_back(std::move(name));
-  }
-  return names;
+  return NamesByIndex(info.nlinks, [&](hsize_t i, char* buf, size_t size) {
+    return H5Lget_name_by_idx(group, ".", H5_INDEX_NAME, H5_ITER_INC, i, buf, size, H5P_DEFAULT);
+  }, where + ": cannot list member");
 }
 
 std::vector<float> ReadFloats(hid_t dset, size_t count, const std::string& where) {
