@@ -1,2 +1,2 @@
-gdlam_library(gdlam_checkpoints SOURCES checkpoint.cpp DEPS gdlam_common gdlam_proto gdlam_data)
+gdlam_library(gdlam_checkpoints SOURCES checkpoint.cpp DEPS gdlam_common gdlam_proto)
 gdlam_use_torch(gdlam_checkpoints)

@@ -16,12 +16,11 @@
 #include "common/atomic_file.h"  // AtomicFile, WriteFileAtomic, FsyncPath
 #include "common/crc32c.h"       // Crc32c, Crc32cOfFile
 #include "common/error.h"        // GDLAM_CHECK
-#include "data/hdf5_util.h"      // h5::Handle, h5::WriteDataset, h5::WriteAttr
+#include "common/hdf5_util.h"      // h5::Handle, h5::WriteDataset, h5::WriteAttr
 
 namespace gdlam::checkpoints {
 
 namespace fs = std::filesystem;
-namespace h5 = data::h5;
 
 // ---------------------------------------------------------------------------------------------
 // Tensor files: writer and reader side by side, fields in the same order.

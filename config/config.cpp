@@ -229,7 +229,7 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
   }
   const auto& d = c.data();
   if (d.sources_size() > 0) {
-    GDLAM_CHECK(!d.has_feature_cache(), "{}: data.feature_cache serves one dataset; a mixture (data.sources) runs the "
+    GDLAM_CHECK(d.feature_cache().empty(), "{}: data.feature_cache serves one dataset; a mixture (data.sources) runs the "
                 "tokenizer", Origin(o, "data.feature_cache"));
   }
   for (int k = 0; k < d.sources_size(); ++k) {

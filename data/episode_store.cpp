@@ -10,7 +10,7 @@
 
 #include "common/atomic_file.h"  // AtomicFile
 #include "common/error.h"        // GDLAM_CHECK, GDLAM_ASSERT
-#include "data/hdf5_util.h"      // h5::Handle, h5::WriteDataset, h5::ReadAttr*
+#include "common/hdf5_util.h"      // h5::Handle, h5::WriteDataset, h5::ReadAttr*
 
 namespace gdlam::data {
 

@@ -8,7 +8,7 @@
 
 #include "common/atomic_file.h"  // AtomicFile
 #include "common/error.h"        // GDLAM_CHECK
-#include "data/hdf5_util.h"      // h5::
+#include "common/hdf5_util.h"      // h5::
 
 namespace gdlam::data {
 

@@ -12,7 +12,7 @@
 
 #include "common/error.h"     // GDLAM_CHECK, UserError
 #include "common/progress.h"  // Progress
-#include "data/hdf5_util.h"   // h5::*
+#include "common/hdf5_util.h"   // h5::*
 
 namespace gdlam::data {
 

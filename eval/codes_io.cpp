@@ -11,13 +11,12 @@
 
 #include "common/error.h"    // GDLAM_CHECK
 #include "common/npy.h"      // ReadNpy, WriteNpy
-#include "data/hdf5_util.h"  // h5::Handle, h5::Quiet, h5::LinkNames
+#include "common/hdf5_util.h"  // h5::Handle, h5::Quiet, h5::LinkNames
 
 namespace gdlam::eval {
 
 namespace {
 
-namespace h5 = gdlam::data::h5;
 
 std::string Lower(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return char(std::tolower(c)); });

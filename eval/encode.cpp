@@ -7,12 +7,11 @@
 #include "common/atomic_file.h"  // AtomicFile
 #include "common/error.h"        // GDLAM_CHECK
 #include "config/config.h"       // ToText
-#include "data/hdf5_util.h"      // h5::
+#include "common/hdf5_util.h"      // h5::
 #include "data/pair_loader.h"    // PairIndex, FillPairs
 
 namespace gdlam::eval {
 
-namespace h5 = data::h5;
 
 namespace {
 

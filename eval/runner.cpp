@@ -735,6 +735,28 @@ std::vector<PlanItem> PlanCheckpoint(LoadedModel& m, const data::EpisodeStore& s
   return items;
 }
 
+namespace {
+// The stride of held-out store k of n for a run (issue 12): that of the training source with the
+// same path, else of training source k when the run trained on n sources, else data.stride.
+int StrideFor(const pb::DataConfig& run, const std::string& path, size_t k, size_t n, std::string* why) {
+  const auto same = [&](const std::string& a) {
+    std::error_code ec;
+    return fs::equivalent(a, path, ec);
+  };
+  int match = -1;
+  for (int s = 0; s < run.sources_size() && match < 0; ++s)
+    if (same(run.sources(s).path())) match = s, *why = fmt::format("training source {} (same path)", s);
+  if (match < 0 && size_t(run.sources_size()) == n)
+    match = int(k), *why = fmt::format("training source {} (same position among {})", k, n);
+  if (match < 0) {
+    *why = "data.stride";
+    return run.stride();
+  }
+  const auto store = data::EpisodeStore::Open(path);
+  return data::SourceStride(run, match, *store);
+}
+}  // namespace
+
 int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   const double t_start = Now();
   Clock clock;
@@ -743,7 +765,13 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   if (ranks.root()) stage = std::make_unique<StagedDir>(args.out);  // bad --out fails before any work
   LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, {});
   m.cfg = ResolveConfig(m.cfg, m.dir, args);
-  if (args.stride > 0) m.cfg.mutable_data()->set_stride(args.stride);
+  if (args.stride > 0) {
+    m.cfg.mutable_data()->set_stride(args.stride);
+  } else if (m.cfg.data().sources_size() > 0) {  // a run on a mixture: the stride of the source it belongs to
+    std::string from;
+    m.cfg.mutable_data()->set_stride(StrideFor(m.cfg.data(), args.data, 0, 1, &from));
+    if (ranks.root()) spdlog::info("eval: {} at stride {} ({})", args.data, m.cfg.data().stride(), from);
+  }
   const pb::EvalConfig& e = m.cfg.eval();
   SetThreads(e, ranks);
   const auto store = data::EpisodeStore::Open(args.data);
@@ -998,26 +1026,6 @@ int Guarded(const Ranks& ranks, const std::function<int()>& body) {
 }  // namespace
 
 namespace {
-// The stride of held-out store k of n for a run (issue 12): that of the training source with the
-// same path, else of training source k when the run trained on n sources, else data.stride.
-int StrideFor(const pb::DataConfig& run, const std::string& path, size_t k, size_t n, std::string* why) {
-  const auto same = [&](const std::string& a) {
-    std::error_code ec;
-    return fs::equivalent(a, path, ec);
-  };
-  int match = -1;
-  for (int s = 0; s < run.sources_size() && match < 0; ++s)
-    if (same(run.sources(s).path())) match = s, *why = fmt::format("training source {} (same path)", s);
-  if (match < 0 && size_t(run.sources_size()) == n)
-    match = int(k), *why = fmt::format("training source {} (same position among {})", k, n);
-  if (match < 0) {
-    *why = "data.stride";
-    return run.stride();
-  }
-  const auto store = data::EpisodeStore::Open(path);
-  return data::SourceStride(run, match, *store);
-}
-
 // Every number of a report, keyed by its path ("causal.cross_r2.mean"), bookkeeping left out.
 void Flatten(const json& j, const std::string& prefix, std::map<std::string, double>* out) {
   static const std::set<std::string> skip = {"timings_s", "files", "config", "seeds", "sets", "conventions",
@@ -1114,6 +1122,11 @@ int RunEncode(const EncodeArgs& args) {
     GDLAM_CHECK(!fs::is_directory(args.out), "--out {}: is a directory (expected an .h5 file name)", args.out);
     LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, args.overrides);
     SetThreads(m.cfg.eval(), ranks);
+    if (m.cfg.data().sources_size() > 0) {  // a run on a mixture: the stride of the source it belongs to
+      std::string from;
+      m.cfg.mutable_data()->set_stride(StrideFor(m.cfg.data(), args.data, 0, 1, &from));
+      if (ranks.root()) spdlog::info("encode: {} at stride {} ({})", args.data, m.cfg.data().stride(), from);
+    }
     const auto store = data::EpisodeStore::Open(args.data);
     CheckDataMatchesModel(*store, m);
     const data::PairIndex index(*store, m.cfg.data().stride());

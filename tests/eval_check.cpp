@@ -28,11 +28,10 @@
 #include "common/npy.h"            // ReadNpy
 #include "config/config.h"         // LoadFromString
 #include "data/episode_store.h"    // EpisodeStore
-#include "data/hdf5_util.h"        // h5::Handle, h5::Quiet, h5::LinkNames, h5::ReadAttr*
+#include "common/hdf5_util.h"        // h5::Handle, h5::Quiet, h5::LinkNames, h5::ReadAttr*
 
 using json = nlohmann::json;
 using namespace gdlam;
-namespace h5 = data::h5;
 
 namespace {
 

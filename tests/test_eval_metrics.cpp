@@ -16,7 +16,7 @@
 
 #include "common/error.h"       // UserError
 #include "common/npy.h"         // WriteNpy
-#include "data/hdf5_util.h"     // h5::Handle, h5::WriteDataset
+#include "common/hdf5_util.h"     // h5::Handle, h5::WriteDataset
 #include "eval/codes_io.h"      // ReadMatrix, ParseGroups, WriteMatrixNpy
 #include "eval/dci.h"           // Dci, DisentanglementCompleteness
 #include "eval/distributed.h"   // Ranks
@@ -668,8 +668,8 @@ TEST(CodesIo, CsvRoundTripAndErrors) {
 }
 
 void WriteH5(const std::string& path, const std::function<void(hid_t)>& fill) {
-  data::h5::Quiet();
-  data::h5::Handle f(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT));
+  h5::Quiet();
+  h5::Handle f(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT));
   ASSERT_TRUE(f.valid());
   fill(f.get());
 }
@@ -679,10 +679,10 @@ TEST(CodesIo, Hdf5KeysAndErrors) {
   const float actions[4] = {0.5f, 1.5f, 2.5f, 3.5f};
   const int32_t ids[3] = {7, 8, 9};
   WriteH5(Tmp("two.h5"), [&](hid_t f) {
-    data::h5::WriteDataset(f, "codes", H5T_NATIVE_DOUBLE, {3, 2}, codes, {}, 0, "test");
-    data::h5::WriteDataset(f, "actions", H5T_NATIVE_FLOAT, {2, 2}, actions, {}, 0, "test");
-    data::h5::Handle g(H5Gcreate2(f, "meta", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
-    data::h5::WriteDataset(g.get(), "ids", H5T_NATIVE_INT32, {3}, ids, {}, 0, "test");
+    h5::WriteDataset(f, "codes", H5T_NATIVE_DOUBLE, {3, 2}, codes, {}, 0, "test");
+    h5::WriteDataset(f, "actions", H5T_NATIVE_FLOAT, {2, 2}, actions, {}, 0, "test");
+    h5::Handle g(H5Gcreate2(f, "meta", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
+    h5::WriteDataset(g.get(), "ids", H5T_NATIVE_INT32, {3}, ids, {}, 0, "test");
   });
   const Matrix c = ReadMatrix(Tmp("two.h5"), "codes", "codes");
   ASSERT_EQ(c.rows(), 3);
@@ -698,14 +698,14 @@ TEST(CodesIo, Hdf5KeysAndErrors) {
   ExpectErrorHas([&] { ReadMatrix(Tmp("two.h5"), "", "codes"); }, {"2 2-D datasets", "actions [2, 2]", "codes [3, 2]"});
 
   WriteH5(Tmp("one.hdf5"), [&](hid_t f) {
-    data::h5::WriteDataset(f, "z", H5T_NATIVE_DOUBLE, {2, 3}, codes, {}, 0, "test");
-    data::h5::WriteDataset(f, "n", H5T_NATIVE_INT32, {3}, ids, {}, 0, "test");  // 1-D: not a candidate
+    h5::WriteDataset(f, "z", H5T_NATIVE_DOUBLE, {2, 3}, codes, {}, 0, "test");
+    h5::WriteDataset(f, "n", H5T_NATIVE_INT32, {3}, ids, {}, 0, "test");  // 1-D: not a candidate
   });
   EXPECT_EQ(ReadMatrix(Tmp("one.hdf5"), "", "codes")(1, 2), 6);
 
   const double with_inf[4] = {1, 2, 3, INFINITY};
   WriteH5(Tmp("inf.h5"), [&](hid_t f) {
-    data::h5::WriteDataset(f, "z", H5T_NATIVE_DOUBLE, {2, 2}, with_inf, {}, 0, "t");
+    h5::WriteDataset(f, "z", H5T_NATIVE_DOUBLE, {2, 2}, with_inf, {}, 0, "t");
   });
   ExpectErrorHas([&] { ReadMatrix(Tmp("inf.h5"), "z", "codes"); }, {"dataset 'z'", "row 1, column 1", "inf"});
   WriteText(Tmp("not.h5"), "plain text");

@@ -1,4 +1,4 @@
-#include "data/hdf5_util.h"
+#include "common/hdf5_util.h"
 
 #include <zlib.h>
 
@@ -8,7 +8,7 @@
 
 #include "common/error.h"  // GDLAM_CHECK
 
-namespace gdlam::data::h5 {
+namespace gdlam::h5 {
 
 void Quiet() {
   thread_local bool done = false;
@@ -330,4 +330,4 @@ std::vector<float> ReadFloats(hid_t dset, size_t count, const std::string& where
   return out;
 }
 
-}  // namespace gdlam::data::h5
+}  // namespace gdlam::h5

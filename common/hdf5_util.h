@@ -1,5 +1,6 @@
-// Small RAII and checking layer over the HDF5 C API for the episode store. Every failure is a
-// UserError naming the file and the object, never an HDF5 error-stack dump.
+// Small RAII and checking layer over the HDF5 C API for the episode store, checkpoints, the
+// feature cache, the export and ingest. Every failure is a UserError naming the file and the
+// object, never an HDF5 error-stack dump.
 #pragma once
 
 #include <hdf5.h>
@@ -8,7 +9,7 @@
 #include <string>
 #include <vector>
 
-namespace gdlam::data::h5 {
+namespace gdlam::h5 {
 
 /// Turns off HDF5's automatic error printing for the calling thread (the stack is per thread).
 void Quiet();
@@ -71,4 +72,4 @@ std::vector<std::string> LinkNames(hid_t group, const std::string& where);
 /// Reads a whole float32 dataset.
 std::vector<float> ReadFloats(hid_t dset, size_t count, const std::string& where);
 
-}  // namespace gdlam::data::h5
+}  // namespace gdlam::h5
