@@ -248,8 +248,12 @@ std::vector<std::string> ReadStringValues(hid_t type, size_t n, const Read& read
     Handle mem(H5Tcopy(H5T_C_S1));
     H5Tset_size(mem.get(), H5T_VARIABLE);
     H5Tset_cset(mem.get(), H5Tget_cset(type));
+    GDLAM_CHECK(n <= (size_t(1) << 26), "{} ({} strings: damaged?)", what, n);
     std::vector<char*> ptrs(n, nullptr);
-    CheckStatus(read(mem.get(), ptrs.data()), what);
+    const herr_t rc = read(mem.get(), ptrs.data());
+    if (rc < 0)
+      for (char* p : ptrs) H5free_memory(p);  // what a failed read may have allocated
+    CheckStatus(rc, what);
     for (char* p : ptrs) {
       out.emplace_back(p ? p : "");
       H5free_memory(p);
@@ -257,7 +261,8 @@ std::vector<std::string> ReadStringValues(hid_t type, size_t n, const Read& read
     return out;
   }
   const size_t width = H5Tget_size(type);
-  GDLAM_CHECK(width > 0 && width < (1u << 24), "{} (damaged string type)", what);
+  GDLAM_CHECK(width > 0 && width < (1u << 24) && width * n <= (size_t(1) << 30), "{} ({} strings of {} bytes: damaged?)",
+              what, n, width);
   std::vector<char> buf(width * n + 1, '\0');
   Handle mem(H5Tcopy(H5T_C_S1));
   H5Tset_size(mem.get(), width);

@@ -1,6 +1,6 @@
 #include "data/ingest_lerobot.h"
 
-#include <opencv2/videoio.hpp>  // cv::VideoCapture, cv::VideoWriter
+#include <opencv2/videoio.hpp>  // cv::VideoWriter
 
 #include <fmt/args.h>
 #include <nlohmann/json.hpp>
@@ -14,7 +14,7 @@
 #include "common/error.h"        // GDLAM_CHECK, UserError
 #include "common/npy.h"          // WriteNpy
 #include "common/progress.h"     // Progress
-#include "data/video_ingest.h"   // ReadActionFile
+#include "data/video_ingest.h"   // DecodeVideo, ReadActionFile
 
 namespace gdlam::data {
 
@@ -40,6 +40,7 @@ class DatasetReader {
       info = json::parse(in);
       fps_ = info.at("fps").get<double>();
       chunks_size_ = info.value("chunks_size", int64_t(1000));
+      GDLAM_CHECK(chunks_size_ > 0, "{}: chunks_size = {}, expected a positive number", info_path.string(), chunks_size_);
       video_path_ = info.at("video_path").get<std::string>();
       const std::string version = info.value("codebase_version", "");
       GDLAM_CHECK(version.rfind("v2", 0) == 0, "{}: codebase_version '{}'; this reader reads LeRobot v2.x (v3 packs "
@@ -59,6 +60,7 @@ class DatasetReader {
     } catch (const json::exception& e) {
       throw UserError(fmt::format("{}: {}", info_path.string(), e.what()));
     }
+    VideoPath(0);  // a template that does not format fails here, for the whole dataset
     actions_dir_ = format.actions_dir.empty() ? root / "actions" : fs::path(format.actions_dir);
     with_actions_ = fs::is_directory(actions_dir_);
     if (!with_actions_)
@@ -71,17 +73,7 @@ class DatasetReader {
 
   void ReadEpisode(const EpisodeLine& e) {
     ++report_->items;
-    std::string video;
-    try {
-      fmt::dynamic_format_arg_store<fmt::format_context> args;
-      args.push_back(fmt::arg("episode_chunk", e.index / chunks_size_));
-      args.push_back(fmt::arg("video_key", camera_));
-      args.push_back(fmt::arg("episode_index", e.index));
-      video = (root_ / fmt::vformat(video_path_, args)).string();
-    } catch (const fmt::format_error& err) {
-      throw UserError(fmt::format("{}: video_path '{}' of meta/info.json does not format: {}", root_.string(), video_path_,
-                                  err.what()));
-    }
+    const std::string video = VideoPath(e.index);
     const std::string where = fmt::format("{}: episode {}", root_.string(), e.index);
     auto skip = [&](const std::string& reason, const std::string& why) {
       ++report_->items_skipped;
@@ -103,33 +95,27 @@ class DatasetReader {
         return skip("bad actions", err.what());
       }
     }
-    cv::VideoCapture cap;
-    try {
-      if (!fs::exists(video) || !cap.open(video, cv::CAP_FFMPEG)) return skip("missing video", video + " cannot be opened");
-    } catch (const cv::Exception&) {
-      return skip("missing video", video + " cannot be opened");
-    }
-    if (!sink_->Begin(where, A, fps_, {{"dataset", root_.string()}, {"episode_index", std::to_string(e.index)},
-                                       {"camera", camera_}, {"tasks", e.tasks}, {"video", video}}, e.length)) {
+    std::error_code ec;
+    if (!fs::is_regular_file(video, ec)) return skip("missing video", video + " does not exist");
+    // Frames 0 .. length-1 of the file, numbered by timestamp (DecodeVideo), so a frame the
+    // decoder drops is a gap, never a shift of the frames against the action rows.
+    bool began = false;
+    int64_t decoded = 0, failed = 0;
+    std::vector<std::string> notes;
+    const FrameSink out{
+        [&](int64_t t, const cv::Mat& bgr) {
+          if (t < e.length) sink_->Frame(t, bgr, false, A > 0 ? actions.data() + size_t(t) * size_t(A) : nullptr);
+        },
+        [&] { sink_->Gap(); },
+        [&](int64_t t) { return !began || t >= e.length; }};
+    const bool opened = DecodeVideo(video, [&](double) {
+      began = sink_->Begin(where, A, fps_, {{"dataset", root_.string()}, {"episode_index", std::to_string(e.index)},
+                                            {"camera", camera_}, {"tasks", e.tasks}, {"video", video}}, e.length);
+    }, out, &decoded, &failed, &notes);
+    if (!opened) return skip("missing video", video + " cannot be opened as a video");
+    if (!began) {
       ++report_->items_skipped;
       return;
-    }
-    cv::Mat frame;
-    int64_t decoded = 0, misses = 0;
-    for (int64_t t = 0; t < e.length && misses < 32; ++t) {  // 32 misses in a row: the decoder gave up
-      bool ok = false;
-      try {
-        ok = cap.read(frame) && !frame.empty();
-      } catch (const cv::Exception&) {
-      }
-      if (!ok) {
-        ++misses;
-        sink_->Gap();
-        continue;
-      }
-      misses = 0;
-      ++decoded;
-      sink_->Frame(t, frame, false, A > 0 ? actions.data() + size_t(t) * size_t(A) : nullptr);
     }
     if (decoded < e.length) {
       report_->failed_frames += e.length - decoded;
@@ -140,6 +126,20 @@ class DatasetReader {
   }
 
  private:
+  // meta/info.json's video_path template for an episode of the chosen camera.
+  std::string VideoPath(int64_t index) const {
+    try {
+      fmt::dynamic_format_arg_store<fmt::format_context> args;
+      args.push_back(fmt::arg("episode_chunk", index / chunks_size_));
+      args.push_back(fmt::arg("video_key", camera_));
+      args.push_back(fmt::arg("episode_index", index));
+      return (root_ / fmt::vformat(video_path_, args)).string();
+    } catch (const fmt::format_error& err) {
+      throw UserError(fmt::format("{}: video_path '{}' of meta/info.json does not format: {}", root_.string(), video_path_,
+                                  err.what()));
+    }
+  }
+
   void ReadEpisodes(const fs::path& path) {
     std::ifstream in(path);
     GDLAM_CHECK(in.good(), "{}: cannot open", path.string());

@@ -11,7 +11,10 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
-#include <map>
+#include <memory>
+#include <stdexcept>
+#include <utility>
+#include <vector>
 
 #include "common/error.h"          // GDLAM_CHECK, UserError
 #include "common/progress.h"       // Progress
@@ -46,22 +49,31 @@ json ReadJson(const fs::path& path) {
 std::vector<int64_t> Dims(const json& shape) {
   std::vector<int64_t> out;
   if (shape.is_object() && shape.contains("dimensions"))
-    for (const auto& d : shape["dimensions"]) out.push_back(d.is_string() ? std::stoll(d.get<std::string>()) : d.get<int64_t>());
+    for (const auto& d : shape.at("dimensions")) out.push_back(d.is_string() ? std::stoll(d.get<std::string>()) : d.get<int64_t>());
   return out;
 }
 
 // Walks a FeaturesDict node. A Dataset/Sequence ("steps") holds its per-step dict under
 // sequence.feature (TFDS) or feature.
-void Walk(const json& node, const std::string& prefix, std::map<std::string, Leaf>* leaves) {
+using Leaves = std::vector<std::pair<std::string, Leaf>>;  // in the file's order
+
+const Leaf* Find(const Leaves& leaves, const std::string& key) {
+  for (const auto& [k, l] : leaves)
+    if (k == key) return &l;
+  return nullptr;
+}
+
+// Throws json::exception on a malformed tree (the caller names the file).
+void Walk(const json& node, const std::string& prefix, Leaves* leaves) {
   if (!node.is_object()) return;
   if (node.contains("featuresDict")) {
-    const auto& f = node["featuresDict"]["features"];
+    const auto& f = node.at("featuresDict").at("features");
     for (auto it = f.begin(); it != f.end(); ++it) Walk(it.value(), prefix.empty() ? it.key() : prefix + "/" + it.key(), leaves);
     return;
   }
-  if (node.contains("sequence")) return Walk(node["sequence"]["feature"], prefix, leaves);
-  if (node.contains("feature") && node["feature"].is_object()) {
-    json inner = node["feature"];
+  if (node.contains("sequence")) return Walk(node.at("sequence").at("feature"), prefix, leaves);
+  if (node.contains("feature") && node.at("feature").is_object()) {
+    json inner = node.at("feature");
     if (!inner.contains("featuresDict") && !inner.contains("image") && !inner.contains("tensor"))
       inner = json{{"featuresDict", {{"features", inner}}}};
     return Walk(inner, prefix, leaves);
@@ -69,20 +81,20 @@ void Walk(const json& node, const std::string& prefix, std::map<std::string, Lea
   Leaf leaf;
   if (node.contains("image")) {
     leaf.kind = "image";
-    leaf.dims = Dims(node["image"].value("shape", json::object()));
-    leaf.dtype = node["image"].value("dtype", "uint8");
-    leaf.encoding = node["image"].value("encodingFormat", "png");
+    leaf.dims = Dims(node.at("image").value("shape", json::object()));
+    leaf.dtype = node.at("image").value("dtype", "uint8");
+    leaf.encoding = node.at("image").value("encodingFormat", "png");
   } else if (node.contains("tensor")) {
     leaf.kind = "tensor";
-    leaf.dims = Dims(node["tensor"].value("shape", json::object()));
-    leaf.dtype = node["tensor"].value("dtype", "float32");
-    leaf.encoding = node["tensor"].value("encoding", "none");
+    leaf.dims = Dims(node.at("tensor").value("shape", json::object()));
+    leaf.dtype = node.at("tensor").value("dtype", "float32");
+    leaf.encoding = node.at("tensor").value("encoding", "none");
   } else if (node.contains("text")) {
     leaf.kind = "text";
   } else {
     leaf.kind = node.value("pythonClassName", "unknown");
   }
-  (*leaves)[prefix] = leaf;
+  leaves->emplace_back(prefix, leaf);
 }
 
 // Shards of `split` in the directory, in shard order, and how many the names announce.
@@ -106,6 +118,16 @@ class DatasetReader {
  public:
   DatasetReader(const fs::path& dir, const RldsOptions& format, IngestSink* sink, IngestReport* report)
       : dir_(dir), format_(format), sink_(sink), report_(report) {
+    try {
+      ReadMetadata(dir, format, sink);
+    } catch (const json::exception& e) {  // a field of the wrong type or shape
+      throw UserError(fmt::format("{}: dataset_info.json or features.json is malformed: {}", dir.string(), e.what()));
+    } catch (const std::logic_error& e) {  // std::stoll of a dimension that is not a number
+      throw UserError(fmt::format("{}: features.json holds a shape that is not a number: {}", dir.string(), e.what()));
+    }
+  }
+
+  void ReadMetadata(const fs::path& dir, const RldsOptions& format, IngestSink* sink) {
     const json info = ReadJson(dir / "dataset_info.json");
     name_ = info.value("name", "");
     GDLAM_CHECK(!name_.empty(), "{}: no dataset name", (dir / "dataset_info.json").string());
@@ -113,7 +135,7 @@ class DatasetReader {
       for (const auto& s : info["splits"])
         if (s.value("name", "") == format.split && s.contains("shardLengths"))
           for (const auto& n : s["shardLengths"]) lengths_.push_back(n.is_string() ? std::stoll(n.get<std::string>()) : n.get<int64_t>());
-    std::map<std::string, Leaf> leaves;
+    Leaves leaves;
     Walk(ReadJson(dir / "features.json"), "", &leaves);
     const std::string features = (dir / "features.json").string();
     image_key_ = format.image_key;
@@ -127,17 +149,19 @@ class DatasetReader {
       GDLAM_CHECK(!image_key_.empty(), "{}: no image feature under steps/", features);
       spdlog::info("rlds {}: reading image '{}' (images: {}; --image-key chooses)", name_, image_key_, all);
     }
-    GDLAM_CHECK(leaves.count(image_key_) && leaves[image_key_].kind == "image", "{}: '{}' is not an image feature",
-                features, image_key_);
+    const Leaf* image = Find(leaves, image_key_);
+    GDLAM_CHECK(image && image->kind == "image", "{}: '{}' is not an image feature", features, image_key_);
     action_key_ = format.action_key;
-    if (action_key_.empty() && leaves.count("steps/action") && leaves["steps/action"].kind == "tensor")
-      action_key_ = "steps/action";
+    const Leaf* standard = Find(leaves, "steps/action");
+    if (action_key_.empty() && standard && standard->kind == "tensor") action_key_ = "steps/action";
     if (!action_key_.empty()) {
-      GDLAM_CHECK(leaves.count(action_key_) && leaves[action_key_].kind == "tensor",
+      const Leaf* action = Find(leaves, action_key_);
+      GDLAM_CHECK(action && action->kind == "tensor",
                   "{}: '{}' is not a tensor feature (--action-key names one, e.g. steps/action)", features, action_key_);
-      action_dim_ = 1;
-      for (int64_t d : leaves[action_key_].dims) action_dim_ *= int(d);
-      GDLAM_CHECK(action_dim_ > 0, "{}: '{}' has no fixed shape", features, action_key_);
+      int64_t dim = 1;
+      for (int64_t d : action->dims) dim = d > 0 && dim <= (int64_t(1) << 20) ? dim * d : -1;
+      GDLAM_CHECK(dim > 0 && dim <= (int64_t(1) << 20), "{}: '{}' has no fixed shape", features, action_key_);
+      action_dim_ = int(dim);
       spdlog::info("rlds {}: actions '{}' ({}-D)", name_, action_key_, action_dim_);
     } else {
       spdlog::info("rlds {}: no steps/action tensor; ingesting without actions (--action-key names one)", name_);
@@ -156,7 +180,15 @@ class DatasetReader {
   void ReadShard(size_t k, const std::function<void(uint64_t)>& progress) {
     const std::string shard = shards_[k].string();
     ++report_->sources;
-    TfRecordReader reader(shard);
+    std::unique_ptr<TfRecordReader> opened;
+    try {
+      opened = std::make_unique<TfRecordReader>(shard);
+    } catch (const UserError& e) {
+      ++report_->sources_skipped;
+      sink_->Problem("unreadable shard", std::string(e.what()) + "; shard skipped");
+      return;
+    }
+    TfRecordReader& reader = *opened;
     std::string bytes;
     int64_t records = 0;
     while (true) {
@@ -258,6 +290,12 @@ class DatasetReader {
   std::vector<fs::path> shards_;
 };
 
+uint64_t FileSize(const fs::path& p) {
+  std::error_code ec;
+  const auto n = fs::file_size(p, ec);
+  return ec ? 0 : uint64_t(n);  // an unreadable shard is reported when it is read
+}
+
 }  // namespace
 
 IngestReport IngestRlds(const std::vector<std::string>& dirs, const std::string& out_dir, const pb::Config& cfg,
@@ -276,14 +314,14 @@ IngestReport IngestRlds(const std::vector<std::string>& dirs, const std::string&
       sink.Problem("damaged dataset", std::string(e.what()) + "; dataset skipped");
       continue;
     }
-    for (const auto& s : readers.back()->shards()) total += uint64_t(fs::file_size(s));
+    for (const auto& s : readers.back()->shards()) total += FileSize(s);
   }
   Progress progress("ingest rlds", double(total) / 1e6, "MB");
   uint64_t before = 0;
   for (auto& r : readers)
     for (size_t k = 0; k < r->shards().size(); ++k) {
       r->ReadShard(k, [&](uint64_t bytes) { progress.Update(double(before + bytes) / 1e6, fmt::format("{} frames", report.frames)); });
-      before += uint64_t(fs::file_size(r->shards()[k]));
+      before += FileSize(r->shards()[k]);
     }
   sink.Commit();
   report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

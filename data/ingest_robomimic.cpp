@@ -61,7 +61,13 @@ class FileReader {
     if (!data_.valid()) return Fail("damaged file", "cannot open group 'data'");
     try {
       for (const auto& a : h5::AttrNames(data_.get(), path_ + ": data")) {
-        std::string v = h5::ReadAttrAsText(data_.get(), a, path_ + ": data");
+        std::string v;
+        try {
+          v = h5::ReadAttrAsText(data_.get(), a, path_ + ": data");
+        } catch (const UserError& e) {  // a boolean or compound attribute: metadata only, not kept
+          spdlog::info("{}; not kept", e.what());
+          continue;
+        }
         if (v.size() > kMaxAttributeText) continue;
         attributes_.emplace_back(a, std::move(v));
       }
@@ -111,6 +117,8 @@ class FileReader {
       GDLAM_CHECK(fd.size() == 4 && fd[3] == 3 && fd[0] > 0 && fd[1] > 0 && fd[2] > 0,
                   "obs/{}: expected uint8 [T, H, W, 3], found rank {}", cam, fd.size());
       T = fd[0], H = fd[1], W = fd[2];
+      GDLAM_CHECK(H <= 16384 && W <= 16384 && T * H * W * 3 <= (hsize_t(8) << 30),
+                  "obs/{}: [{}, {}, {}, 3] is beyond 16384 px a side or 8 GiB a demo", cam, T, H, W);
       h5::Handle act(H5Dopen2(g.get(), "actions", H5P_DEFAULT));
       GDLAM_CHECK(act.valid(), "actions: cannot open");
       h5::Handle atype(H5Dget_type(act.get())), aspace(H5Dget_space(act.get()));
@@ -118,7 +126,8 @@ class FileReader {
       hsize_t ad[8] = {0, 0};
       GDLAM_CHECK(H5Sget_simple_extent_ndims(aspace.get()) == 2, "actions: expected [T, A]");
       H5Sget_simple_extent_dims(aspace.get(), ad, nullptr);
-      GDLAM_CHECK(ad[0] == T && ad[1] > 0, "actions: {} rows for {} frames of obs/{}", ad[0], T, cam);
+      GDLAM_CHECK(ad[0] == T && ad[1] > 0 && ad[1] <= 4096, "actions: [{}, {}] for {} frames of obs/{}", ad[0], ad[1], T,
+                  cam);
       A = ad[1];
       actions = h5::ReadFloats(act.get(), size_t(T * A), "actions");
       for (size_t i = 0; i < actions.size(); ++i)

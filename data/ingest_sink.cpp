@@ -1,5 +1,6 @@
 #include "data/ingest_sink.h"
 
+#include <hdf5.h>                // H5is_library_threadsafe
 #include <opencv2/imgproc.hpp>  // cv::resize, cv::cvtColor
 
 #include <spdlog/spdlog.h>
@@ -84,7 +85,9 @@ IngestSink::IngestSink(const std::string& out_dir, const pb::Config& cfg, const 
       default_fps_(cfg.data().default_fps()),
       writer_(out_dir, cfg.data().episodes_per_file(),
               WriterOptions{cfg.data().chunk_frames(), cfg.data().compression_level()}) {
-  thread_ = std::thread([this] { WriteLoop(); });
+  // Writing beside the reading needs HDF5's thread-safe build (Debian's); without it, write inline.
+  hbool_t safe = 0;
+  if (H5is_library_threadsafe(&safe) >= 0 && safe) thread_ = std::thread([this] { WriteLoop(); });
 }
 
 IngestSink::~IngestSink() {
@@ -93,14 +96,14 @@ IngestSink::~IngestSink() {
     stop_ = true;
   }
   cv_.notify_all();
-  thread_.join();  // before writer_ goes (it removes an uncommitted staging directory)
+  if (thread_.joinable()) thread_.join();  // before writer_ goes (it removes an uncommitted staging directory)
 }
 
 void IngestSink::WriteLoop() {
   std::unique_lock<std::mutex> lock(mu_);
   while (true) {
     cv_.wait(lock, [&] { return stop_ || pending_; });
-    if (!pending_) return;  // stopped with nothing left
+    if (stop_) return;  // unwinding after an error: the staging directory goes, so does pending_
     std::unique_ptr<Episode> ep = std::move(pending_);
     lock.unlock();
     const auto t0 = std::chrono::steady_clock::now();
@@ -125,6 +128,12 @@ void IngestSink::WaitIdle(std::unique_lock<std::mutex>* lock) {
 }
 
 void IngestSink::Hand(Episode episode) {
+  if (!thread_.joinable()) {
+    const auto t0 = std::chrono::steady_clock::now();
+    writer_.Add(episode);
+    write_s_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return;
+  }
   std::unique_lock<std::mutex> lock(mu_);
   WaitIdle(&lock);
   pending_ = std::make_unique<Episode>(std::move(episode));
@@ -142,15 +151,11 @@ void IngestSink::Problem(const std::string& reason, const std::string& message) 
 bool IngestSink::Begin(const std::string& name, int action_dim, double fps,
                        std::vector<std::pair<std::string, std::string>> attributes, int64_t expected_frames) {
   GDLAM_ASSERT(name_.empty(), "IngestSink::Begin({}) inside {}", name, name_);
-  if (action_dim_ >= 0 && action_dim != action_dim_) {
+  if (action_dim_ >= 0 && action_dim != action_dim_) {  // fixed by the first episode written
     Problem("action dimension differs",
             fmt::format("{}: {} action columns, but {} has {} (one dataset holds one action space); skipped", name,
                         action_dim, action_dim_from_, action_dim_));
     return false;
-  }
-  if (action_dim_ < 0) {
-    action_dim_ = action_dim;
-    action_dim_from_ = name;
   }
   name_ = name;
   given_ = 0;
@@ -205,6 +210,10 @@ void IngestSink::Flush() {
     spdlog::info("{}", msg);
   } else {
     cur_.source = fmt::format("{} frames {}..{}", name_, first_, first_ + n - 1);
+    if (action_dim_ < 0) {
+      action_dim_ = cur_.action_dim;
+      action_dim_from_ = name_;
+    }
     Episode next;  // the same metadata, a fresh buffer: cur_'s goes to the writer thread
     next.height = cur_.height;
     next.width = cur_.width;

@@ -106,17 +106,8 @@ std::vector<Source> ExpandInputs(const std::vector<std::string>& inputs, IngestR
   return out;
 }
 
-// What a decoder hands each frame to: the source frame index and the BGR image as decoded.
-// `gap` marks frames missing before the next one; `stop` returns true when no more are wanted.
-struct FrameSink {
-  std::function<void(int64_t index, const cv::Mat& bgr)> frame;
-  std::function<void()> gap;
-  std::function<bool(int64_t index)> stop;
-};
+}  // namespace
 
-// Decodes a video frame by frame into `out`, so memory stays bounded by one episode whatever the
-// video's length. `on_open` gets the frame rate first. Returns false when the file is not a
-// readable video.
 bool DecodeVideo(const std::string& path, const std::function<void(double fps)>& on_open, const FrameSink& out,
                  int64_t* decoded, int64_t* failed, std::vector<std::string>* notes) {
   cv::VideoCapture cap;
@@ -177,6 +168,8 @@ bool DecodeVideo(const std::string& path, const std::function<void(double fps)>&
   return true;
 }
 
+namespace {
+
 void DecodeFolder(const std::string& dir, const FrameSink& out, int64_t* decoded, int64_t* failed,
                   std::vector<std::string>* notes) {
   const auto images = ImagesIn(dir);
@@ -218,6 +211,9 @@ std::vector<float> ReadActionFile(const std::string& path, int64_t* rows, int* c
     GDLAM_CHECK(a.shape.size() == 2 && a.shape[1] > 0, "{}: expected a 2-D array [frames, action_dim]", path);
     *rows = a.shape[0];
     *cols = int(a.shape[1]);
+    for (size_t i = 0; i < a.data.size(); ++i)
+      GDLAM_CHECK(std::isfinite(a.data[i]), "{}: non-finite value at row {}, column {}", path, i / size_t(*cols),
+                  i % size_t(*cols));
     return std::move(a.data);
   }
   std::ifstream in(path);
@@ -304,17 +300,16 @@ IngestReport Ingest(const std::vector<std::string>& inputs, const std::string& o
     bool began = false, ran_out = false;
     const FrameSink out{
         [&](int64_t index, const cv::Mat& bgr) {
+          if (adim > 0 && index >= rows) {  // a frame past the last action row: it and the rest are dropped
+            ran_out = true;
+            sink.Problem("actions ran out", fmt::format("{}: {} action rows, but {} has more frames; frames from {} on "
+                                                        "are dropped", src.action_file, rows, src.path, index));
+            return;
+          }
           sink.Frame(index, bgr, false, adim > 0 ? actions.data() + size_t(index) * size_t(adim) : nullptr);
         },
         [&] { sink.Gap(); },
-        [&](int64_t index) {
-          if (!began) return true;
-          if (adim == 0 || index < rows || ran_out) return ran_out;
-          ran_out = true;  // more frames than action rows: the rest has no action
-          sink.Problem("actions ran out", fmt::format("{}: {} action rows, but {} has more frames; frames from {} on are "
-                                                      "dropped", src.action_file, rows, src.path, rows));
-          return true;
-        }};
+        [&](int64_t) { return !began || ran_out; }};
     auto begin = [&](double fps) { began = sink.Begin(src.path, adim, fps); };
     if (src.is_folder) {
       begin(0);

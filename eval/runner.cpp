@@ -765,6 +765,7 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   if (ranks.root()) stage = std::make_unique<StagedDir>(args.out);  // bad --out fails before any work
   LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, {});
   m.cfg = ResolveConfig(m.cfg, m.dir, args);
+  const pb::DataConfig trained = m.cfg.data();  // before the stride is set for args.data
   if (args.stride > 0) {
     m.cfg.mutable_data()->set_stride(args.stride);
   } else if (m.cfg.data().sources_size() > 0) {  // a run on a mixture: the stride of the source it belongs to
@@ -796,13 +797,19 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   });
   EncodedPairs ood;
   if (ood_store) {
-    const data::PairIndex ood_index(*ood_store, m.cfg.data().stride());
+    std::string from = "the ID data's stride";
+    const int ood_stride = trained.sources_size() > 0 ? StrideFor(trained, args.ood, 0, 1, &from) : m.cfg.data().stride();
+    if (ranks.root() && trained.sources_size() > 0) spdlog::info("eval: OOD {} at stride {} ({})", args.ood, ood_stride, from);
+    const data::PairIndex ood_index(*ood_store, ood_stride);
     const auto perm = Permutation(int(ood_index.size()), Mix(e.seed() ^ 0x4F4F44ull));
     std::vector<uint64_t> ids;
     for (size_t i = 0; i < std::min<size_t>(perm.size(), size_t(e.mi_pairs())); ++i) ids.push_back(uint64_t(perm[i]));
+    const int id_stride = m.cfg.data().stride();
+    m.cfg.mutable_data()->set_stride(ood_stride);  // EncodePairs pairs frames at the config's stride
     ood = clock.Time("encoding OOD pairs", [&] {
       return EncodePairs(m, *ood_store, ids, e.batch_size(), e.seed(), ranks, encoding("encoding OOD pairs"));
     });
+    m.cfg.mutable_data()->set_stride(id_stride);
     report["sets_ood_pairs"] = ids.size();
   }
   // Per-group sigma for the noise intervention, from the probing set (rank 0), sent to all.
@@ -1066,9 +1073,14 @@ int EvalSources(const EvalArgs& args, const Ranks& ranks) {
     const int rc = EvalCheckpoint(a, ranks);
     if (rc != 0) return rc;
     if (ranks.root()) {
-      std::ifstream in(fs::path(a.out) / "report.json");
+      const auto path = fs::path(a.out) / "report.json";
+      std::ifstream in(path);
       std::map<std::string, double> flat;
-      Flatten(json::parse(in), "", &flat);
+      try {
+        Flatten(json::parse(in), "", &flat);
+      } catch (const json::exception& e) {
+        throw UserError(fmt::format("{}: cannot read the report just written: {}", path.string(), e.what()));
+      }
       numbers.push_back(std::move(flat));
     }
   }

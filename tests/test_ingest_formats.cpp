@@ -301,6 +301,16 @@ TEST_F(FormatTest, RldsDamageIsNamedAndSkipped) {
   EXPECT_EQ(both.skipped.at("damaged dataset"), 1);
   EXPECT_EQ(both.episodes, r.episodes);
   EXPECT_THROW(IngestRlds({Path("empty")}, Path("x"), cfg_, {}, strict), UserError);
+  // Malformed metadata (a name that is a number, a shape that is not) is a UserError too.
+  fs::create_directories(Path("odd"));
+  std::ofstream(Path("odd/dataset_info.json")) << R"({"name": 3})";
+  std::ofstream(Path("odd/features.json")) << "{}";
+  EXPECT_THROW(IngestRlds({Path("odd")}, Path("x"), cfg_, {}, strict), UserError);
+  std::ofstream(Path("odd/dataset_info.json")) << R"({"name": "odd"})";
+  std::ofstream(Path("odd/features.json"))
+      << R"({"featuresDict": {"features": {"steps": {"sequence": {"feature": {"featuresDict": {"features": {)"
+      << R"("image": {"image": {"shape": {"dimensions": ["x", "16", "3"]}}}}}}}}}}})";
+  EXPECT_THROW(IngestRlds({Path("odd")}, Path("x"), cfg_, {}, strict), UserError);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -142,6 +142,10 @@ TEST_F(IngestTest, ActionSidecarsCsvAndNpy) {
   WriteNpy((root_ / "b.actions.npy").string(), {5, 7}, acts.data());
   const auto r = Ingest({a, b}, Out(), cfg_, {});
   EXPECT_EQ(r.episodes, 2);
+  EXPECT_TRUE(r.warnings.empty()) << r.warnings.front();  // one row per frame is the normal case
+  IngestOptions strict;
+  strict.strict = true;
+  EXPECT_EQ(Ingest({a, b}, (root_ / "strict").string(), cfg_, strict).episodes, 2);
   auto store = EpisodeStore::Open(Out());
   ASSERT_EQ(store->action_dim(), 7);
   EXPECT_EQ(store->actions(0)[3 * 7], 3.0f);
