@@ -22,6 +22,9 @@ namespace {
 
 namespace fs = std::filesystem;
 
+// CTest runs the cases of one file in parallel: each writes its own data folder.
+std::string TestName() { return ::testing::UnitTest::GetInstance()->current_test_info()->name(); }
+
 TEST(NetAction, AppendixBHandComputed) {
   // H = 2 rows of raw actions; mu, sigma as dataset statistics; eps = 0.
   const float raw[14] = {1, 2, 3, 4, 5, 6, 1, /**/ 3, 2, 1, 0, -1, -2, 0};
@@ -58,7 +61,7 @@ class LoaderTest : public ::testing::Test {
         "data { stride: 2 image_size: 16 episodes_per_file: 4 loader_threads: 3 prefetch_batches: 2 }\n"
         "model { tokenizer { patch_size: 8 } }",
         "loader.pbtxt");
-    dir_ = (fs::temp_directory_path() / "gdlam_loader").string();
+    dir_ = (fs::temp_directory_path() / ("gdlam_loader_" + TestName())).string();
     WriteSynthDataset(cfg_, dir_, SynthSplit::kId);
     store_ = EpisodeStore::Open(dir_);
     mix_ = Mixture::Single(*store_, 2);
@@ -178,7 +181,7 @@ TEST_F(LoaderTest, ResumeWithAnotherWorkerCountContinuesTheStream) {
 class MixtureTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    root_ = fs::temp_directory_path() / "gdlam_mixture";
+    root_ = fs::temp_directory_path() / ("gdlam_mixture_" + TestName());
     fs::remove_all(root_);
     const int episodes[3] = {3, 5, 2};
     std::string sources;
