@@ -14,6 +14,7 @@
 #include "data/ingest_sink.h"   // LetterboxToRgb
 #include "model/flops.h"        // AnalyticForwardFlops
 #include "model/gdlam_model.h"  // GdlamModel
+#include "model/device.h"       // ParseDeviceFlag
 #include "model/profile.h"      // FlopCounter, MemoryCounter
 #include "model/weight_decay.h"  // DecayedParameters
 #include "eval/distributed.h"   // InitRanks, GatherInts
@@ -76,16 +77,20 @@ void AddPrecompute(CLI::App* app) {
       ->required();
   cmd->add_flag("--float32", *float32, "store float32 tokens (default float16, half the bytes)");
   cmd->add_option("--batch", *batch, "frames per tokenizer call")->check(CLI::PositiveNumber)->capture_default_str();
+  auto device = std::make_shared<std::string>("auto");
+  cmd->add_option("--device", *device, "auto (a GPU where there is one), cpu, cuda or cuda:N")->capture_default_str();
   cmd->callback([=] {
     pb::Config cfg = args->Load(*weights);
     if (!data->empty()) cfg.mutable_data()->set_path(*data);
+    const torch::Device dev = model::ParseDeviceFlag(*device);
     const auto store = data::EpisodeStore::Open(cfg.data().path());
     const eval::Ranks ranks = eval::InitRanks();
     worker::PrecomputeSummary s;
     try {
       torch::manual_seed(int64_t(cfg.train().seed()));  // the tokenizer the trainer builds (worker/trainer.cpp)
-      model::GdlamModel m(cfg, *weights);
-      s = worker::Precompute(m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size});
+      model::GdlamModel m(cfg, *weights);  // built on the CPU, then moved: the same weights on any device
+      m->to(dev);
+      s = worker::Precompute(m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size, dev});
     } catch (const UserError& e) {
       if (ranks.mpi && ranks.size > 1) {  // the others may wait in the gather below
         std::fprintf(stderr, "gdlam: error: %s\n", e.what());

@@ -12,6 +12,7 @@ set_target_properties(bench_data PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BIN
 add_executable(bench_matmul bench_matmul.cpp)
 target_compile_options(bench_matmul PRIVATE ${GDLAM_WARNINGS})
 gdlam_use_torch(bench_matmul)
+target_link_libraries(bench_matmul PRIVATE ${CMAKE_DL_LIBS})
 set_target_properties(bench_matmul PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
 add_executable(bench_model bench_model.cpp)

@@ -43,7 +43,7 @@ void WriteTensorsFrom(const std::string& path, size_t count,
     h5::Handle group(H5Gcreate2(fid.get(), "tensors", H5P_DEFAULT, gcpl.get(), H5P_DEFAULT));
     for (size_t k = 0; k < count; ++k) {
       const auto [name, t] = next(k);
-      auto c = t.detach().to(torch::kFloat).contiguous();
+      auto c = t.detach().to(torch::kCPU, torch::kFloat).contiguous();  // files hold CPU floats, whatever the device
       std::vector<hsize_t> dims;
       for (auto d : c.sizes()) dims.push_back(hsize_t(d));
       if (dims.empty()) dims.push_back(1);
@@ -99,7 +99,7 @@ void LoadInto(const std::map<std::string, torch::Tensor>& file, const NamedTenso
 uint32_t TensorsCrc(const std::vector<torch::Tensor>& tensors) {
   uint32_t crc = 0;
   for (const auto& t : tensors) {
-    auto c = t.detach().contiguous();
+    auto c = t.detach().to(torch::kCPU).contiguous();
     crc = Crc32c(c.data_ptr(), size_t(c.numel()) * c.element_size(), crc);
   }
   return crc;

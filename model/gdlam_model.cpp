@@ -38,12 +38,17 @@ GroupedPredictorOptions::GlobalCondition GlobalConditionOf(const pb::PredictorCo
 }
 }  // namespace
 
-std::vector<std::pair<std::string, double>> CodeDiagnostics(const GroupLatents& l) {
+std::vector<std::pair<std::string, torch::Tensor>> CodeDiagnosticTensors(const GroupLatents& l) {
   torch::NoGradGuard g;
-  const double spread = (1 - l.a.mean(0).pow(2).sum(-1)).mean().item<double>();  // a is unit per token
-  return {{"code_spread", spread},
-          {"mu_norm", l.mu.pow(2).sum({2, 3}).sqrt().mean().item<double>()},
-          {"sigma", (0.5 * l.logvar).exp().mean().item<double>()}};
+  return {{"code_spread", (1 - l.a.mean(0).pow(2).sum(-1)).mean()},  // a is unit per token
+          {"mu_norm", l.mu.pow(2).sum({2, 3}).sqrt().mean()},
+          {"sigma", (0.5 * l.logvar).exp().mean()}};
+}
+
+std::vector<std::pair<std::string, double>> CodeDiagnostics(const GroupLatents& l) {
+  std::vector<std::pair<std::string, double>> out;
+  for (const auto& [name, v] : CodeDiagnosticTensors(l)) out.emplace_back(name, v.item<double>());
+  return out;
 }
 
 GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights_arg) : cfg_(cfg) {
@@ -106,6 +111,7 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
   if (m.ablation().uniform_gate()) spdlog::info("ablation: uniform gate (every gate is 1)");
   if (m.ablation().shared_bottleneck()) spdlog::info("ablation: shared bottleneck (one head, split post hoc)");
   if (m.ablation().nonzero_gate_init()) spdlog::info("ablation: non-zero gate init");
+  SetAttentionKind(*this, m.attention() == pb::ModelConfig::MATH ? AttentionKind::kMath : AttentionKind::kFused);
 }
 
 torch::Tensor GdlamModelImpl::Tokenize(const torch::Tensor& x) { return tokenizer(x); }
@@ -138,7 +144,7 @@ std::string GdlamModelImpl::TokenizerHash() {
     crc = Crc32c(name.data(), name.size(), crc);
     const auto sizes = t.sizes().vec();
     crc = Crc32c(sizes.data(), sizes.size() * sizeof(int64_t), crc);
-    const auto c = t.detach().to(torch::kFloat).contiguous();
+    const auto c = t.detach().to(torch::kCPU, torch::kFloat).contiguous();
     crc = Crc32c(c.data_ptr(), size_t(c.numel()) * sizeof(float), crc);
   };
   for (const auto& p : tokenizer->named_parameters()) add(p.key(), p.value());

@@ -31,6 +31,8 @@ struct StepOutputs {
 /// Scalars that say whether the code collapses (no gradient): code spread 1 - |E_batch a|^2 per
 /// group averaged (0 = one code for the whole batch), mean |mu| and sigma. Batch means.
 std::vector<std::pair<std::string, double>> CodeDiagnostics(const GroupLatents& l);
+/// The same as 0-d tensors on the latents' device (no host read).
+std::vector<std::pair<std::string, torch::Tensor>> CodeDiagnosticTensors(const GroupLatents& l);
 
 /// The randomness of one step, drawn per sample by the caller so that a sample's noise does not
 /// depend on which worker or micro-batch it lands in (data-parallel runs then match a single

@@ -28,8 +28,12 @@ torch::Tensor GroupCrossAttentionImpl::forward(const torch::Tensor& x, const tor
   auto k = torch::einsum("bntd,ndw->bntw", {a, wk}).reshape({B, N, T, heads, dh}).permute({0, 1, 3, 2, 4});
   auto v = (torch::einsum("bntd,ndw->bntw", {a, wv}) + bv.view({1, N, 1, W})).reshape({B, N, T, heads, dh}).permute({0, 1, 3, 2, 4});
   // One batched attention over the N groups: the stream's queries meet only group g's keys.
-  auto w = torch::softmax(torch::matmul(q, k.transpose(-2, -1)) / std::sqrt(double(dh)), -1);  // [B, N, H, P, tau]
-  auto o = torch::matmul(w, v).permute({0, 1, 3, 2, 4}).reshape({B, N, P, W});
+  // The fused kernels take no broadcast batch, so q is repeated over the groups.
+  auto o = ScaledDotProductAttention(q.expand({B, N, heads, P, dh}).reshape({B * N, heads, P, dh}),
+                                     k.reshape({B * N, heads, T, dh}), v.reshape({B * N, heads, T, dh}), attention_kind)
+               .view({B, N, heads, P, dh})
+               .permute({0, 1, 3, 2, 4})
+               .reshape({B, N, P, W});
   return out(o);
 }
 

@@ -38,7 +38,7 @@ struct GroupedPredictorOptions {
 /// With tau = 1 (the paper's setting) the softmax over a single key is identically 1: the output
 /// is out(V_g a_g) at every token and no query or key can change it, so those projections are
 /// not built (they would be parameters without gradient); tau > 1 builds the full attention.
-class GroupCrossAttentionImpl : public torch::nn::Module {
+class GroupCrossAttentionImpl : public torch::nn::Module, public AttentionUser {
  public:
   GroupCrossAttentionImpl(int64_t width, int64_t heads, int64_t groups, int64_t latent_dim, int64_t tokens_per_group);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& a);

@@ -4,14 +4,27 @@
 
 namespace gdlam::model {
 
-torch::Tensor MultiHeadAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v) {
-  // [B, L, H, dh] -> [B, H, L, dh]
-  // The 1/sqrt(dh) scale goes on q, not on the [B, H, L, L] scores: L / dh times fewer elements
+void SetAttentionKind(torch::nn::Module& root, AttentionKind kind) {
+  // Not modules(include_self = true): a model being constructed is not yet in a shared_ptr.
+  if (auto* user = dynamic_cast<AttentionUser*>(&root)) user->attention_kind = kind;
+  for (const auto& m : root.modules(/*include_self=*/false))
+    if (auto* user = dynamic_cast<AttentionUser*>(m.get())) user->attention_kind = kind;
+}
+
+torch::Tensor ScaledDotProductAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
+                                        AttentionKind kind) {
+  if (kind == AttentionKind::kFused) return at::scaled_dot_product_attention(q, k, v);  // scale 1/sqrt(dh)
+  // The 1/sqrt(dh) scale goes on q, not on the [.., Lq, Lk] scores: Lk / dh times fewer elements
   // to multiply forward and backward (issue 11's profile: 3% of the bench step).
   const double scale = 1.0 / std::sqrt(double(q.size(-1)));
-  const auto qh = (q * scale).transpose(1, 2), kh = k.transpose(1, 2), vh = v.transpose(1, 2);
-  auto w = torch::softmax(torch::matmul(qh, kh.transpose(-2, -1)), -1);
-  auto o = torch::matmul(w, vh);  // [B, H, Lq, dh]
+  auto w = torch::softmax(torch::matmul(q * scale, k.transpose(-2, -1)), -1);
+  return torch::matmul(w, v);
+}
+
+torch::Tensor MultiHeadAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
+                                 AttentionKind kind) {
+  // [B, L, H, dh] -> [B, H, L, dh]
+  auto o = ScaledDotProductAttention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), kind);
   return o.transpose(1, 2).reshape({q.size(0), q.size(1), q.size(2) * q.size(3)});
 }
 
@@ -31,7 +44,7 @@ torch::Tensor AttentionImpl::forward(const torch::Tensor& x, const torch::Tensor
   auto q = query(x).view({B, x.size(1), H, dh});
   auto k = key(kv).view({B, kv.size(1), H, dh});
   auto v = value(kv).view({B, kv.size(1), H, dh});
-  return out(MultiHeadAttention(q, k, v));
+  return out(MultiHeadAttention(q, k, v, attention_kind));
 }
 
 MlpImpl::MlpImpl(int64_t dim, int64_t hidden) {

@@ -1,6 +1,5 @@
-// Building blocks shared by the GDLAM modules: multi-head attention written with matmul and
-// softmax (Debian's LibTorch 1.13 has no scaled_dot_product_attention), the GELU MLP,
-// LayerScale, and fixed sinusoidal 2-D positions.
+// Building blocks shared by the GDLAM modules: multi-head attention (fused, or written with
+// matmul and softmax for checks), the GELU MLP, LayerScale, and fixed sinusoidal 2-D positions.
 #pragma once
 
 // <torch/torch.h> comes from the shared precompiled header (cmake/Torch.cmake).
@@ -15,11 +14,30 @@ struct AttentionOptions {
   TORCH_ARG(int64_t, kv_dim) = 0;  // width of keys/values input; 0 = dim
 };
 
-/// softmax(q k^T / sqrt(dh)) v per head. q: [B, Lq, H, dh], k, v: [B, Lk, H, dh] -> [B, Lq, H*dh].
-torch::Tensor MultiHeadAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v);
+/// How attention is computed (model.attention). kFused: at::scaled_dot_product_attention, which
+/// picks a fused kernel (flash on the CPU; flash, memory-efficient or cuDNN on a GPU) and never
+/// materialises the [Lq, Lk] weights for backward. kMath: matmul, softmax, matmul, for checks.
+enum class AttentionKind { kFused, kMath };
+
+/// Base of every module that computes attention, so that one call sets the kind on a whole model.
+struct AttentionUser {
+  virtual ~AttentionUser() = default;
+  AttentionKind attention_kind = AttentionKind::kFused;
+};
+/// Sets `kind` on `root` and every submodule that computes attention.
+void SetAttentionKind(torch::nn::Module& root, AttentionKind kind);
+
+/// softmax(q k^T / sqrt(dh)) v. q: [..., Lq, dh], k, v: [..., Lk, dh] (same leading dims) ->
+/// [..., Lq, dh].
+torch::Tensor ScaledDotProductAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
+                                        AttentionKind kind);
+
+/// Per head. q: [B, Lq, H, dh], k, v: [B, Lk, H, dh] -> [B, Lq, H*dh].
+torch::Tensor MultiHeadAttention(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
+                                 AttentionKind kind);
 
 /// Attention of x ([B, Lq, dim]) into kv ([B, Lk, kv_dim]); kv = x gives self-attention.
-class AttentionImpl : public torch::nn::Module {
+class AttentionImpl : public torch::nn::Module, public AttentionUser {
  public:
   explicit AttentionImpl(const AttentionOptions& o);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& kv);

@@ -39,6 +39,17 @@ double OpFlops(const at::RecordFunction& fn) {
     const size_t o = name == "aten::bmm" ? 0 : 1;
     auto a = tensor(o), b = tensor(o + 1);
     if (a.size() == 3 && b.size() == 3) f = 2.0 * double(a[0]) * double(a[1]) * double(a[2]) * double(b[2]);
+  } else if (name.rfind("aten::_scaled_dot_product_", 0) == 0 && name.find("_math") == std::string::npos) {
+    // The fused attention kernels (CPU flash; CUDA flash, memory-efficient, cuDNN): q, k, v are
+    // [B, H, L, dh], the forward's first inputs and the backward's second to fourth (after the
+    // output gradient). Counted as the two products the matmul path does forward (QK^T, AV) and
+    // the four it does backward, so both paths report the same useful FLOPs. The wrapper
+    // aten::scaled_dot_product_attention and the math fallback are not counted: their bmm ops are.
+    const bool backward = name.size() > 9 && name.compare(name.size() - 9, 9, "_backward") == 0;
+    const size_t o = backward ? 1 : 0;
+    auto q = tensor(o), k = tensor(o + 1);
+    if (q.size() == 4 && k.size() == 4)
+      f = (backward ? 8.0 : 4.0) * double(q[0]) * double(q[1]) * double(q[2]) * double(k[2]) * double(q[3]);
   } else if (name == "aten::convolution") {
     // convolution(input, weight, bias, stride, padding, dilation, transposed, output_padding, groups)
     auto x = tensor(0), w = tensor(1);
@@ -120,7 +131,7 @@ void CountingDelete(void* data) {
 }
 
 struct CountingAllocator final : c10::Allocator {
-  c10::DataPtr allocate(size_t n) const override {
+  c10::DataPtr allocate(size_t n) override {
     char* raw = static_cast<char*>(g_base->raw_allocate(n + kHeader));
     const int64_t size = int64_t(n);
     std::memcpy(raw, &size, sizeof(size));
@@ -132,6 +143,7 @@ struct CountingAllocator final : c10::Allocator {
     return {data, data, &CountingDelete, c10::Device(c10::DeviceType::CPU)};
   }
   c10::DeleterFnPtr raw_deleter() const override { return &CountingDelete; }
+  void copy_data(void* dest, const void* src, std::size_t count) const override { default_copy_data(dest, src, count); }
 };
 
 }  // namespace

@@ -76,9 +76,7 @@ torch::Tensor VitLayerImpl::forward(torch::Tensor x) {
   const int64_t B = x.size(0), L = x.size(1), D = x.size(2), dh = D / heads_;
   auto h = norm1(x);
   auto q = query(h).view({B, L, heads_, dh}), k = key(h).view({B, L, heads_, dh}), v = value(h).view({B, L, heads_, dh});
-  const auto qh = q.transpose(1, 2), kh = k.transpose(1, 2), vh = v.transpose(1, 2);
-  auto w = torch::softmax(torch::matmul(qh, kh.transpose(-2, -1)) / std::sqrt(double(dh)), -1);
-  auto attn = torch::matmul(w, vh).transpose(1, 2).reshape({B, L, D});
+  auto attn = MultiHeadAttention(q, k, v, attention_kind);  // [B, L, D]
   x = x + layer_scale1(dense(attn));
   h = norm2(x);
   if (swiglu_) {

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "model/layers.h"      // AttentionUser
 #include "proto/config.pb.h"  // pb::TokenizerConfig
 
 namespace gdlam::model {
@@ -37,7 +38,7 @@ class LayerScaleImpl : public torch::nn::Module {
 TORCH_MODULE(LayerScale);
 
 /// One ViT block: x + ls1 * attn(norm1(x)); x + ls2 * mlp(norm2(x)).
-class VitLayerImpl : public torch::nn::Module {
+class VitLayerImpl : public torch::nn::Module, public AttentionUser {
  public:
   explicit VitLayerImpl(const TokenizerArch& a);
   torch::Tensor forward(torch::Tensor x);

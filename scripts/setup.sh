@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
-# Installs the Debian 12 packages gdlam builds against (DESIGN.md section 4) and checks that
-# LibTorch runs on an optimized BLAS. Idempotent: when everything is present it only re-checks.
+# Installs what gdlam builds against (DESIGN.md section 4): Debian 12 packages, and LibTorch from
+# the pinned PyTorch wheel (the GPU machines' version) in its own virtual environment; then checks
+# that LibTorch's matmul runs at an optimized BLAS's rate. Idempotent: when everything is present
+# it only re-checks.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # package -> why it is needed
 packages=(
   build-essential cmake ninja-build pkg-config   # compiler and build system
-  libtorch-dev                # LibTorch 1.13: the model (DESIGN 5)
-  libopenblas0-openmp         # optimized BLAS: the reference BLAS libtorch-dev pulls in is ~16x slower
+  python3 python3-venv        # the virtual environment that holds the PyTorch wheel (LibTorch)
+  libopenblas-openmp-dev      # OpenBLAS, measured against the wheel's MKL (bench_matmul)
   libopenmpi-dev openmpi-bin  # coordinator <-> workers, gradient allreduce (DESIGN 2)
   libprotobuf-dev protobuf-compiler  # config schema and messages (proto/)
   libeigen3-dev               # PCA / least squares in eval
@@ -43,23 +45,36 @@ else
   echo "setup: all ${#packages[@]} Debian packages already installed"
 fi
 
-# The BLAS alternative must point at OpenBLAS, not the reference implementation.
-blas=$(readlink -f /usr/lib/x86_64-linux-gnu/libblas.so.3 || true)
-case "$blas" in
-  *openblas*) ;;
-  *) echo "setup: libblas.so.3 resolves to '$blas', switching the alternative to OpenBLAS"
-     update-alternatives --set libblas.so.3-x86_64-linux-gnu /usr/lib/x86_64-linux-gnu/openblas-openmp/libblas.so.3 ;;
-esac
+# LibTorch: the PyPI wheel of PyTorch carries the official LibTorch (headers, CMake config, CPU and
+# CUDA libraries, and the CUDA runtime libraries as its dependencies). Pinned to the GPU machines'
+# version so that one code base builds on both. GDLAM_TORCH_VENV moves it (cmake: same variable).
+torch_version=2.11.0
+venv=${GDLAM_TORCH_VENV:-/opt/gdlam/torch-$torch_version}
+marker="$venv/.gdlam-torch-$torch_version"
+if [ ! -f "$marker" ]; then
+  echo "setup: installing PyTorch $torch_version (LibTorch) into $venv (about 4.5 GB, once)"
+  py=/usr/bin/python3
+  [ -x "$py" ] || py=$(command -v python3)
+  mkdir -p "$(dirname "$venv")"
+  [ -x "$venv/bin/pip" ] || "$py" -m venv "$venv" || { echo "setup: FAILED: could not create the virtual environment $venv" >&2; exit 1; }
+  "$venv/bin/pip" install -q --disable-pip-version-check "torch==$torch_version" >/tmp/gdlam-pip.log 2>&1 || {
+    tail -n 20 /tmp/gdlam-pip.log >&2
+    echo "setup: FAILED: pip could not install torch==$torch_version (full log: /tmp/gdlam-pip.log)" >&2; exit 1; }
+  touch "$marker"
+  echo "setup: PyTorch $torch_version installed"
+fi
+torch_prefix=$(ls -d "$venv"/lib/python3*/site-packages/torch | head -n 1)
 
 # Measure what LibTorch actually gets: a 512x512 float matmul on one thread must reach 20 GFLOP/s
-# (reference BLAS: about 5). The probe is compiled once (LibTorch headers are slow) and cached.
+# (a reference BLAS: about 5). The probe is compiled once (LibTorch headers are slow) and cached.
 probe_dir=build/setup
 probe="$probe_dir/blas_probe"
-if [ ! -x "$probe" ] || [ scripts/blas_probe.cpp -nt "$probe" ]; then
+if [ ! -x "$probe" ] || [ scripts/blas_probe.cpp -nt "$probe" ] || [ "$marker" -nt "$probe" ]; then
   echo "setup: compiling the BLAS probe against LibTorch (once, about a minute)"
   mkdir -p "$probe_dir"
-  g++ -std=c++17 -O2 scripts/blas_probe.cpp -o "$probe.tmp" \
-    -I/usr/include/torch/csrc/api/include -ltorch -ltorch_cpu -lc10 -Wl,--no-as-needed
+  g++ -std=c++17 -O2 -D_GLIBCXX_USE_CXX11_ABI=1 scripts/blas_probe.cpp -o "$probe.tmp" \
+    -isystem "$torch_prefix/include" -isystem "$torch_prefix/include/torch/csrc/api/include" \
+    -L"$torch_prefix/lib" -Wl,-rpath,"$torch_prefix/lib" -Wl,--no-as-needed -ltorch -ltorch_cpu -lc10
   mv "$probe.tmp" "$probe"
 fi
 # The machine is shared: a busy neighbour can halve one measurement, so take the best of three.
@@ -67,5 +82,5 @@ for attempt in 1 2 3; do
   "$probe" 20 && exit 0
   [ $attempt -lt 3 ] && { echo "setup: retrying the BLAS measurement (the machine may be busy)"; sleep 2; }
 done
-echo "setup: FAILED: LibTorch matmul stays below 20 GFLOP/s on one thread; is libopenblas0-openmp the active libblas.so.3? (update-alternatives --display libblas.so.3-x86_64-linux-gnu)" >&2
+echo "setup: FAILED: LibTorch matmul stays below 20 GFLOP/s on one thread (see the BLAS it reports above)" >&2
 exit 1

@@ -63,3 +63,11 @@ foreach(case checkpoint mpi codes encode badinput flip diagnose study sources)
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/eval_${case})
   set_tests_properties(eval_${case} PROPERTIES RUN_SERIAL TRUE TIMEOUT 300)
 endforeach()
+
+# The CUDA code path against the CPU (tests/test_cuda.cpp): compiled wherever the CUDA code is,
+# skipped with one line where no GPU is visible.
+if(GDLAM_CUDA)
+  gdlam_test(test_cuda SOURCES test_cuda.cpp DEPS gdlam_worker gdlam_coordinator gdlam_data gdlam_model gdlam_config)
+  gdlam_use_torch(test_cuda)
+  target_compile_definitions(test_cuda PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()

@@ -3,6 +3,7 @@
 // and both tokenizer kinds, and gradient flow on the smoke config.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
 #include <map>
 
@@ -163,7 +164,7 @@ TEST(Model, BatchedGroupCrossAttentionMatchesALoopOverGroups) {
     auto q = ca->query(x).view({B, P, H, dh});
     auto k = torch::matmul(a.select(1, g), ca->wk[g]).view({B, T, H, dh});
     auto v = (torch::matmul(a.select(1, g), ca->wv[g]) + ca->bv[g]).view({B, T, H, dh});
-    auto ref = ca->out(MultiHeadAttention(q, k, v));
+    auto ref = ca->out(MultiHeadAttention(q, k, v, AttentionKind::kMath));
     worst = std::max(worst, (fast.select(1, g) - ref).abs().max().item<double>());
   }
   std::printf("batched vs per-group loop: largest difference %.3g\n", worst);
@@ -440,6 +441,71 @@ TEST(Model, CodeDiagnosticsSpreadIsZeroForOneCodeAndNearOneForRandomCodes) {
   d = CodeDiagnostics(random);
   m = std::map<std::string, double>(d.begin(), d.end());
   EXPECT_NEAR(m["code_spread"], 1.0, 0.01);  // E|mean of n unit vectors|^2 = 1/n
+}
+
+TEST(Attention, FusedMatchesMathForwardAndBackward) {
+  // model.attention: the fused kernel and matmul-softmax-matmul agree within float32 rounding,
+  // output and the three input gradients, at the model's attention shapes [B, H, Lq, Lk, dh]:
+  // the 16x16 grid's self-attention, 8 queries into a two-frame memory, a 2-token group's keys.
+  // Bound: each output is a softmax-weighted sum over Lk keys and each key's gradient a sum over
+  // Lq queries, so rounding grows at most like max(Lq, Lk) float roundings (2^-24) of the
+  // largest term; the measured differences are far below it.
+  const std::vector<std::array<int64_t, 5>> shapes = {{2, 4, 256, 256, 16}, {2, 4, 8, 512, 32}, {3, 2, 256, 2, 32}};
+  for (const auto& [B, H, Lq, Lk, dh] : shapes) {
+    torch::manual_seed(int(Lq + Lk));
+    const auto q0 = torch::randn({B, H, Lq, dh}), k0 = torch::randn({B, H, Lk, dh}), v0 = torch::randn({B, H, Lk, dh});
+    const auto go = torch::randn({B, H, Lq, dh});
+    std::vector<std::vector<torch::Tensor>> got;
+    for (auto kind : {AttentionKind::kFused, AttentionKind::kMath}) {
+      auto q = q0.clone().requires_grad_(true), k = k0.clone().requires_grad_(true), v = v0.clone().requires_grad_(true);
+      auto o = ScaledDotProductAttention(q, k, v, kind);
+      auto g = torch::autograd::grad({o}, {q, k, v}, {go});
+      got.push_back({o.detach(), g[0], g[1], g[2]});
+    }
+    const char* what[] = {"output", "dq", "dk", "dv"};
+    for (int i = 0; i < 4; ++i) {
+      const double scale = got[1][i].abs().max().item<double>();
+      const double diff = (got[0][i] - got[1][i]).abs().max().item<double>();
+      const double bound = double(std::max(Lq, Lk)) * std::ldexp(1.0, -24) * 8 * scale;
+      std::printf("attention [%ld, %ld, %ld, %ld, %ld] %s: fused - math %.3g (largest %.3g, bound %.3g)\n", long(B),
+                  long(H), long(Lq), long(Lk), long(dh), what[i], diff, scale, bound);
+      EXPECT_LE(diff, bound) << what[i] << " at Lq " << Lq << ", Lk " << Lk;
+    }
+  }
+}
+
+TEST(Attention, WholeModelLossIsTheSameWithEitherKind) {
+  // Every attention of the model follows model.attention (SetAttentionKind), and the loss and
+  // every gradient agree within float32 rounding of the model's sums.
+  const auto x_t = Images(2, 64, 11), x_t1 = Images(2, 64, 12);
+  torch::manual_seed(4);
+  const StepNoise noise{torch::randn({2, 4, 1, 32}), torch::rand({2}), {}};
+  std::vector<double> loss;
+  std::vector<std::map<std::string, torch::Tensor>> grads;
+  for (const char* kind : {"FUSED", "MATH"}) {
+    torch::manual_seed(7);
+    GdlamModel m(Smoke({std::string("model.attention=") + kind}));
+    int users = 0;
+    for (const auto& sub : m->modules()) {
+      if (auto* u = dynamic_cast<AttentionUser*>(sub.get())) {
+        ++users;
+        EXPECT_EQ(u->attention_kind, kind[0] == 'F' ? AttentionKind::kFused : AttentionKind::kMath);
+      }
+    }
+    EXPECT_GT(users, 10);
+    m->train();
+    auto out = m->Forward(x_t, x_t1, AllTermsOn(), 0.5, noise);
+    out.loss.total.backward();
+    loss.push_back(Scalar(out.loss.total));
+    std::map<std::string, torch::Tensor> g;
+    for (const auto& p : m->named_parameters())
+      if (p.value().requires_grad() && p.value().grad().defined()) g[p.key()] = p.value().grad().clone();
+    grads.push_back(std::move(g));
+  }
+  EXPECT_NEAR(loss[0], loss[1], 1e-5 * std::abs(loss[1]));
+  double scale = 0;
+  for (const auto& [name, g] : grads[1]) scale = std::max(scale, g.abs().max().item<double>());
+  for (const auto& [name, g] : grads[1]) EXPECT_LE((grads[0].at(name) - g).abs().max().item<double>(), 1e-5 * scale) << name;
 }
 
 TEST(Model, TwoHalfBatchesGiveTheGradientOfTheWholeBatch) {

@@ -17,6 +17,8 @@ class LocalCommunicator final : public Communicator {
  public:
   int rank() const override { return 0; }
   int size() const override { return 1; }
+  int local_rank() const override { return 0; }
+  int local_size() const override { return 1; }
   void Broadcast(float*, size_t, int) override {}
   void AllreduceSum(float*, size_t) override {}
   double AllreduceMax(double v) override { return v; }
@@ -36,9 +38,17 @@ class MpiCommunicator final : public Communicator {
   explicit MpiCommunicator(MPI_Comm comm) : comm_(comm) {
     MPI_CHECK(MPI_Comm_rank(comm_, &rank_));
     MPI_CHECK(MPI_Comm_size(comm_, &size_));
+    // The workers that share this host's memory (so its GPUs), ranked as in comm.
+    MPI_Comm local;
+    MPI_CHECK(MPI_Comm_split_type(comm_, MPI_COMM_TYPE_SHARED, rank_, MPI_INFO_NULL, &local));
+    MPI_CHECK(MPI_Comm_rank(local, &local_rank_));
+    MPI_CHECK(MPI_Comm_size(local, &local_size_));
+    MPI_CHECK(MPI_Comm_free(&local));
   }
   int rank() const override { return rank_; }
   int size() const override { return size_; }
+  int local_rank() const override { return local_rank_; }
+  int local_size() const override { return local_size_; }
   void Broadcast(float* data, size_t n, int root) override {
     for (size_t off = 0; off < n; off += kChunk)
       MPI_CHECK(MPI_Bcast(data + off, int(std::min(kChunk, n - off)), MPI_FLOAT, root, comm_));
@@ -110,7 +120,7 @@ class MpiCommunicator final : public Communicator {
   static constexpr size_t kChunk = size_t(1) << 28;  // MPI counts are int
   static constexpr size_t kPiece = size_t(1) << 20;  // 4 MB of floats
   MPI_Comm comm_;
-  int rank_ = 0, size_ = 1;
+  int rank_ = 0, size_ = 1, local_rank_ = 0, local_size_ = 1;
   std::vector<std::vector<MPI_Request>> handles_;  // [handle][piece]
   std::deque<std::vector<int>> displs_, counts_;   // all-gather arguments until completion (stable addresses)
 };

@@ -15,6 +15,10 @@ class Communicator {
   virtual ~Communicator() = default;
   virtual int rank() const = 0;  // worker index 0..W-1
   virtual int size() const = 0;  // W
+  /// This worker's index among the workers on its host, and how many share that host (the
+  /// GPU a worker takes, model/device.h).
+  virtual int local_rank() const = 0;
+  virtual int local_size() const = 0;
   virtual void Broadcast(float* data, size_t n, int root) = 0;
   virtual void AllreduceSum(float* data, size_t n) = 0;
   virtual double AllreduceMax(double v) = 0;

@@ -66,7 +66,7 @@ PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const 
           store.ReadFrame(e, t0b + i, rgb.data());
           data::NormalizeFrame(rgb.data(), S, S, cfg.data().normalize(), px + size_t(i) * 3 * plane);
         }
-        parts.push_back(m->Tokenize(x));
+        parts.push_back(m->Tokenize(x.to(o.device)).cpu());
         sum.frames += n;
         progress.Update(double(sum.frames));
       }

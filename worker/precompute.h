@@ -20,6 +20,7 @@ struct PrecomputeOptions {
   bool float32 = false;  // float16 by default
   int batch = 16;        // frames per tokenizer call (fixed, so a rerun computes the same values)
   int rank = 0, world = 1;
+  torch::Device device{torch::kCPU};  // where the tokenizer runs (--device); the shards are the same format
 };
 
 struct PrecomputeSummary {

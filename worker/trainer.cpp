@@ -35,12 +35,16 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
     : cfg_(cfg), comm_(comm) {
   const int W = comm->size();
   const int per_worker = cfg.train().batch_size() / W;
-  // The CUDA path (cuda:local_rank, pinned host buffers for the buckets) is not built: Debian's
-  // LibTorch is CPU-only, so it could be neither compiled nor tested here.
-  GDLAM_CHECK(cfg.model().device() == "cpu", "model.device = '{}': this build trains on the CPU only (the CUDA path is "
-              "not built; Debian's LibTorch has no CUDA)", cfg.model().device());
+  device_ = model::ChooseWorkerDevice(cfg.train().device(), comm->local_rank(), comm->local_size());
+  // The gradient buckets and the sharded optimizer live in host memory (MPI reads them); a GPU
+  // run stages its gradients there. The sharded update on a GPU comes with NCCL, not here.
+  GDLAM_CHECK(!(device_.is_cuda() && cfg.train().optimizer_sharding()),
+              "train.optimizer_sharding on a GPU ({}) is not built yet: train replicated (the default) or on the CPU",
+              device_.str());
   torch::manual_seed(int64_t(cfg.train().seed()));  // identical initial model on every worker
-  model_ = model::GdlamModel(cfg, weights);
+  model_ = model::GdlamModel(cfg, weights);  // built on the CPU: the same bits whatever the device
+  model_->to(device_);
+  timer_ = std::make_unique<model::StepTimer>(device_);
   model_->train();
   std::vector<torch::Tensor> params, frozen;
   for (auto& item : model_->named_parameters()) {
@@ -87,7 +91,15 @@ void Trainer::SyncParameters() {
   GDLAM_CHECK(lo == hi, "workers built different models ({} vs {} trainable parameters): they must share one config",
               lo, hi);
   torch::NoGradGuard no_grad;
-  for (auto& [n, p] : trainable_) comm_->Broadcast(p.data_ptr<float>(), size_t(p.numel()), 0);
+  for (auto& [n, p] : trainable_) {
+    if (p.is_cpu()) {
+      comm_->Broadcast(p.data_ptr<float>(), size_t(p.numel()), 0);
+    } else {  // through host memory: MPI reads host pointers
+      auto host = p.cpu();
+      comm_->Broadcast(host.data_ptr<float>(), size_t(host.numel()), 0);
+      p.copy_(host);
+    }
+  }
   std::vector<torch::Tensor> all;
   for (auto& [n, p] : trainable_) all.push_back(p);
   const double crc = double(checkpoints::TensorsCrc(all)), tok = double(tokenizer_crc_);
@@ -107,7 +119,8 @@ model::StepNoise Trainer::Noise(const data::Batch& b) const {
     eps.push_back(at::randn({N, T, d}, gen, torch::TensorOptions().dtype(torch::kFloat)));
     u.push_back(at::rand({1}, gen, torch::TensorOptions().dtype(torch::kFloat)));
   }
-  model::StepNoise noise{torch::stack(eps), torch::cat(u), {}};
+  // Drawn on the CPU and copied: a CPU run and a GPU run see the same noise.
+  model::StepNoise noise{torch::stack(eps).to(device_), torch::cat(u).to(device_), {}};
   // train.oracle_code: the pair's true action or factors (a diagnostic, config.proto).
   const auto oracle = cfg_.train().oracle_code();
   if (oracle != pb::TrainConfig::OFF) {
@@ -117,7 +130,7 @@ model::StepNoise Trainer::Noise(const data::Batch& b) const {
                 "train.oracle_code = {}: the training data ({}) have no {} per pair", action ? "ACTION" : "FACTORS",
                 cfg_.data().sources_size() ? "data.sources" : cfg_.data().path(),
                 action ? "common actions" : "ground-truth factors (synthetic data only)");
-    noise.oracle = torch::from_blob(const_cast<float*>(v.data()), {b.size, int64_t(v.size()) / b.size}, torch::kFloat).clone();
+    noise.oracle = torch::from_blob(const_cast<float*>(v.data()), {b.size, int64_t(v.size()) / b.size}, torch::kFloat).clone().to(device_);
   }
   return noise;
 }
@@ -131,12 +144,15 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   GDLAM_ASSERT(int64_t(batch.step) == plan.step(), "loader at step {}, plan at {}", batch.step, plan.step());
   r.set_data_s(Since(t0));
   const int64_t B = batch.size, S = batch.height, accum = cfg_.train().grad_accum(), micro = B / accum;
-  auto x_t = torch::from_blob(const_cast<float*>(batch.x_t.data()), {B, 3, S, S}, torch::kFloat);
-  auto x_t1 = torch::from_blob(const_cast<float*>(batch.x_t1.data()), {B, 3, S, S}, torch::kFloat);
+  // The loader's host floats, copied to the device (a no-op on the CPU).
+  const auto input = [&](const std::vector<float>& v, std::vector<int64_t> shape) {
+    return torch::from_blob(const_cast<float*>(v.data()), shape, torch::kFloat).to(device_);
+  };
+  auto x_t = input(batch.x_t, {B, 3, S, S}), x_t1 = input(batch.x_t1, {B, 3, S, S});
   torch::Tensor u_t, u_t1;  // cached tokenizer tokens [B, P, D] (data.feature_cache)
   if (cache_) {
-    u_t = torch::from_blob(const_cast<float*>(batch.u_t.data()), {B, cache_->tokens(), cache_->dim()}, torch::kFloat);
-    u_t1 = torch::from_blob(const_cast<float*>(batch.u_t1.data()), {B, cache_->tokens(), cache_->dim()}, torch::kFloat);
+    u_t = input(batch.u_t, {B, cache_->tokens(), cache_->dim()});
+    u_t1 = input(batch.u_t1, {B, cache_->tokens(), cache_->dim()});
   }
   const auto noise = Noise(batch);
   model::LossWeights w;
@@ -153,46 +169,70 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
     if (p.grad().defined()) p.mutable_grad().zero_();
     else p.mutable_grad() = torch::zeros_like(p);
   }
-  double fwd = 0, bwd = 0;
-  std::map<std::string, double> sums, diag;
-  std::vector<double> kl_groups(size_t(cfg_.model().num_groups()), 0.0);
+  // The logged scalars stay on the device until one copy after backward: a GPU step then reads
+  // the host once. Each is summed in double over the micro-batches, as the host sums were.
+  static const char* const kTerms[] = {"total", "rec", "pixel_mse", "pixel_lpips", "anchor", "latent_mse",
+                                       "latent_cos", "kl", "mx", "gs", "ge", "orth"};
+  constexpr int kForward = 0, kBackward = 1;
+  timer_->Reset();
+  torch::Tensor scalars;  // [terms | kl per group | diagnostics], double
+  std::vector<std::string> diag_names;
   for (int64_t k = 0; k < accum; ++k) {
-    auto t = Clock::now();
+    timer_->Begin(kForward);
     const auto sl = [&](const torch::Tensor& x) { return x.narrow(0, k * micro, micro); };
     auto out = model_->Forward(sl(x_t), sl(x_t1), w, plan.anti_leak_p(),
                                {sl(noise.eps), sl(noise.anti_leak), noise.oracle.defined() ? sl(noise.oracle) : torch::Tensor()},
                                cache_ ? sl(u_t) : torch::Tensor(), cache_ ? sl(u_t1) : torch::Tensor());
-    for (const auto& [name, v] : model::CodeDiagnostics(out.latents)) diag[name] += v / double(accum);
-    fwd += Since(t);
     const auto& L = out.loss;
-    for (const auto& [name, v] : std::vector<std::pair<const char*, torch::Tensor>>{
-             {"total", L.total}, {"rec", L.rec}, {"pixel_mse", L.pixel_mse}, {"pixel_lpips", L.pixel_lpips},
-             {"anchor", L.anchor}, {"latent_mse", L.latent_mse}, {"latent_cos", L.latent_cos}, {"kl", L.kl},
-             {"mx", L.mx}, {"gs", L.gs}, {"ge", L.ge}, {"orth", L.orth}})
-      sums[name] += v.item<double>() / double(accum);
-    for (size_t g = 0; g < kl_groups.size(); ++g) kl_groups[g] += L.kl_per_group[int64_t(g)].item<double>() / double(accum);
-    t = Clock::now();
+    std::vector<torch::Tensor> parts;
+    for (const auto& v : {L.total, L.rec, L.pixel_mse, L.pixel_lpips, L.anchor, L.latent_mse, L.latent_cos, L.kl, L.mx,
+                          L.gs, L.ge, L.orth})
+      parts.push_back(v.detach().reshape({1}));
+    parts.push_back(L.kl_per_group.detach().reshape({-1}));
+    diag_names.clear();
+    for (const auto& [name, v] : model::CodeDiagnosticTensors(out.latents)) {
+      diag_names.push_back(name);
+      parts.push_back(v.reshape({1}));
+    }
+    auto these = torch::cat(parts).to(torch::kDouble) / double(accum);
+    scalars = k == 0 ? these : scalars + these;
+    timer_->End(kForward);
+    timer_->Begin(kBackward);
     buckets_->BeginBackward(k == accum - 1);  // gradient accumulation: communicate on the last
     auto objective = L.total / double(accum);
-    if (InjectNonFinite(comm_->rank(), plan.step())) {
-      objective = objective * std::numeric_limits<float>::quiet_NaN();
-      sums["total"] = std::numeric_limits<double>::quiet_NaN();
-    }
+    if (InjectNonFinite(comm_->rank(), plan.step())) objective = objective * std::numeric_limits<float>::quiet_NaN();
     objective.backward();
-    bwd += Since(t);
+    timer_->End(kBackward);
   }
   t0 = Clock::now();
   const double exposed = buckets_->FinishBackward();
   r.set_comm_exposed_s(exposed);
   r.set_comm_total_s(buckets_->comm_total_s());
-  r.set_forward_s(fwd);
-  r.set_backward_s(bwd);
 
   t0 = Clock::now();
+  // Replicated: each parameter's squared gradient norm (a float sum) goes into the same one copy
+  // and is added in double on the host, in parameter order.
+  std::vector<torch::Tensor> host_parts = {scalars};
+  if (!sharded_) {
+    std::vector<torch::Tensor> sq_each;
+    for (auto& [n, p] : trainable_) sq_each.push_back(p.grad().pow(2).sum().reshape({1}));
+    host_parts.push_back(torch::cat(sq_each).to(torch::kDouble));
+  }
+  const auto host = torch::cat(host_parts).cpu();  // the step's one host read
+  const double* hv = host.data_ptr<double>();
+  std::map<std::string, double> sums;
+  const size_t n_terms = sizeof(kTerms) / sizeof(kTerms[0]), G = size_t(cfg_.model().num_groups());
+  for (size_t i = 0; i < n_terms; ++i) sums[kTerms[i]] = hv[i];
+  if (InjectNonFinite(comm_->rank(), plan.step())) sums["total"] = std::numeric_limits<double>::quiet_NaN();
+  std::vector<double> kl_groups(hv + n_terms, hv + n_terms + G);
+  std::map<std::string, double> diag;
+  for (size_t i = 0; i < diag_names.size(); ++i) diag[diag_names[i]] = hv[n_terms + G + i];
+  r.set_forward_s(timer_->Elapsed(kForward));
+  r.set_backward_s(timer_->Elapsed(kBackward));
   double sq = 0;
   if (sharded_) sq = sharded_->GradSquaredNorm();
   else
-    for (auto& [n, p] : trainable_) sq += p.grad().pow(2).sum().item<double>();
+    for (size_t i = 0; i < trainable_.size(); ++i) sq += hv[n_terms + G + diag_names.size() + i];
   const double norm = std::sqrt(sq);
   r.set_grad_norm(norm);
   // Skip together: one small allreduce decides for every worker (gradients are identical after

@@ -9,6 +9,7 @@
 
 #include "data/mixture.h"         // Mixture
 #include "data/pair_loader.h"     // PairLoader, LoaderState
+#include "model/device.h"         // StepTimer
 #include "model/gdlam_model.h"    // GdlamModel
 #include "proto/config.pb.h"      // pb::Config
 #include "proto/messages.pb.h"    // pb::StepPlan, pb::StepReport
@@ -21,8 +22,9 @@ namespace gdlam::worker {
 
 class Trainer {
  public:
-  /// Builds the model (same seed on every worker), the loader at `start`, the optimizer and the
-  /// gradient buckets.
+  /// Builds the model on the CPU (same seed on every worker, so the same bits), moves it to the
+  /// worker's device (train.device), then the loader at `start`, the optimizer and the gradient
+  /// buckets.
   Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::Mixture& sources,
           data::LoaderState start);
   /// Worker 0's parameters to everyone, then a checksum check that all workers hold the same.
@@ -36,6 +38,7 @@ class Trainer {
   /// CRC-32C of the frozen tokenizer's weights (checkpoints do not store them; they check them).
   uint32_t tokenizer_crc() const { return tokenizer_crc_; }
   model::GdlamModel& model() { return model_; }
+  torch::Device device() const { return device_; }
   const std::vector<std::pair<std::string, torch::Tensor>>& trainable() const { return trainable_; }
   /// Bytes of AdamW moments this worker holds (8 per parameter, or its shard's).
   size_t optimizer_state_bytes() const;
@@ -44,6 +47,7 @@ class Trainer {
   model::StepNoise Noise(const data::Batch& b) const;
   pb::Config cfg_;
   Communicator* comm_;
+  torch::Device device_{torch::kCPU};
   model::GdlamModel model_{nullptr};
   std::vector<std::pair<std::string, torch::Tensor>> trainable_;  // [param]
   std::unique_ptr<AdamW> adamw_;           // replicated (the reference), or
@@ -51,6 +55,7 @@ class Trainer {
   std::unique_ptr<GradBuckets> buckets_;
   std::unique_ptr<data::FeatureCache> cache_;  // data.feature_cache, before loader_ (which reads it)
   std::unique_ptr<data::PairLoader> loader_;
+  std::unique_ptr<model::StepTimer> timer_;  // forward and backward seconds of a step
   uint32_t tokenizer_crc_ = 0;
 };
 

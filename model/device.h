@@ -1,0 +1,47 @@
+// Which device a process computes on (train.device, --device), and step timing that is right on
+// both: wall clock on the CPU, CUDA events on a GPU (whose work runs asynchronously).
+#pragma once
+
+#include <torch/torch.h>
+
+#include <memory>
+#include <string>
+
+#include "proto/config.pb.h"  // pb::TrainConfig::Device
+
+namespace gdlam::model {
+
+/// CUDA devices this process sees: 0 without a GPU, and in a build without the CUDA code path.
+int CudaDeviceCount();
+/// True when this build has the CUDA code path (GDLAM_CUDA).
+bool BuiltWithCuda();
+
+/// The device for a worker: AUTO is CUDA where this host has a GPU, else the CPU. On CUDA the
+/// worker takes GPU `local_rank` (its index among the workers on this host) and makes it current
+/// before any other CUDA call; more workers on a host than GPUs is an error naming both counts.
+torch::Device ChooseWorkerDevice(pb::TrainConfig::Device want, int local_rank, int local_size);
+
+/// A --device flag: "auto", "cpu", "cuda" or "cuda:N". Unknown names and a CUDA device that is
+/// not there are UserErrors naming the flag.
+torch::Device ParseDeviceFlag(const std::string& flag);
+
+/// Seconds between marks of one step. On the CPU, wall clock. On a GPU, events recorded on the
+/// current stream: Elapsed() synchronises with the last mark, so call it once per step, after
+/// the step's one host read has synchronised anyway.
+class StepTimer {
+ public:
+  explicit StepTimer(torch::Device device);
+  ~StepTimer();
+  /// Starts interval `i` (0..3) now; End(i) closes it.
+  void Begin(int i);
+  void End(int i);
+  /// Seconds in interval i (summed over its Begin/End pairs since Reset).
+  double Elapsed(int i);
+  void Reset();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace gdlam::model

@@ -1,0 +1,200 @@
+// The CUDA code path against the CPU, TF32 off so both compute in float32: every module's
+// forward and backward, 20 training steps, checkpoints across devices. Built wherever the CUDA
+// code is (GDLAM_CUDA); without a GPU each test skips with one line saying so.
+#include <gtest/gtest.h>
+
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <map>
+
+#include <unistd.h>  // getpid
+
+#include "config/config.h"          // config::Load
+#include "coordinator/schedule.h"   // PlanStep
+#include "data/episode_store.h"     // EpisodeStore
+#include "data/feature_cache.h"     // FeatureCache
+#include "data/mixture.h"           // Mixture
+#include "data/synth_world.h"       // WriteSynthDataset
+#include "model/device.h"           // CudaDeviceCount
+#include "model/gdlam_model.h"      // GdlamModel
+#include "worker/communicator.h"    // MakeLocalCommunicator
+#include "worker/precompute.h"      // Precompute, FeatureIdentityOf
+#include "worker/trainer.h"         // Trainer
+
+namespace gdlam {
+namespace {
+
+namespace fs = std::filesystem;
+const std::string kSrc = GDLAM_SOURCE_DIR;
+
+pb::Config Smoke(const std::vector<std::string>& overrides = {}) {
+  return config::Load(kSrc + "/configs/smoke.pbtxt", overrides);
+}
+
+// Largest |a - b| relative to the largest |b|.
+double RelDiff(const torch::Tensor& a, const torch::Tensor& b) {
+  const double scale = b.abs().max().item<double>();
+  return (a.cpu() - b.cpu()).abs().max().item<double>() / (scale > 0 ? scale : 1.0);
+}
+
+class Cuda : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (model::CudaDeviceCount() == 0)
+      GTEST_SKIP() << (model::BuiltWithCuda() ? "no GPU visible (CUDA reports 0 devices): the CUDA tests need one "
+                                                "(scripts/gpu_check.sh on a GPU machine)"
+                                              : "built without the CUDA code path (GDLAM_CUDA=OFF)");
+    at::globalContext().setAllowTF32CuBLAS(false);
+    at::globalContext().setAllowTF32CuDNN(false);
+  }
+};
+
+TEST_F(Cuda, EveryModuleForwardAndBackwardMatchesTheCpu) {
+  const torch::Device gpu(torch::kCUDA, 0);
+  torch::manual_seed(5);
+  const auto x_t = torch::rand({2, 3, 64, 64}), x_t1 = torch::rand({2, 3, 64, 64});
+  const model::StepNoise noise{torch::randn({2, 4, 1, 32}), torch::rand({2}), {}};
+  model::LossWeights w;
+  w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
+  std::map<std::string, torch::Tensor> out[2], grads[2];
+  for (int on_gpu = 0; on_gpu < 2; ++on_gpu) {
+    torch::manual_seed(7);
+    model::GdlamModel m(Smoke());  // built on the CPU, then moved: the same initial bits
+    const torch::Device dev = on_gpu ? gpu : torch::Device(torch::kCPU);
+    m->to(dev);
+    m->train();
+    const auto to = [&](const torch::Tensor& t) { return t.to(dev); };
+    out[on_gpu]["tokenizer"] = m->tokenizer->forward(to(x_t) * 2 - 1).detach();
+    auto o = m->Forward(to(x_t), to(x_t1), w, 0.5, {to(noise.eps), to(noise.anti_leak), {}});
+    const auto& L = o.loss;
+    out[on_gpu]["loss.total"] = L.total.detach(), out[on_gpu]["loss.rec"] = L.rec.detach();
+    out[on_gpu]["loss.kl"] = L.kl.detach(), out[on_gpu]["loss.mx"] = L.mx.detach();
+    out[on_gpu]["latents.mu"] = o.latents.mu.detach();
+    L.total.backward();
+    for (const auto& p : m->named_parameters())
+      if (p.value().requires_grad() && p.value().grad().defined()) grads[on_gpu][p.key()] = p.value().grad().cpu();
+  }
+  for (const auto& [name, ref] : out[0]) {
+    const double d = RelDiff(out[1][name], ref);
+    std::printf("%-24s GPU vs CPU relative difference %.3g\n", name.c_str(), d);
+    EXPECT_LE(d, 1e-4) << name;
+  }
+  // Per module: the gradients relative to the module's largest (a single tensor can be a
+  // near-cancellation of several loss terms, where float rounding is all that is left).
+  std::map<std::string, double> scale, worst;
+  for (const auto& [name, g] : grads[0]) {
+    const std::string module = name.substr(0, name.find('.'));
+    scale[module] = std::max(scale[module], g.abs().max().item<double>());
+  }
+  ASSERT_EQ(grads[0].size(), grads[1].size());
+  for (const auto& [name, g] : grads[0]) {
+    const std::string module = name.substr(0, name.find('.'));
+    worst[module] = std::max(worst[module], (grads[1].at(name) - g).abs().max().item<double>() / scale[module]);
+  }
+  for (const auto& [module, d] : worst) {
+    std::printf("%-24s gradients GPU vs CPU relative difference %.3g\n", module.c_str(), d);
+    EXPECT_LE(d, 1e-4) << module;
+  }
+}
+
+class CudaTraining : public Cuda {
+ protected:
+  void SetUp() override {
+    Cuda::SetUp();
+    if (IsSkipped()) return;
+    root_ = fs::temp_directory_path() / ("gdlam_cuda_" + std::to_string(::getpid()));
+    fs::remove_all(root_);
+    data_ = (root_ / "data").string();
+    auto cfg = Config("CPU");
+    data::WriteSynthDataset(cfg, data_, data::SynthSplit::kId);
+  }
+  void TearDown() override {
+    if (!root_.empty()) fs::remove_all(root_);
+  }
+  pb::Config Config(const std::string& device) const {
+    return Smoke({"synth.num_episodes=6", "synth.episode_length=8", "data.path=" + data_, "train.batch_size=4",
+                  "train.steps=20", "train.device=" + device});
+  }
+  std::unique_ptr<worker::Trainer> MakeTrainer(const std::string& device) {
+    cfg_ = Config(device);
+    sources_ = data::Mixture::Open(cfg_.data());
+    return std::make_unique<worker::Trainer>(cfg_, "", comm_.get(), *sources_, data::LoaderState{cfg_.train().seed(), 0, 0});
+  }
+  fs::path root_;
+  std::string data_;
+  pb::Config cfg_;
+  std::unique_ptr<worker::Communicator> comm_ = worker::MakeLocalCommunicator();
+  std::unique_ptr<data::Mixture> sources_;
+};
+
+TEST_F(CudaTraining, TwentyStepsFollowTheCpu) {
+  std::vector<double> loss[2];
+  for (int on_gpu = 0; on_gpu < 2; ++on_gpu) {
+    auto t = MakeTrainer(on_gpu ? "CUDA" : "CPU");
+    EXPECT_EQ(t->device().is_cuda(), bool(on_gpu));
+    t->SyncParameters();
+    for (int64_t s = 0; s < 20; ++s) loss[on_gpu].push_back(t->Step(coordinator::PlanStep(cfg_, s)).total());
+  }
+  for (size_t s = 0; s < loss[0].size(); ++s) {
+    std::printf("step %2zu: loss CPU %.7f GPU %.7f\n", s, loss[0][s], loss[1][s]);
+    EXPECT_NEAR(loss[1][s], loss[0][s], 1e-4 * std::abs(loss[0][s])) << "step " << s;
+  }
+}
+
+TEST_F(CudaTraining, CheckpointsMoveBetweenDevicesBitForBit) {
+  const auto same = [](worker::Trainer& a, worker::Trainer& b) {
+    ASSERT_EQ(a.trainable().size(), b.trainable().size());
+    for (size_t i = 0; i < a.trainable().size(); ++i)
+      ASSERT_TRUE(torch::equal(a.trainable()[i].second.cpu(), b.trainable()[i].second.cpu())) << a.trainable()[i].first;
+  };
+  auto gpu = MakeTrainer("CUDA");
+  for (int64_t s = 0; s < 3; ++s) gpu->Step(coordinator::PlanStep(cfg_, s));
+  const std::string a = (root_ / "from_gpu").string(), b = (root_ / "from_cpu").string();
+  fs::create_directories(a), fs::create_directories(b);
+  gpu->Save(a, true);
+  auto cpu = MakeTrainer("CPU");
+  cpu->Load(a);
+  same(*gpu, *cpu);
+  cpu->Step(coordinator::PlanStep(cfg_, 3));  // moves on from there on the CPU, then back onto the GPU
+  cpu->Save(b, true);
+  auto again = MakeTrainer("CUDA");
+  again->Load(b);
+  same(*cpu, *again);
+  EXPECT_TRUE(again->trainable()[0].second.is_cuda());
+}
+
+TEST_F(CudaTraining, PrecomputeOnTheGpuIsTheCpusWithinFloat16Rounding) {
+  // gdlam precompute --device cuda: the same shards as on the CPU, every token within the
+  // float16 storage rounding (2^-11 of the value) plus float32 rounding of the tokenizer.
+  cfg_ = Config("CPU");
+  const auto store = data::EpisodeStore::Open(data_);
+  std::vector<float> tokens[2];
+  for (int on_gpu = 0; on_gpu < 2; ++on_gpu) {
+    torch::manual_seed(int64_t(cfg_.train().seed()));
+    model::GdlamModel m(cfg_);
+    const torch::Device dev = on_gpu ? torch::Device(torch::kCUDA, 0) : torch::Device(torch::kCPU);
+    m->to(dev);
+    const std::string out = (root_ / (on_gpu ? "cache_gpu" : "cache_cpu")).string();
+    worker::PrecomputeOptions o;
+    o.out = out, o.batch = 3, o.device = dev;
+    worker::Precompute(m, cfg_, *store, o);
+    auto cache = data::FeatureCache::Open(out, *store, worker::FeatureIdentityOf(m, cfg_));
+    std::vector<float> one(size_t(cache->tokens() * cache->dim()));
+    for (size_t e = 0; e < store->episodes().size(); ++e)
+      for (int64_t t = 0; t < store->episodes()[e].num_frames; ++t) {
+        cache->ReadTokens(int(e), t, one.data());
+        tokens[on_gpu].insert(tokens[on_gpu].end(), one.begin(), one.end());
+      }
+  }
+  ASSERT_EQ(tokens[0].size(), tokens[1].size());
+  double largest = 0, worst = 0;
+  for (float v : tokens[0]) largest = std::max(largest, double(std::abs(v)));
+  for (size_t i = 0; i < tokens[0].size(); ++i)
+    worst = std::max(worst, std::abs(double(tokens[1][i]) - tokens[0][i]) - std::ldexp(1.0, -10) * std::abs(tokens[0][i]));
+  std::printf("precompute GPU vs CPU: largest excess over float16 rounding %.3g (largest token %.3g)\n", worst, largest);
+  EXPECT_LE(worst, 1e-4 * largest);
+}
+
+}  // namespace
+}  // namespace gdlam
