@@ -46,6 +46,7 @@ void AddEncode(CLI::App* app, const std::string* level, int* exit_code) {
   cmd->add_option("--out", a->out, "output .h5 (layout: README, \"Exporting latent actions\")")->required();
   cmd->add_option("--weights", a->weights, "tokenizer model.safetensors the run trained with");
   cmd->add_option("--batch-size", a->batch_size, "pairs per forward (default eval.batch_size)")->check(CLI::PositiveNumber);
+  cmd->add_option("--device", a->device, "auto (a GPU where there is one), cpu, cuda or cuda:N")->capture_default_str();
   cmd->add_option("--set", a->overrides, "override a config field (repeatable)")
       ->expected(1)
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);

@@ -16,23 +16,34 @@
 
 namespace {
 
-double Best(int64_t n, const std::function<void()>& mm) {
+double Best(double flop, const std::function<void()>& mm) {
   for (int i = 0; i < 2; ++i) mm();
   double best = 1e30;
   for (int rep = 0; rep < 5; ++rep) {
-    const int iters = n <= 512 ? 10 : 3;
+    const int iters = flop <= 3e8 ? 10 : 3;
     const auto t0 = std::chrono::steady_clock::now();
     for (int i = 0; i < iters; ++i) mm();
     best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / iters);
   }
-  return 2.0 * double(n) * double(n) * double(n) / best / 1e9;
+  return flop / best / 1e9;
 }
 
-double TorchGflops(int64_t n, int threads) {
+// C[m, n] = op(A) B with op(A) [m, k]; `ta`: A is stored [k, m] and read transposed (the weight
+// gradient of a Linear layer in backward).
+struct Shape {
+  int64_t m, k, n;
+  bool ta;
+  const char* what;
+};
+
+double TorchGflops(const Shape& s, int threads) {
   torch::set_num_threads(threads);
-  auto a = torch::randn({n, n}), b = torch::randn({n, n});
-  return Best(n, [&] { torch::mm(a, b); });
+  auto a = s.ta ? torch::randn({s.k, s.m}) : torch::randn({s.m, s.k});
+  auto b = torch::randn({s.k, s.n});
+  if (s.ta) return Best(2.0 * s.m * s.k * s.n, [&] { torch::mm(a.t(), b); });
+  return Best(2.0 * s.m * s.k * s.n, [&] { torch::mm(a, b); });
 }
+double TorchGflops(int64_t n, int threads) { return TorchGflops({n, n, n, false, ""}, threads); }
 
 // OpenBLAS opened privately (RTLD_LOCAL | RTLD_DEEPBIND): its cblas_sgemm, not a same-named
 // symbol another loaded library exports.
@@ -57,16 +68,19 @@ OpenBlas LoadOpenBlas() {
   return {};
 }
 
-double OpenBlasGflops(const OpenBlas& o, int64_t n, int threads) {
+double OpenBlasGflops(const OpenBlas& o, const Shape& s, int threads) {
   o.set_threads(threads);
-  std::vector<float> a(size_t(n * n)), b(size_t(n * n)), c(size_t(n * n));
-  auto ra = torch::randn({n, n}), rb = torch::randn({n, n});
-  std::copy(ra.data_ptr<float>(), ra.data_ptr<float>() + n * n, a.data());
-  std::copy(rb.data_ptr<float>(), rb.data_ptr<float>() + n * n, b.data());
-  const int N = int(n);
-  // CblasRowMajor = 101, CblasNoTrans = 111
-  return Best(n, [&] { o.sgemm(101, 111, 111, N, N, N, 1.0f, a.data(), N, b.data(), N, 0.0f, c.data(), N); });
+  std::vector<float> a(size_t(s.m * s.k)), b(size_t(s.k * s.n)), c(size_t(s.m * s.n));
+  auto ra = torch::randn({s.m * s.k}), rb = torch::randn({s.k * s.n});
+  std::copy(ra.data_ptr<float>(), ra.data_ptr<float>() + s.m * s.k, a.data());
+  std::copy(rb.data_ptr<float>(), rb.data_ptr<float>() + s.k * s.n, b.data());
+  const int M = int(s.m), K = int(s.k), N = int(s.n);
+  // CblasRowMajor = 101, CblasNoTrans = 111, CblasTrans = 112
+  return Best(2.0 * s.m * s.k * s.n, [&] {
+    o.sgemm(101, s.ta ? 112 : 111, 111, M, N, K, 1.0f, a.data(), s.ta ? M : K, b.data(), N, 0.0f, c.data(), N);
+  });
 }
+double OpenBlasGflops(const OpenBlas& o, int64_t n, int threads) { return OpenBlasGflops(o, {n, n, n, false, ""}, threads); }
 
 }  // namespace
 
@@ -90,5 +104,15 @@ int main() {
   std::printf("sgemm   512x512   1 thread : %6.1f GFLOP/s (LibTorch / OpenBLAS %.2f)\n", o512, one512 / o512);
   std::printf("sgemm  1024x1024  1 thread : %6.1f GFLOP/s (LibTorch / OpenBLAS %.2f)\n", o1024, one1024 / o1024);
   std::printf("sgemm  1024x1024 %2d threads: %6.1f GFLOP/s (LibTorch / OpenBLAS %.2f)\n", cores, oall, all1024 / oall);
+  // The products of configs/bench.pbtxt's step at batch 8 (2048 tokens, width 384, MLP 1536), on
+  // one thread, as `gdlam bench step --batch 8 --threads 1` runs them.
+  std::printf("the bench step's products, 1 thread (GFLOP/s):\n");
+  for (const Shape& s : {Shape{2048, 384, 384, false, "qkv/out projection"}, Shape{2048, 384, 1536, false, "MLP up"},
+                         Shape{2048, 1536, 384, false, "MLP down"}, Shape{384, 2048, 1536, true, "MLP up, weight grad"},
+                         Shape{1536, 2048, 384, true, "MLP down, weight grad"}}) {
+    const double t = TorchGflops(s, 1), o = OpenBlasGflops(ob, s, 1);
+    std::printf("  %-22s [%4ld x %4ld] x [%4ld x %4ld]%s: LibTorch %6.1f, OpenBLAS %6.1f (LibTorch / OpenBLAS %.2f)\n",
+                s.what, long(s.m), long(s.k), long(s.k), long(s.n), s.ta ? "^T" : "  ", t, o, t / o);
+  }
   return 0;
 }

@@ -23,7 +23,7 @@ Matrix ToMatrix(const std::vector<float>& v, int64_t rows, int64_t cols) {
 }
 
 std::vector<float> Flat(const torch::Tensor& t) {
-  auto c = t.to(torch::kFloat).contiguous();
+  auto c = t.to(torch::kCPU, torch::kFloat).contiguous();
   return std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
 }
 
@@ -52,14 +52,15 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
   local.action_dim = store.action_dim();
   local.num_factors = int(store.factor_names().size());
   torch::NoGradGuard no_grad;
+  const torch::Device device = m.model->parameters().front().device();  // gdlam encode --device moved it
   data::Batch b;
   for (int64_t s = begin; s < end; s += batch_size) {
     const int64_t e = std::min<int64_t>(end, s + batch_size);
     std::vector<uint64_t> ids(pairs.begin() + s, pairs.begin() + e);
     data::FillPairs(store, index, m.cfg.data(), ids, &b);
     const int64_t B = b.size, H = b.height, W = b.width;
-    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat);
-    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat);
+    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).to(device);
+    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).to(device);
     const auto lat = m.model->Encode(x_t, x_t1);  // [B, N, tau, d]
     local.units = int(lat.mu.size(2) * lat.mu.size(3));
     // Posterior samples keyed by pair index: the same pair gets the same eps on any rank or batch.
@@ -68,7 +69,8 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
       auto gen = at::detail::createCPUGenerator(seed * 0x9E3779B97F4A7C15ull + ids[size_t(i)]);
       eps.push_back(at::normal(0.0, 1.0, lat.mu[i].sizes(), gen));
     }
-    auto sample = lat.mu + torch::exp(0.5 * lat.logvar) * torch::stack(eps);
+    // Drawn on the CPU and copied: the same samples on any device.
+    auto sample = lat.mu + torch::exp(0.5 * lat.logvar) * torch::stack(eps).to(device);
     sample = torch::nn::functional::normalize(sample, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
     Append(&local.code, Flat(lat.a));
     Append(&local.mu, Flat(lat.mu));

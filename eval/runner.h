@@ -34,6 +34,7 @@ struct EncodeArgs {
   std::string checkpoint, data, out, weights;
   std::vector<std::string> overrides;
   int batch_size = 0;  // 0 = eval.batch_size
+  std::string device = "auto";  // --device: where the model encodes (model/device.h)
 };
 
 int RunEncode(const EncodeArgs& args);

@@ -9,6 +9,7 @@
 
 #include "common/error.h"        // UserError
 #include "config/config.h"       // config::Load, config::LoadFromString
+#include "model/device.h"        // ParseDeviceFlag, ChooseWorkerDevice
 #include "model/gdlam_model.h"   // GdlamModel
 #include "model/losses.h"        // Loss*
 #include "model/profile.h"       // MemoryCounter
@@ -506,6 +507,35 @@ TEST(Attention, WholeModelLossIsTheSameWithEitherKind) {
   double scale = 0;
   for (const auto& [name, g] : grads[1]) scale = std::max(scale, g.abs().max().item<double>());
   for (const auto& [name, g] : grads[1]) EXPECT_LE((grads[0].at(name) - g).abs().max().item<double>(), 1e-5 * scale) << name;
+}
+
+TEST(Device, FlagsAndTrainDeviceAreCheckedWithTheirName) {
+  EXPECT_TRUE(ParseDeviceFlag("cpu").is_cpu());
+  for (const char* bad : {"gpu", "cuda:", "cuda:x", "cuda:-1", ""}) {
+    try {
+      ParseDeviceFlag(bad);
+      ADD_FAILURE() << "accepted --device '" << bad << "'";
+    } catch (const UserError& e) {
+      EXPECT_NE(std::string(e.what()).find("--device"), std::string::npos) << e.what();
+    }
+  }
+  EXPECT_TRUE(ChooseWorkerDevice(pb::TrainConfig::CPU, 0, 1).is_cpu());
+  if (CudaDeviceCount() > 0) {
+    EXPECT_TRUE(ParseDeviceFlag("auto").is_cuda());
+    EXPECT_TRUE(ChooseWorkerDevice(pb::TrainConfig::AUTO, 0, 1).is_cuda());
+    EXPECT_THROW(ChooseWorkerDevice(pb::TrainConfig::CUDA, 0, CudaDeviceCount() + 1), UserError);  // more workers than GPUs
+    return;
+  }
+  // No GPU here: AUTO falls back to the CPU, an explicit CUDA is refused with the reason.
+  EXPECT_TRUE(ParseDeviceFlag("auto").is_cpu());
+  EXPECT_TRUE(ChooseWorkerDevice(pb::TrainConfig::AUTO, 0, 1).is_cpu());
+  for (const char* flag : {"cuda", "cuda:0"}) EXPECT_THROW(ParseDeviceFlag(flag), UserError) << flag;
+  try {
+    ChooseWorkerDevice(pb::TrainConfig::CUDA, 0, 1);
+    ADD_FAILURE() << "train.device = CUDA accepted without a GPU";
+  } catch (const UserError& e) {
+    EXPECT_NE(std::string(e.what()).find("train.device = CUDA"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Model, TwoHalfBatchesGiveTheGradientOfTheWholeBatch) {
