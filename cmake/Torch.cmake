@@ -46,7 +46,20 @@ endif()
 option(GDLAM_CUDA "Build the CUDA code path (needs the CUDA toolkit and a CUDA LibTorch)" ${_cuda_default})
 
 if(GDLAM_CUDA)
-  # LibTorch's own config: finds the toolkit, cuDNN, NVRTC and sets the CUDA link interface.
+  # LibTorch's own config: finds the toolkit, cuDNN, NVRTC and sets the CUDA link interface. Its
+  # find_library calls name the LibTorch folder as PATHS, which CMake searches after the system
+  # folders: with a second LibTorch installed (Debian's libtorch-dev), they took that one's
+  # libtorch.so and libc10.so, and its Caffe2 config. Found here first, in the chosen LibTorch.
+  set(Caffe2_DIR "${GDLAM_TORCH_PREFIX}/share/cmake/Caffe2" CACHE PATH "LibTorch's Caffe2 config folder" FORCE)
+  foreach(_lib torch torch_cpu torch_cuda c10 c10_cuda caffe2_nvrtc kineto)
+    find_library(${_lib}_LIBRARY ${_lib} PATHS "${GDLAM_TORCH_PREFIX}/lib" NO_DEFAULT_PATH)
+  endforeach()
+  set(TORCH_LIBRARY "${torch_LIBRARY}" CACHE FILEPATH "LibTorch's libtorch" FORCE)
+  set(C10_CUDA_LIBRARY "${c10_cuda_LIBRARY}" CACHE FILEPATH "LibTorch's libc10_cuda" FORCE)
+  set(CAFFE2_NVRTC_LIBRARY "${caffe2_nvrtc_LIBRARY}" CACHE FILEPATH "LibTorch's libcaffe2_nvrtc" FORCE)
+  if(NOT kineto_LIBRARY)
+    set(kineto_LIBRARY "" CACHE FILEPATH "LibTorch's kineto (none in the wheel)" FORCE)
+  endif()
   find_package(Torch REQUIRED CONFIG)
   if(NOT TARGET c10_cuda AND NOT C10_CUDA_LIBRARY)
     message(FATAL_ERROR "GDLAM_CUDA=ON but the LibTorch in ${GDLAM_TORCH_PREFIX} has no CUDA (use -DGDLAM_CUDA=OFF)")
@@ -64,7 +77,12 @@ if(GDLAM_CUDA)
 else()
   # CPU only: LibTorch's config would insist on the CUDA toolkit whenever the LibTorch was built
   # with CUDA (the PyPI wheel is), so the target is made here from the libraries and headers.
-  file(READ "${GDLAM_TORCH_PREFIX}/include/torch/version.h" _version_h)
+  # The version macros moved to torch/headeronly/version.h in 2.10; older ones keep them in the C++ API's.
+  set(_version_file "${GDLAM_TORCH_PREFIX}/include/torch/headeronly/version.h")
+  if(NOT EXISTS "${_version_file}")
+    set(_version_file "${GDLAM_TORCH_PREFIX}/include/torch/csrc/api/include/torch/version.h")
+  endif()
+  file(READ "${_version_file}" _version_h)
   string(REGEX MATCH "TORCH_VERSION_MAJOR ([0-9]+)" _ "${_version_h}")
   set(_major ${CMAKE_MATCH_1})
   string(REGEX MATCH "TORCH_VERSION_MINOR ([0-9]+)" _ "${_version_h}")
