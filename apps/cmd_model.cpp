@@ -82,11 +82,11 @@ void AddPrecompute(CLI::App* app) {
   cmd->callback([=] {
     pb::Config cfg = args->Load(*weights);
     if (!data->empty()) cfg.mutable_data()->set_path(*data);
-    const torch::Device dev = model::ParseDeviceFlag(*device);
     const auto store = data::EpisodeStore::Open(cfg.data().path());
     const eval::Ranks ranks = eval::InitRanks();
     worker::PrecomputeSummary s;
     try {
+      const torch::Device dev = model::ParseDeviceFlag(*device, ranks.local_rank);
       torch::manual_seed(int64_t(cfg.train().seed()));  // the tokenizer the trainer builds (worker/trainer.cpp)
       model::GdlamModel m(cfg, *weights);  // built on the CPU, then moved: the same weights on any device
       m->to(dev);

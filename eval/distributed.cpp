@@ -21,6 +21,10 @@ Ranks InitRanks() {
   MPI_Init_thread(nullptr, nullptr, MPI_THREAD_FUNNELED, &provided);
   MPI_Comm_rank(MPI_COMM_WORLD, &r.rank);
   MPI_Comm_size(MPI_COMM_WORLD, &r.size);
+  MPI_Comm local;
+  MPI_Comm_split_type(MPI_COMM_WORLD, MPI_COMM_TYPE_SHARED, r.rank, MPI_INFO_NULL, &local);
+  MPI_Comm_rank(local, &r.local_rank);
+  MPI_Comm_free(&local);
   r.mpi = true;
   return r;
 }

@@ -13,7 +13,8 @@ namespace gdlam::eval {
 
 struct Ranks {
   int rank = 0, size = 1;
-  bool mpi = false;  // launched by mpirun (MPI initialised here)
+  int local_rank = 0;  // index among the ranks on this host (the GPU a rank takes, model/device.h)
+  bool mpi = false;    // launched by mpirun (MPI initialised here)
   bool root() const { return rank == 0; }
   /// [begin, end) of rank `rank`'s share of n items, cut at multiples of `batch`: the
   /// ceil(n / batch) batches are shared out contiguously, so batch k always holds items

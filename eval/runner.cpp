@@ -1135,7 +1135,7 @@ int RunEncode(const EncodeArgs& args) {
     GDLAM_CHECK(!fs::is_directory(args.out), "--out {}: is a directory (expected an .h5 file name)", args.out);
     LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, args.overrides);
     SetThreads(m.cfg.eval(), ranks);
-    m.model->to(model::ParseDeviceFlag(args.device));  // loaded on the CPU; EncodePairs follows the model
+    m.model->to(model::ParseDeviceFlag(args.device, ranks.local_rank));  // loaded on the CPU; EncodePairs follows the model
     if (m.cfg.data().sources_size() > 0) {  // a run on a mixture: the stride of the source it belongs to
       std::string from;
       m.cfg.mutable_data()->set_stride(StrideFor(m.cfg.data(), args.data, 0, 1, &from));

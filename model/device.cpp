@@ -46,13 +46,13 @@ torch::Device ChooseWorkerDevice(pb::TrainConfig::Device want, int local_rank, i
   return UseGpu(local_rank);
 }
 
-torch::Device ParseDeviceFlag(const std::string& flag) {
+torch::Device ParseDeviceFlag(const std::string& flag, int local_rank) {
   if (flag == "cpu") return torch::kCPU;
   const int gpus = CudaDeviceCount();
-  if (flag == "auto") return gpus > 0 ? UseGpu(0) : torch::Device(torch::kCPU);
+  if (flag == "auto") return gpus > 0 ? UseGpu(local_rank % gpus) : torch::Device(torch::kCPU);
   int index = -1;
   if (flag == "cuda") {
-    index = 0;
+    index = gpus > 0 ? local_rank % gpus : 0;
   } else if (flag.rfind("cuda:", 0) == 0) {
     char* end = nullptr;
     const long v = std::strtol(flag.c_str() + 5, &end, 10);

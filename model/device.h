@@ -21,9 +21,10 @@ bool BuiltWithCuda();
 /// before any other CUDA call; more workers on a host than GPUs is an error naming both counts.
 torch::Device ChooseWorkerDevice(pb::TrainConfig::Device want, int local_rank, int local_size);
 
-/// A --device flag: "auto", "cpu", "cuda" or "cuda:N". Unknown names and a CUDA device that is
-/// not there are UserErrors naming the flag.
-torch::Device ParseDeviceFlag(const std::string& flag);
+/// A --device flag: "auto", "cpu", "cuda" or "cuda:N". "auto" and "cuda" take GPU
+/// `local_rank` modulo the host's GPUs (ranks of one mpirun spread over them). Unknown names and
+/// a CUDA device that is not there are UserErrors naming the flag.
+torch::Device ParseDeviceFlag(const std::string& flag, int local_rank = 0);
 
 /// Seconds between marks of one step. On the CPU, wall clock. On a GPU, events recorded on the
 /// current stream: Elapsed() synchronises with the last mark, so call it once per step, after
