@@ -60,7 +60,9 @@ TEST(ResponseMatrix, DisjointGroupsGiveADiagonalMatrix) {
   EXPECT_GT(sums.Diag(), 0.1);
   for (int i = 0; i < kGroups; ++i)
     for (int j = 0; j < kGroups; ++j)
-      if (i != j) EXPECT_LT(sums.M(i, j), 1e-5) << i << "," << j;
+      if (i != j) {
+        EXPECT_LT(sums.M(i, j), 1e-5) << i << "," << j;
+      }
 }
 
 TEST(ResponseMatrix, MixedGroupsGiveADenseMatrix) {

@@ -546,7 +546,7 @@ TEST(Model, TwoHalfBatchesGiveTheGradientOfTheWholeBatch) {
   m->train();
   const LossWeights w = AllTermsOn();
   auto x_t = Images(4, 64, 30), x_t1 = Images(4, 64, 31);
-  StepNoise noise{torch::randn({4, 4, 1, 32}), torch::rand({4})};
+  StepNoise noise{torch::randn({4, 4, 1, 32}), torch::rand({4}), {}};
   // Own zeroed .grad buffers, as the trainer keeps them (worker/trainer.cpp: an undefined .grad
   // lets LibTorch adopt one incoming buffer for two parameters).
   for (auto& p : m->parameters())
@@ -557,7 +557,7 @@ TEST(Model, TwoHalfBatchesGiveTheGradientOfTheWholeBatch) {
     if (item.value().grad().defined()) full[item.key()] = item.value().grad().clone(), item.value().mutable_grad().zero_();
   for (int h = 0; h < 2; ++h) {
     auto sl = [&](const torch::Tensor& t) { return t.narrow(0, 2 * h, 2); };
-    (m->Forward(sl(x_t), sl(x_t1), w, 0.5, {sl(noise.eps), sl(noise.anti_leak)}).loss.total / 2).backward();
+    (m->Forward(sl(x_t), sl(x_t1), w, 0.5, {sl(noise.eps), sl(noise.anti_leak), {}}).loss.total / 2).backward();
   }
   // Relative to the largest gradient entry of the model: single tensors can be near-cancellations
   // of several loss terms, where float rounding is all that is left.
