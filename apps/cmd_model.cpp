@@ -90,7 +90,7 @@ void AddPrecompute(CLI::App* app) {
       torch::manual_seed(int64_t(cfg.train().seed()));  // the tokenizer the trainer builds (worker/trainer.cpp)
       model::GdlamModel m(cfg, *weights);  // built on the CPU, then moved: the same weights on any device
       m->to(dev);
-      s = worker::Precompute(m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size, dev});
+      s = worker::Precompute(m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size});
     } catch (const UserError& e) {
       if (ranks.mpi && ranks.size > 1) {  // the others may wait in the gather below
         std::fprintf(stderr, "gdlam: error: %s\n", e.what());

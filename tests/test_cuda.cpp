@@ -177,7 +177,7 @@ TEST_F(CudaTraining, PrecomputeOnTheGpuIsTheCpusWithinFloat16Rounding) {
     m->to(dev);
     const std::string out = (root_ / (on_gpu ? "cache_gpu" : "cache_cpu")).string();
     worker::PrecomputeOptions o;
-    o.out = out, o.batch = 3, o.device = dev;
+    o.out = out, o.batch = 3;  // on the device the model is on
     worker::Precompute(m, cfg_, *store, o);
     auto cache = data::FeatureCache::Open(out, *store, worker::FeatureIdentityOf(m, cfg_));
     std::vector<float> one(size_t(cache->tokens() * cache->dim()));

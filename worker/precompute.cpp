@@ -48,6 +48,7 @@ PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const 
   }
   m->eval();
   torch::NoGradGuard no_grad;
+  const torch::Device device = m->parameters().front().device();  // gdlam precompute --device moved it
   const int S = cfg.data().image_size();
   const size_t plane = size_t(S) * size_t(S);
   Progress progress("precompute: tokenizer", double(pending_frames), "frames");
@@ -66,7 +67,7 @@ PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const 
           store.ReadFrame(e, t0b + i, rgb.data());
           data::NormalizeFrame(rgb.data(), S, S, cfg.data().normalize(), px + size_t(i) * 3 * plane);
         }
-        parts.push_back(m->Tokenize(x.to(o.device)).cpu());
+        parts.push_back(m->Tokenize(x.to(device)).cpu());
         sum.frames += n;
         progress.Update(double(sum.frames));
       }

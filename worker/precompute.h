@@ -20,7 +20,6 @@ struct PrecomputeOptions {
   bool float32 = false;  // float16 by default
   int batch = 16;        // frames per tokenizer call (fixed, so a rerun computes the same values)
   int rank = 0, world = 1;
-  torch::Device device{torch::kCPU};  // where the tokenizer runs (--device); the shards are the same format
 };
 
 struct PrecomputeSummary {
@@ -29,8 +28,9 @@ struct PrecomputeSummary {
   double seconds = 0;
 };
 
-/// Tokenises this rank's shards of `store` that are not done yet; each shard is committed
-/// atomically, so an interrupted run resumes where it stopped and writes the same tokens.
+/// Tokenises this rank's shards of `store` that are not done yet, on the device `m` is on; each
+/// shard is committed atomically, so an interrupted run resumes where it stopped and writes the
+/// same tokens.
 PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const data::EpisodeStore& store,
                              const PrecomputeOptions& o);
 
