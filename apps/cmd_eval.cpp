@@ -28,6 +28,9 @@ void AddEval(CLI::App* app, const std::string* level, int* exit_code) {
   cmd->add_option("--factors-key", a->factors_key, "HDF5 dataset of --factors (default: its only 2-D dataset)");
   cmd->add_option("--groups", a->groups, "partition of the C code units, e.g. 32,32,32,32 (default: one group)");
   cmd->add_option("--name", a->name, "model name in the tables");
+  cmd->add_option("--device", a->device, "where the checkpoint's model computes: auto (a GPU where there is one), cpu, "
+                  "cuda or cuda:N (under mpirun, each rank its local GPU); the estimators run on the CPU")
+      ->capture_default_str();
   cmd->add_option("--out", a->out, "report directory")->required();
   cmd->callback([=] {
     if (a->sources.size() == 1) a->data = a->sources[0], a->sources.clear();
@@ -67,6 +70,7 @@ void AddDiagnose(CLI::App* app, int* exit_code) {
   cmd->add_option("--out", a->out, "also write the numbers as JSON to this file");
   cmd->add_option("--pairs", a->pairs, "pairs measured")->capture_default_str()->check(CLI::Range(2, 100000000));
   cmd->add_option("--batch-size", a->batch_size, "pairs per forward (default eval.batch_size)")->check(CLI::Range(2, 1 << 20));
+  cmd->add_option("--device", a->device, "auto (a GPU where there is one), cpu, cuda or cuda:N")->capture_default_str();
   cmd->add_option("--set", a->overrides, "override a config field (repeatable)")
       ->expected(1)
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);

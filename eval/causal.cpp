@@ -40,7 +40,7 @@ CausalSubject GdlamSubject(model::GdlamModel& m, const torch::Tensor& c_t) {
     s.gates = [m, c_t, to_model](const torch::Tensor& a) mutable { return m->Gates(c_t, to_model(a)); };
   } else {
     // Appendix H: monolithic models get a fixed half-image split (left / right token columns).
-    auto cols = torch::arange(G).repeat({G});  // column of each token, row-major grid
+    auto cols = torch::arange(G, c_t.options().dtype(torch::kLong)).repeat({G});  // column of each token, row-major grid
     auto left = (cols < (G + 1) / 2).to(torch::kFloat);
     auto halves = torch::stack({left, 1 - left});  // [2, P]
     s.gates = [halves](const torch::Tensor& a) { return halves.unsqueeze(0).expand({a.size(0), 2, halves.size(1)}); };
@@ -89,7 +89,7 @@ void AccumulateResponse(const CausalSubject& s, const torch::Tensor& a, const to
   const auto den = (gate * base.unsqueeze(1)).flatten(2).norm(2, -1) + eps0;  // [B, N]
   auto response = [&](const torch::Tensor& from, const torch::Tensor& to) {   // [N] sums over samples
     const auto num = (gate * (to - from).unsqueeze(1)).flatten(2).norm(2, -1);  // [B, N]
-    return (num / den).sum(0).to(torch::kDouble).contiguous();
+    return (num / den).sum(0).to(torch::kCPU, torch::kDouble).contiguous();  // read element by element below
   };
   const auto m = response(base, moved), m_rt = response(base_rt, moved), fl = response(base, base_rt);
   for (int i = 0; i < s.groups; ++i) {

@@ -17,6 +17,7 @@
 #include "eval/checkpoint_model.h"  // LoadCheckpointModel
 #include "eval/encode.h"            // CheckDataMatchesModel
 #include "eval/linear_probe.h"      // LinearProbe, Nmse
+#include "model/device.h"           // ParseDeviceFlag
 #include "model/losses.h"           // LossMx, LossGs, LossGe, LossOrth, LossLatentMse, LossLatentCos
 
 namespace gdlam::eval {
@@ -46,7 +47,7 @@ torch::Tensor TangentNorm(const torch::Tensor& g, const torch::Tensor& a) {
 }
 
 void AppendRows(std::vector<double>* rows, const torch::Tensor& t) {  // [B, ...] -> rows of doubles
-  const auto f = t.to(torch::kDouble).contiguous();
+  const auto f = t.to(torch::kCPU, torch::kDouble).contiguous();
   rows->insert(rows->end(), f.data_ptr<double>(), f.data_ptr<double>() + f.numel());
 }
 
@@ -70,6 +71,8 @@ json ProbeFeatures(const std::vector<double>& rows, const std::vector<double>& a
 
 int RunDiagnose(const DiagnoseArgs& args) {
   LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, args.overrides);
+  const torch::Device device = model::ParseDeviceFlag(args.device);
+  m.model->to(device);  // loaded on the CPU; frames and actions are made there and moved
   torch::set_num_threads(ChooseThreads(m.cfg.eval().threads(), 1).threads);
   const auto store = data::EpisodeStore::Open(args.data);
   CheckDataMatchesModel(*store, m);
@@ -95,8 +98,8 @@ int RunDiagnose(const DiagnoseArgs& args) {
     if (part.size() < 2) break;  // a partner is another pair of the same batch
     data::FillPairs(*store, index, m.cfg.data(), part, &b);
     const int64_t B = b.size;
-    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat);
-    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat);
+    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat).to(device);
+    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat).to(device);
     auto [e_t, e_t1] = m.model->EncodeFrames(x_t, x_t1);
     const auto& c_t = e_t.c;
     const auto& c_t1 = e_t1.c;
@@ -106,7 +109,7 @@ int RunDiagnose(const DiagnoseArgs& args) {
       const auto& v = m.cfg.train().oracle_code() == pb::TrainConfig::ACTION ? b.net_action : b.factors;
       GDLAM_CHECK(!v.empty(), "{}: the checkpoint was trained with train.oracle_code, and the data has no actions or "
                               "factors", args.data);
-      const auto vals = torch::from_blob(const_cast<float*>(v.data()), {B, int64_t(v.size()) / B}, torch::kFloat);
+      const auto vals = torch::from_blob(const_cast<float*>(v.data()), {B, int64_t(v.size()) / B}, torch::kFloat).to(device);
       a = model::OracleCode(vals, a.size(1), a.size(2), a.size(3));
     }
     s.Add("code/mu_norm", lat.mu.pow(2).sum({2, 3}).sqrt().mean(1));
@@ -137,7 +140,7 @@ int RunDiagnose(const DiagnoseArgs& args) {
       const auto g_rec = torch::autograd::grad({rec}, {ag}, {}, true)[0];
       s.Add("grad/rec", TangentNorm(g_rec, a));
       if (reg.requires_grad()) s.Add("grad/regularisers", TangentNorm(torch::autograd::grad({reg}, {ag})[0], a));
-      else s.Add("grad/regularisers", torch::zeros({B}));
+      else s.Add("grad/regularisers", torch::zeros({B}, x_t.options()));
     }
     if (store->action_dim() > 0) {  // where is the action linearly visible: code, compressed tokens, frozen tokens
       AppendRows(&f_code, a);
@@ -166,10 +169,10 @@ int RunDiagnose(const DiagnoseArgs& args) {
   // the tokens vary between scenes, against how much they change within a pair (latent/copy).
   const auto mean = c_sum / s.n;
   const double c_var = (c_sq / s.n - mean.pow(2)).mean().item<double>();
-  const auto gates = gate_sum / s.n;
+  const auto gates = (gate_sum / s.n).to(torch::kCPU);
   // The code's spread: for unit vectors 1 - |E[a]|^2 is the total variance (0 = the same code for
   // every pair, 1 = directions with no common mean), per group.
-  const auto spread = (1 - (a_sum / s.n).pow(2).sum(-1)).mean(-1);  // per token of the group, averaged
+  const auto spread = (1 - (a_sum / s.n).pow(2).sum(-1)).mean(-1).to(torch::kCPU);  // per token of the group, averaged
 
   json j;
   j["checkpoint"] = m.dir;

@@ -16,6 +16,7 @@ struct DiagnoseArgs {
   std::vector<std::string> overrides;
   int pairs = 512;     // pairs measured (the first ones of a fixed shuffle of the data's pairs)
   int batch_size = 0;  // 0 = eval.batch_size
+  std::string device = "auto";  // --device (model/device.h)
 };
 
 /// Prints the table and writes `out` when given; returns the exit code.

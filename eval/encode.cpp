@@ -9,6 +9,7 @@
 #include "config/config.h"       // ToText
 #include "common/hdf5_util.h"      // h5::
 #include "data/pair_loader.h"    // PairIndex, FillPairs
+#include "model/device.h"        // DeviceOf
 
 namespace gdlam::eval {
 
@@ -52,7 +53,7 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
   local.action_dim = store.action_dim();
   local.num_factors = int(store.factor_names().size());
   torch::NoGradGuard no_grad;
-  const torch::Device device = m.model->parameters().front().device();  // gdlam encode --device moved it
+  const torch::Device device = model::DeviceOf(*m.model);  // --device moved it
   data::Batch b;
   for (int64_t s = begin; s < end; s += batch_size) {
     const int64_t e = std::min<int64_t>(end, s + batch_size);

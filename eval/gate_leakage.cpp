@@ -15,7 +15,7 @@ torch::Tensor BackgroundPerToken(const torch::Tensor& masks, int bit, int64_t gr
 // Table "Sensitivity", "Leakage": dynamic-group gate mass on the static background.
 torch::Tensor GateLeakage(const torch::Tensor& gates, const torch::Tensor& background, int static_group) {
   const int64_t N = gates.size(1);
-  auto keep = torch::ones({N});
+  auto keep = torch::ones({N}, gates.options());
   if (static_group >= 0 && static_group < N) keep[static_group] = 0;
   auto g = gates * keep.view({1, N, 1});                          // [B, N, P]
   auto on_bg = (g * background.unsqueeze(1)).sum({1, 2});         // [B]

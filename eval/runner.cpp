@@ -44,7 +44,7 @@
 #include "eval/pictures.h"
 #include "eval/plan.h"
 #include "eval/report.h"
-#include "model/device.h"           // ParseDeviceFlag
+#include "model/device.h"           // ParseDeviceFlag, DeviceOf
 
 namespace gdlam::eval {
 
@@ -60,10 +60,12 @@ double Now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 
-/// Gate maps [B, N, P] of the pairs (x_t, x_t1): eval-mode code on the current frame's tokens.
+/// Gate maps [B, N, P] on the CPU of the pairs (x_t, x_t1), CPU frames computed on the model's
+/// device: eval-mode code on the current frame's tokens.
 torch::Tensor PairGates(model::GdlamModel& m, const torch::Tensor& x_t, const torch::Tensor& x_t1) {
-  auto [e_t, e_t1] = m->EncodeFrames(x_t, x_t1);
-  return m->Gates(e_t.c, m->grouped_encoder(e_t.c, e_t1.c).a);
+  const torch::Device device = model::DeviceOf(*m);
+  auto [e_t, e_t1] = m->EncodeFrames(x_t.to(device), x_t1.to(device));
+  return m->Gates(e_t.c, m->grouped_encoder(e_t.c, e_t1.c).a).to(torch::kCPU);
 }
 
 /// Accumulates wall time per report step and logs each as it ends (progress on long steps).
@@ -429,8 +431,9 @@ torch::Tensor SubjectCodes(LoadedModel& m, const data::EpisodeStore& store, cons
                            const std::vector<uint64_t>& ids, data::Batch* b) {
   data::FillPairs(store, index, m.cfg.data(), ids, b);
   const int64_t B = b->size, H = b->height, W = b->width;
-  auto x_t = torch::from_blob(b->x_t.data(), {B, 3, H, W}, torch::kFloat);
-  auto x_t1 = torch::from_blob(b->x_t1.data(), {B, 3, H, W}, torch::kFloat);
+  const torch::Device device = model::DeviceOf(*m.model);
+  auto x_t = torch::from_blob(b->x_t.data(), {B, 3, H, W}, torch::kFloat).to(device);
+  auto x_t1 = torch::from_blob(b->x_t1.data(), {B, 3, H, W}, torch::kFloat).to(device);
   return SubjectCode(m.model->Encode(x_t, x_t1).a);
 }
 
@@ -508,6 +511,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   torch::NoGradGuard no_grad;
   data::Batch b, donor_batch;
   const int64_t G = m.model->grid();
+  const torch::Device device = model::DeviceOf(*m.model);  // frames, masks and noise are made on the CPU and moved
   Progress progress("eval: causal protocols", double(R), "pairs");
   for (int64_t s = begin; s < end; s += e.batch_size()) {
     const int64_t stop = std::min<int64_t>(end, s + e.batch_size());
@@ -515,8 +519,8 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     CausalResult acc = zero;  // this batch's sums
     data::FillPairs(store, index, m.cfg.data(), ids, &b);
     const int64_t B = b.size, H = b.height, W = b.width;
-    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).clone();
-    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).clone();
+    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).clone().to(device);
+    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).clone().to(device);
     auto [e_t, e_t1] = m.model->EncodeFrames(x_t, x_t1);
     const auto lat = m.model->grouped_encoder(e_t.c, e_t1.c);
     const auto subject = GdlamSubject(m.model, e_t.c);
@@ -527,13 +531,15 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     if (with_masks && bg_bit >= 0) {
       auto masks = torch::empty({B, H, W}, torch::kUInt8);
       for (int64_t i = 0; i < B; ++i) store.ReadMask(b.episode[size_t(i)], b.t[size_t(i)], masks[i].data_ptr<uint8_t>());
-      const auto leak = GateLeakage(gates, BackgroundPerToken(masks, bg_bit, G), m.cfg.model().static_group());
+      const auto background = BackgroundPerToken(masks, bg_bit, G).to(device);
+      const auto leak = GateLeakage(gates, background, m.cfg.model().static_group());
       acc.leak_sum += leak.sum().item<double>();
       acc.leak_count += double(B);
     }
     if (model_groups >= 2) {  // how the groups' gate maps differ (eval/gate_maps.h)
       const auto shapes = GateMapShapes(gates);
-      const auto mean = shapes.mean.to(torch::kDouble).sum(0), cover = shapes.coverage.to(torch::kDouble).sum(0);
+      const auto mean = shapes.mean.to(torch::kDouble).sum(0).to(torch::kCPU);
+      const auto cover = shapes.coverage.to(torch::kDouble).sum(0).to(torch::kCPU);
       for (int k = 0; k < model_groups; ++k) {
         acc.gate_mean[size_t(k)] += mean[k].item<double>();
         acc.gate_coverage[size_t(k)] += cover[k].item<double>();
@@ -542,7 +548,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
       acc.gate_count += double(B);
     }
     {
-      auto flat = A.reshape({B, -1}).contiguous();
+      auto flat = A.reshape({B, -1}).to(torch::kCPU).contiguous();
       out.codes.insert(out.codes.end(), flat.data_ptr<float>(), flat.data_ptr<float>() + flat.numel());
     }
     for (size_t si = 0; si < seeds.size(); ++si) {
@@ -551,7 +557,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
         // (1) noise with the group's standard deviation.
         std::vector<torch::Tensor> eps;
         for (int64_t i = 0; i < B; ++i) eps.push_back(Noise(seed, ids[size_t(i)], j, U));
-        AccumulateResponse(subject, A, NoiseIntervention(subject, A, j, sigma[size_t(j)], torch::stack(eps)), j,
+        AccumulateResponse(subject, A, NoiseIntervention(subject, A, j, sigma[size_t(j)], torch::stack(eps).to(device)), j,
                            e.response_eps(), &acc.noise[si]);
         // (1') resampling from the group's marginal: group j of another held-out pair.
         const auto donors = Donors(causal, ids, seed ^ 0x52455341ull, uint64_t(j));
@@ -679,6 +685,7 @@ void GatePictures(const CausalResult& c, LoadedModel& m, const data::EpisodeStor
   data::Batch b;
   for (const auto& ck : chosen) {
     LoadedModel mk = LoadCheckpointModel(ck.dir, args.weights, {});
+    mk.model->to(model::DeviceOf(*m.model));
     torch::NoGradGuard no_grad;
     data::FillPairs(store, index, mk.cfg.data(), {causal[0]}, &b);
     auto gates = PairGates(mk.model, torch::from_blob(b.x_t.data(), {1, 3, b.height, b.width}, torch::kFloat),
@@ -702,7 +709,8 @@ std::vector<PlanItem> PlanCheckpoint(LoadedModel& m, const data::EpisodeStore& s
   const int N = int(m.cfg.model().num_groups()), S = m.cfg.data().image_size();
   const int64_t B = std::min<int64_t>(4, e.batch_size());
   torch::NoGradGuard no_grad;  // the model's part only: PlanEstimators trains
-  const auto x = torch::randn({B, 3, S, S}), x1 = torch::randn({B, 3, S, S});
+  const torch::Device device = model::DeviceOf(*m.model);
+  const auto x = torch::randn({B, 3, S, S}).to(device), x1 = torch::randn({B, 3, S, S}).to(device);
   const auto lat = m.model->Encode(x, x1);
   const auto c = m.model->EncodeFrames(x, x1).first.c;
   const double encode = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) m.model->Encode(x, x1); }) / double(B);
@@ -765,6 +773,7 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   std::unique_ptr<StagedDir> stage;
   if (ranks.root()) stage = std::make_unique<StagedDir>(args.out);  // bad --out fails before any work
   LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, {});
+  m.model->to(model::ParseDeviceFlag(args.device, ranks.local_rank));  // loaded on the CPU; every step follows the model
   m.cfg = ResolveConfig(m.cfg, m.dir, args);
   const pb::DataConfig trained = m.cfg.data();  // before the stride is set for args.data
   if (args.stride > 0) {

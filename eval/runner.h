@@ -25,6 +25,7 @@ struct EvalArgs {
   std::vector<std::string> overrides;  // --set
   std::string out;
   std::string name;         // model name in the tables
+  std::string device = "auto";  // --device: where the model computes (model/device.h); the estimators stay on the CPU
 };
 
 /// Returns the process exit code; UserErrors are reported on rank 0 (and end every rank).

@@ -64,6 +64,11 @@ torch::Device ParseDeviceFlag(const std::string& flag, int local_rank) {
   return UseGpu(index);
 }
 
+torch::Device DeviceOf(const torch::nn::Module& m) {
+  const auto params = m.parameters();
+  return params.empty() ? torch::Device(torch::kCPU) : params.front().device();
+}
+
 struct StepTimer::Impl {
   explicit Impl(torch::Device d) : device(d) {}
   torch::Device device;

@@ -26,6 +26,9 @@ torch::Device ChooseWorkerDevice(pb::TrainConfig::Device want, int local_rank, i
 /// a CUDA device that is not there are UserErrors naming the flag.
 torch::Device ParseDeviceFlag(const std::string& flag, int local_rank = 0);
 
+/// Where a module computes: the device of its first parameter (the CPU when it has none).
+torch::Device DeviceOf(const torch::nn::Module& m);
+
 /// Seconds between marks of one step. On the CPU, wall clock. On a GPU, events recorded on the
 /// current stream: Elapsed() synchronises with the last mark, so call it once per step, after
 /// the step's one host read has synchronised anyway.

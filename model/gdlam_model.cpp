@@ -22,7 +22,7 @@ torch::Tensor OracleCode(const torch::Tensor& values, int64_t N, int64_t T, int6
   auto v = values - values.mean(0, true);
   v = v / (v.pow(2).mean(0, true).sqrt() + 1e-6);  // a constant factor (std 0) stays 0
   auto gen = at::detail::createCPUGenerator(0x0AC1E);  // the same projection in every run
-  const auto proj = at::normal(0.0, 1.0, {K, N * T * d}, gen) / std::sqrt(double(K));
+  const auto proj = (at::normal(0.0, 1.0, {K, N * T * d}, gen) / std::sqrt(double(K))).to(values.device());
   auto a = torch::matmul(v, proj).view({B, N, T, d});
   return torch::nn::functional::normalize(a, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
 }

@@ -67,7 +67,7 @@ endforeach()
 # The CUDA code path against the CPU (tests/test_cuda.cpp): compiled wherever the CUDA code is,
 # skipped with one line where no GPU is visible.
 if(GDLAM_CUDA)
-  gdlam_test(test_cuda SOURCES test_cuda.cpp DEPS gdlam_worker gdlam_coordinator gdlam_data gdlam_model gdlam_config)
+  gdlam_test(test_cuda SOURCES test_cuda.cpp DEPS gdlam_eval gdlam_worker gdlam_coordinator gdlam_data gdlam_model gdlam_config)
   gdlam_use_torch(test_cuda)
   target_compile_definitions(test_cuda PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()

@@ -188,6 +188,7 @@ badinput)  # one clear error each, never a crash or a report; data without actio
   reject "other model config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config two-groups.pbtxt --out out1
   reject "paper config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config "$src/configs/paper.pbtxt" --out out1
   reject "model override" "only eval.\\* fields" out1 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out1
+  reject "unknown device" "--device 'tpu'" out1 "${e[@]}" "${ck[@]}" --device tpu --out out1
   touch a-file
   reject "--out names a file" "exists and is not a directory" a-file "${e[@]}" "${ck[@]}" --out a-file
   reject "missing checkpoint" "no-such-run" out2 "${e[@]}" --checkpoint no-such-run --data data --out out2
@@ -280,6 +281,7 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
   e=("$gdlam" diagnose --log-level warn)
   reject "missing checkpoint" "no-such-run" none "${e[@]}" --checkpoint no-such-run --data data
   reject "missing data" "no-such-data" none "${e[@]}" --checkpoint run --data no-such-data
+  reject "unknown device" "--device 'tpu'" none "${e[@]}" --checkpoint run --data data --device tpu
   ;;
 study)  # the CI miniature of scripts/study.sh: two variants, a few steps, tables from the reports
   export GDLAM=$gdlam STUDY_OUT=$work/study STUDY_RUNS=$work/runs STUDY_SEEDS=1 STUDY_EVAL_SET="${small[*]}"

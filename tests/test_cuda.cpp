@@ -6,16 +6,22 @@
 #include <torch/torch.h>
 
 #include <filesystem>
+#include <fstream>
 #include <map>
 
 #include <unistd.h>  // getpid
 
-#include "config/config.h"          // config::Load
+#include <nlohmann/json.hpp>
+
+#include "checkpoints/checkpoint.h" // BeginCheckpoint, CommitCheckpoint
+#include "config/config.h"          // config::Load, ToText
 #include "coordinator/schedule.h"   // PlanStep
 #include "data/episode_store.h"     // EpisodeStore
 #include "data/feature_cache.h"     // FeatureCache
 #include "data/mixture.h"           // Mixture
 #include "data/synth_world.h"       // WriteSynthDataset
+#include "eval/diagnose.h"          // RunDiagnose
+#include "eval/runner.h"            // RunEval
 #include "model/device.h"           // CudaDeviceCount
 #include "model/gdlam_model.h"      // GdlamModel
 #include "worker/communicator.h"    // MakeLocalCommunicator
@@ -194,6 +200,81 @@ TEST_F(CudaTraining, PrecomputeOnTheGpuIsTheCpusWithinFloat16Rounding) {
     worst = std::max(worst, std::abs(double(tokens[1][i]) - tokens[0][i]) - std::ldexp(1.0, -10) * std::abs(tokens[0][i]));
   std::printf("precompute GPU vs CPU: largest excess over float16 rounding %.3g (largest token %.3g)\n", worst, largest);
   EXPECT_LE(worst, 1e-4 * largest);
+}
+
+// Every number under `j`, keyed by its path.
+void Numbers(const nlohmann::json& j, const std::string& at, std::map<std::string, double>* out) {
+  if (j.is_number()) (*out)[at] = j.get<double>();
+  else if (j.is_object())
+    for (auto it = j.begin(); it != j.end(); ++it) Numbers(it.value(), at + "/" + it.key(), out);
+  else if (j.is_array())
+    for (size_t i = 0; i < j.size(); ++i) Numbers(j[i], at + "/" + std::to_string(i), out);
+}
+
+std::map<std::string, double> ReadNumbers(const std::string& path) {
+  std::ifstream in(path);
+  std::map<std::string, double> out;
+  Numbers(nlohmann::json::parse(in), "", &out);
+  return out;
+}
+
+// The model's side of `eval` and `diagnose` on the GPU against the CPU: the same checkpoint, data
+// and pairs, every number that comes from the model (not from the CPU estimators fitted on its
+// codes, whose discrete choices may flip on a last-bit change) within float32 accumulation: a
+// relative 1e-3 of the CPU's value, or 1e-5 absolute for values near 0.
+TEST_F(CudaTraining, EvalAndDiagnoseOnTheGpuFollowTheCpu) {
+  auto t = MakeTrainer("CPU");
+  t->SyncParameters();
+  for (int64_t s = 0; s < 3; ++s) t->Step(coordinator::PlanStep(cfg_, s));
+  {  // The predictor's code path starts at zero (adaLN-zero): perturbed so that the code moves the
+     // prediction and the responses compared below are not all ~0.
+    torch::NoGradGuard no_grad;
+    torch::manual_seed(7);
+    for (auto& [name, p] : t->trainable()) p.add_(torch::randn_like(p) * 0.02);
+  }
+  const std::string run = (root_ / "run").string();
+  fs::create_directories(run);
+  const std::string tmp = checkpoints::BeginCheckpoint(run, 3);
+  t->Save(tmp, true);
+  pb::Manifest man;
+  man.set_step(3);
+  man.set_world_size(1);
+  man.set_seed(cfg_.train().seed());
+  man.set_config_text(config::ToText(cfg_));
+  const std::string ckpt = checkpoints::CommitCheckpoint(run, tmp, man);
+
+  const auto close = [](const std::map<std::string, double>& cpu, const std::map<std::string, double>& gpu,
+                        const std::vector<std::string>& prefixes) {
+    int compared = 0;
+    for (const auto& [k, v] : cpu) {
+      bool model_side = false;
+      for (const auto& p : prefixes) model_side = model_side || k.rfind(p, 0) == 0;
+      // A ratio of two compared means, each near 0 in the round trip: a last-bit change moves it most.
+      if (!model_side || (k.size() >= 6 && k.compare(k.size() - 6, 6, "/ratio") == 0)) continue;
+      ASSERT_TRUE(gpu.count(k)) << k;
+      EXPECT_NEAR(gpu.at(k), v, 1e-3 * std::abs(v) + 1e-5) << k;
+      ++compared;
+    }
+    std::printf("compared %d numbers\n", compared);
+    EXPECT_GT(compared, 10);
+  };
+  std::map<std::string, double> report[2], diagnosis[2];
+  for (int on_gpu = 0; on_gpu < 2; ++on_gpu) {
+    const std::string dev = on_gpu ? "cuda" : "cpu";
+    eval::EvalArgs a;
+    a.checkpoint = ckpt, a.data = data_, a.device = dev, a.out = (root_ / ("eval_" + dev)).string();
+    a.overrides = {"eval.num_seeds=1", "eval.probe_pairs=10", "eval.mi_pairs=10", "eval.causal_pairs=16",
+                   "eval.dci.trees=5", "eval.mine.steps=5", "eval.ba.steps=5", "eval.cross_r2.steps=5",
+                   "eval.swap_partners=1"};
+    ASSERT_EQ(eval::RunEval(a), 0) << dev;
+    report[on_gpu] = ReadNumbers(a.out + "/report.json");
+    eval::DiagnoseArgs d;
+    d.checkpoint = ckpt, d.data = data_, d.device = dev, d.pairs = 16, d.out = (root_ / ("diagnose_" + dev + ".json")).string();
+    ASSERT_EQ(eval::RunDiagnose(d), 0) << dev;
+    diagnosis[on_gpu] = ReadNumbers(d.out);
+  }
+  close(report[0], report[1], {"/causal/noise", "/causal/resample", "/causal/swap", "/fidelity", "/gate_maps", "/gate_leakage"});
+  close(diagnosis[0], diagnosis[1], {"/latent", "/pixel", "/code", "/grad", "/gate_mean"});
 }
 
 }  // namespace
