@@ -13,14 +13,14 @@
 #include "common/error.h"             // UserError, GDLAM_CHECK
 #include "common/log.h"               // InitLogging
 #include "coordinator/coordinator.h"  // RunCoordinator
-#include "worker/protocol.h"          // TrainArgs
+#include "protocol/protocol.h"          // TrainArgs
 #include "worker/worker_main.h"       // RunWorker
 
 namespace gdlam::apps {
 
 namespace {
 
-int Train(worker::TrainArgs args, const ConfigArgs& cfg_args, const std::string& level) {
+int Train(protocol::TrainArgs args, const ConfigArgs& cfg_args, const std::string& level) {
   int provided = 0;
   MPI_Init_thread(nullptr, nullptr, MPI_THREAD_FUNNELED, &provided);
   MPI_Comm_size(MPI_COMM_WORLD, &args.world_size);
@@ -75,7 +75,7 @@ int Train(worker::TrainArgs args, const ConfigArgs& cfg_args, const std::string&
 void AddTrain(CLI::App* app, const std::string* level, int* exit_code) {
   auto* cmd = app->add_subcommand("train", "train under mpirun: rank 0 coordinates, ranks 1..W train");
   auto cfg_args = std::make_shared<ConfigArgs>();
-  auto args = std::make_shared<worker::TrainArgs>();
+  auto args = std::make_shared<protocol::TrainArgs>();
   cfg_args->Add(cmd, true);
   cmd->add_option("--run-dir", args->run_dir, "where checkpoints, metrics.jsonl and TensorBoard events go")->required();
   cmd->add_option("--resume", args->resume, "'auto' (newest good checkpoint of --run-dir) or a checkpoint directory");

@@ -24,7 +24,7 @@
 #include "coordinator/schedule.h"     // PlanStep
 #include "proto/messages.pb.h"        // pb::StepPlan, pb::StepReport, pb::StartInfo
 #include "sharding/sample_order.h"    // StepPosition
-#include "worker/mpi_check.h"         // MPI_CHECK
+#include "protocol/mpi_check.h"         // MPI_CHECK
 
 namespace gdlam::coordinator {
 
@@ -58,7 +58,7 @@ std::vector<pb::StepReport> Collect(int workers, int64_t step, double timeout_s)
   while (remaining > 0) {
     bool any = false;
     for (int w = 0; w < workers; ++w)
-      if (!got[size_t(w)] && worker::TryRecvProto(&reports[size_t(w)], w + 1, worker::kTagReport)) {
+      if (!got[size_t(w)] && protocol::TryRecvProto(&reports[size_t(w)], w + 1, protocol::kTagReport)) {
         got[size_t(w)] = true;
         --remaining;
         any = true;
@@ -132,12 +132,12 @@ double ProcessCpuSeconds() {
 }
 
 void SendToAll(const pb::StepPlan& plan, int workers) {
-  for (int w = 0; w < workers; ++w) worker::SendProto(plan, w + 1, worker::kTagPlan);
+  for (int w = 0; w < workers; ++w) protocol::SendProto(plan, w + 1, protocol::kTagPlan);
 }
 
 }  // namespace
 
-void PrepareRunDir(const worker::TrainArgs& args) {
+void PrepareRunDir(const protocol::TrainArgs& args) {
   std::error_code ec;
   fs::create_directories(args.run_dir, ec);
   GDLAM_CHECK(fs::is_directory(args.run_dir), "{}: cannot create the run directory", args.run_dir);
@@ -156,7 +156,7 @@ void PrepareRunDir(const worker::TrainArgs& args) {
   WriteFileAtomic(path, text);
 }
 
-int RunCoordinator(const worker::TrainArgs& args) {
+int RunCoordinator(const protocol::TrainArgs& args) {
   const auto& cfg = args.cfg;
   const int W = args.world_size - 1;
   const int per_worker = cfg.train().batch_size() / W;
@@ -197,7 +197,7 @@ int RunCoordinator(const worker::TrainArgs& args) {
   } catch (const UserError& e) {
     start.set_error(e.what());
   }
-  worker::BroadcastProto(&start);
+  protocol::BroadcastProto(&start);
   if (start.has_error()) throw UserError(start.error());
 
   // Workers' setup reports (errors, tokenizer fingerprint).

@@ -4,15 +4,15 @@
 // marian's: plan, send, collect, log, maybe checkpoint.
 #pragma once
 
-#include "worker/protocol.h"  // TrainArgs
+#include "protocol/protocol.h"  // TrainArgs
 
 namespace gdlam::coordinator {
 
 /// Returns the process exit code (0: finished or stopped by TERM/INT with a checkpoint).
-int RunCoordinator(const worker::TrainArgs& args);
+int RunCoordinator(const protocol::TrainArgs& args);
 
 /// Checks a run directory against the config: a run dir written by another config is refused
 /// unless `force`. Creates the directory and records the config when it is new.
-void PrepareRunDir(const worker::TrainArgs& args);
+void PrepareRunDir(const protocol::TrainArgs& args);
 
 }  // namespace gdlam::coordinator

@@ -7,7 +7,7 @@
 #include <vector>
 
 #include "common/error.h"       // GDLAM_ASSERT
-#include "worker/mpi_check.h"  // MPI_CHECK
+#include "protocol/mpi_check.h"  // MPI_CHECK
 
 namespace gdlam::worker {
 

@@ -13,7 +13,7 @@
 #include "data/mixture.h"          // Mixture
 #include "proto/messages.pb.h"     // pb::StepPlan, pb::StepReport, pb::StartInfo
 #include "worker/communicator.h"   // MakeMpiCommunicator
-#include "worker/mpi_check.h"      // MPI_CHECK
+#include "protocol/mpi_check.h"      // MPI_CHECK
 #include "worker/trainer.h"        // Trainer
 
 namespace gdlam::worker {
@@ -30,7 +30,7 @@ bool StallHere(int rank, int64_t step) {
 }
 }  // namespace
 
-int RunWorker(const TrainArgs& args, void* worker_comm) {
+int RunWorker(const protocol::TrainArgs& args, void* worker_comm) {
   // The coordinator decides about signals; a worker keeps computing until its plan says stop.
   ::signal(SIGINT, SIG_IGN);
   ::signal(SIGTERM, SIG_IGN);
@@ -47,7 +47,7 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
                  threads.Describe(), W);
 
   pb::StartInfo start;
-  BroadcastProto(&start);
+  protocol::BroadcastProto(&start);
   if (start.has_error()) return 1;  // the coordinator reports it
 
   pb::StepReport failure;
@@ -83,12 +83,12 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
   if (failure.has_error()) hello.set_error(failure.error());
   else if (!ok_everywhere) hello.set_error("another worker failed to start");
   hello.set_tokenizer_crc32c(trainer ? trainer->tokenizer_crc() : 0);
-  SendProto(hello, 0, kTagReport);
+  protocol::SendProto(hello, 0, protocol::kTagReport);
   if (hello.has_error()) return 1;
 
   while (true) {
     pb::StepPlan plan;
-    RecvProto(&plan, 0, kTagPlan, 100);
+    protocol::RecvProto(&plan, 0, protocol::kTagPlan, 100);
     if (plan.stop()) break;
     pb::StepReport report;
     try {
@@ -103,7 +103,7 @@ int RunWorker(const TrainArgs& args, void* worker_comm) {
       report.set_error(e.what());
     }
     while (StallHere(rank, plan.step())) ::pause();
-    SendProto(report, 0, kTagReport);
+    protocol::SendProto(report, 0, protocol::kTagReport);
     if (report.has_error()) return 1;
   }
   return 0;

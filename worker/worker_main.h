@@ -2,11 +2,11 @@
 // coordinator's start point, then take plans and answer with reports until told to stop.
 #pragma once
 
-#include "worker/protocol.h"  // TrainArgs
+#include "protocol/protocol.h"  // TrainArgs
 
 namespace gdlam::worker {
 
 /// Returns the process exit code.
-int RunWorker(const TrainArgs& args, void* worker_comm);
+int RunWorker(const protocol::TrainArgs& args, void* worker_comm);
 
 }  // namespace gdlam::worker

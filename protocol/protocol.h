@@ -9,7 +9,7 @@
 
 #include "proto/config.pb.h"  // pb::Config
 
-namespace gdlam::worker {
+namespace gdlam::protocol {
 
 enum Tag : int { kTagPlan = 11, kTagReport = 12 };
 
@@ -30,4 +30,4 @@ bool TryRecvProto(google::protobuf::Message* m, int source, int tag);
 /// Broadcast from world rank 0 to every rank.
 void BroadcastProto(google::protobuf::Message* m);
 
-}  // namespace gdlam::worker
+}  // namespace gdlam::protocol

@@ -1,13 +1,13 @@
-#include "worker/protocol.h"
+#include "protocol/protocol.h"
 
 #include <mpi.h>
 #include <unistd.h>
 
 #include <vector>
 
-#include "worker/mpi_check.h"  // MPI_CHECK
+#include "protocol/mpi_check.h"  // MPI_CHECK
 
-namespace gdlam::worker {
+namespace gdlam::protocol {
 
 void SendProto(const google::protobuf::Message& m, int dest, int tag) {
   const std::string bytes = m.SerializeAsString();
@@ -48,4 +48,4 @@ void BroadcastProto(google::protobuf::Message* m) {
   if (rank != 0) GDLAM_ASSERT(m->ParseFromString(bytes), "broadcast message does not parse");
 }
 
-}  // namespace gdlam::worker
+}  // namespace gdlam::protocol
