@@ -2,6 +2,7 @@
 // paper's tables) and encode (latent actions for downstream pretraining).
 #include "apps/commands.h"
 #include "eval/diagnose.h"  // RunDiagnose
+#include "eval/inverse_dynamics.h"  // RunInverseDynamics
 #include "eval/runner.h"    // RunEval, RunEncode
 #include "eval/study_tables.h"  // WriteStudyTables
 
@@ -75,6 +76,23 @@ void AddDiagnose(CLI::App* app, int* exit_code) {
       ->expected(1)
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
   cmd->callback([=] { *exit_code = eval::RunDiagnose(*a); });
+}
+
+void AddInverseDynamics(CLI::App* app, int* exit_code) {
+  auto* cmd = app->add_subcommand("inverse-dynamics", "the supervised ceiling: a CNN trained on frame pairs with their "
+                                                      "true actions, its held-out NMSE per action dimension (how much of "
+                                                      "the action the frames show)");
+  auto a = std::make_shared<eval::InverseDynamicsArgs>();
+  auto cfg = std::make_shared<ConfigArgs>();
+  cfg->Add(cmd, false);
+  cmd->add_option("--data", a->data, "training episodes (with actions)")->required();
+  cmd->add_option("--held-out", a->held_out, "held-out episodes it is scored on (with actions)")->required();
+  cmd->add_option("--out", a->out, "also write the numbers as JSON to this file");
+  cmd->callback([=] {
+    a->config_path = cfg->path;
+    a->overrides = cfg->overrides;
+    *exit_code = eval::RunInverseDynamics(*a);
+  });
 }
 
 void AddStudyTables(CLI::App* app) {

@@ -34,6 +34,7 @@ void AddTrain(CLI::App* app, const std::string* level, int* exit_code);
 void AddEval(CLI::App* app, const std::string* level, int* exit_code);
 void AddEncode(CLI::App* app, const std::string* level, int* exit_code);
 void AddDiagnose(CLI::App* app, int* exit_code);
+void AddInverseDynamics(CLI::App* app, int* exit_code);
 void AddStudyTables(CLI::App* app);
 /// `bench step` and `bench all` (issue 11, bench/).
 void AddBench(CLI::App* app);

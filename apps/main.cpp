@@ -6,7 +6,7 @@
 
 #include <c10/util/Exception.h>  // c10::Error
 
-#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddPrecompute, AddTrain, AddEval, AddEncode, AddDiagnose, AddStudyTables, AddBench
+#include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddPrecompute, AddTrain, AddEval, AddEncode, AddDiagnose, AddInverseDynamics, AddStudyTables, AddBench
 #include "common/error.h"   // UserError
 #include "common/log.h"     // InitLogging
 
@@ -28,6 +28,7 @@ int main(int argc, char** argv) {
   gdlam::apps::AddEval(&app, &level, &exit_code);
   gdlam::apps::AddEncode(&app, &level, &exit_code);
   gdlam::apps::AddDiagnose(&app, &exit_code);
+  gdlam::apps::AddInverseDynamics(&app, &exit_code);
   gdlam::apps::AddStudyTables(&app);
   gdlam::apps::AddBench(&app);
   try {

@@ -52,6 +52,10 @@ const std::vector<Variant>& Variants() {
   return v;
 }
 
+// `gdlam inverse-dynamics` (eval/inverse_dynamics.h): not a variant but a row of the
+// information tables, read from <dir>/supervised-ceiling/seed<k>/report.json.
+constexpr const char* kCeiling = "supervised-ceiling";
+
 struct Stat {
   double mean = kNone, std = kNone;
   int n = 0;
@@ -93,12 +97,14 @@ class Reports {
  public:
   explicit Reports(const std::string& dir) {
     if (!fs::is_directory(dir)) return;
-    for (const auto& v : Variants()) {
-      const fs::path vd = fs::path(dir) / v.name;
+    std::vector<std::string> names = {kCeiling};
+    for (const auto& v : Variants()) names.push_back(v.name);
+    for (const auto& v : names) {
+      const fs::path vd = fs::path(dir) / v;
       if (!fs::is_directory(vd)) continue;
       for (const auto& sd : SeedDirs(vd)) {
         if (!fs::exists(sd / "report.json")) continue;
-        by_variant_[v.name].push_back(ReadReport(sd / "report.json"));
+        by_variant_[v].push_back(ReadReport(sd / "report.json"));
         ++count_;
       }
     }
@@ -244,7 +250,9 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   md += "The literal M above includes the round-trip error, the same for every intervened group (DESIGN 8); this "
         "reading removes it. Gate shape distance: 0 = every group's gate has one shape, 1 = disjoint (not a paper "
         "metric).\n\n";
-  Table(&md, r, "Information: MI (bits) and linear probe NMSE against the 7-D net action", main,
+  std::vector<std::string> with_ceiling = main;
+  with_ceiling.push_back(kCeiling);
+  Table(&md, r, "Information: MI (bits) and linear probe NMSE against the 7-D net action", with_ceiling,
         {{"KSG", "information.ksg"}, {"KSG control", "information.control.ksg"}, {"MINE", "information.mine"},
          {"BA", "information.ba"}, {"probe ID", "information.probe_nmse_id"}, {"probe OOD", "information.probe_nmse_ood"}},
         {{"n4", {1.24, kNone, kNone, kNone, kNone, kNone}}, {"n1", {0.94, kNone, kNone, kNone, kNone, kNone}}});
@@ -254,6 +262,13 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
     md += a.n && b.n ? fmt::format("KSG {} vs {}: {}.\n\n", Cell(a), Cell(b),
                                    a.mean >= 0.9 * b.mean ? "holds" : "does not hold")
                      : std::string("not run yet.\n\n");
+  }
+  md += "supervised-ceiling: a CNN trained on the frame pairs with the true actions (`gdlam inverse-dynamics`), its "
+        "test NMSE in the probe ID column: how much of the action the frames show at all (not a paper row).\n\n";
+  {
+    std::vector<std::pair<std::string, std::string>> dims;
+    for (const char* d : {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"}) dims.push_back({d, std::string("nmse_by_dim.") + d});
+    Table(&md, r, "Supervised ceiling: test NMSE per action dimension", {kCeiling}, dims, {});
   }
   std::vector<std::string> all;
   std::map<std::string, std::vector<double>> paper;

@@ -15,7 +15,8 @@
 # good checkpoint (--resume auto), so the study can span several sittings. Reports (report.json,
 # report.md, pictures) go to $STUDY_OUT/<variant>/seed<k>/ (default docs/study), runs and data to
 # $STUDY_RUNS (default runs/study). For the CI miniature: STUDY_SET="--set train.steps=6 ..." applies
-# to every training run, STUDY_EVAL_SET to every eval, STUDY_SEEDS=1 gives every variant one
+# to every training run, STUDY_EVAL_SET to every eval, STUDY_CEILING_SET to the supervised
+# ceiling (`gdlam inverse-dynamics`), STUDY_SEEDS=1 gives every variant one
 # seed; STUDY_JOBS runs at a time (default 2), GDLAM the binary (default build/bin/gdlam).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,8 +26,11 @@ RUNS=${STUDY_RUNS:-runs/study}
 JOBS=${STUDY_JOBS:-2}
 read -r -a EXTRA <<< "${STUDY_SET:-}"
 read -r -a EVAL_EXTRA <<< "${STUDY_EVAL_SET:-}"
+read -r -a CEILING_EXTRA <<< "${STUDY_CEILING_SET:-}"
+# supervised-ceiling is no variant: `gdlam inverse-dynamics` on the same data, a row of the
+# information tables (how much of the action the frames show).
 VARIANTS=(n4 n1 n1-wide n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
-          no-antileak weights-x0.5 weights-x2)
+          no-antileak weights-x0.5 weights-x2 supervised-ceiling)
 tables_only=0 over=0
 while [ $# -gt 0 ]; do
   case $1 in
@@ -38,7 +42,7 @@ while [ $# -gt 0 ]; do
   shift
 done
 for v in "${VARIANTS[@]}"; do
-  [ -f configs/study/$v.pbtxt ] || { echo "study.sh: no configs/study/$v.pbtxt" >&2; exit 2; }
+  [ "$v" = supervised-ceiling ] || [ -f configs/study/$v.pbtxt ] || { echo "study.sh: no configs/study/$v.pbtxt" >&2; exit 2; }
 done
 [ -x $G ] || { echo "study.sh: $G not built (./scripts/build.sh)" >&2; exit 2; }
 seeds() {
@@ -63,6 +67,17 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
   cp "$run/config.pbtxt" "$out.partial/config.pbtxt"
   rm -rf "$out" && mv "$out.partial" "$out"  # the report appears whole or not at all
   echo "study: $v seed $k: $((SECONDS - t0)) s"
+}
+
+ceiling() {  # SEED: the supervised ceiling on the training data, scored on the held-out data
+  local k=$1 out=$OUT/supervised-ceiling/seed$1
+  [ -f "$out/report.json" ] && { echo "study: supervised-ceiling seed $k: done, skipped"; return 0; }
+  mkdir -p "$out"
+  local t0=$SECONDS
+  $G inverse-dynamics --config configs/study/base.pbtxt --data "$RUNS/data/train" --held-out "$RUNS/data/held" \
+    --set eval.seed="$k" "${CEILING_EXTRA[@]}" --out "$out/report.json" --log-level warn > "$out/ceiling.log" 2>&1 ||
+    { echo "study: supervised-ceiling seed $k: failed, see $out/ceiling.log" >&2; return 1; }
+  echo "study: supervised-ceiling seed $k: $((SECONDS - t0)) s"
 }
 
 # A pool of $JOBS background jobs: spawn CMD... starts one when a slot is free, drain waits for all;
@@ -104,7 +119,9 @@ if [ $tables_only -eq 0 ]; then
   [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2 >/dev/null
   [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null
   for v in "${VARIANTS[@]}"; do
-    for k in $(seeds "$v"); do spawn one "$v" "$k"; done
+    for k in $(seeds "$v"); do
+      if [ "$v" = supervised-ceiling ]; then spawn ceiling "$k"; else spawn one "$v" "$k"; fi
+    done
   done
   drain
   [ $failed -eq 0 ] || { echo "study: some runs failed (above); the tables use the reports that exist" >&2; }

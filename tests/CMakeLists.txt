@@ -33,7 +33,7 @@ gdlam_use_torch(test_adamw)
 target_compile_definitions(test_adamw PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # Evaluation: known-answer tests of every metric (label-free, neural MI, causal protocols).
-foreach(t test_eval_metrics test_eval_neural test_eval_causal)
+foreach(t test_eval_metrics test_eval_neural test_eval_causal test_inverse_dynamics)
   gdlam_test(${t} SOURCES ${t}.cpp DEPS gdlam_eval gdlam_config)
   gdlam_use_torch(${t})
 endforeach()

@@ -244,6 +244,9 @@ badinput)  # one clear error each, never a crash or a report; data without actio
   "$check" has $r causal.noise.matrix fidelity.tokenizer_mse
   ! "$check" has $r information 2>/dev/null || fail "information computed without actions"
   png evna/{response_matrix,swap_matrix,gates}.png
+  # The supervised ceiling needs actions on both sides.
+  reject "inverse dynamics without actions" "noact: the dataset has no actions" none "$gdlam" inverse-dynamics \
+    --config "$smoke" --data noact --held-out data --log-level warn
   # --set may change the eval section only: the model is the checkpoint's.
   reject "--set model.num_groups" "model.num_groups" out11 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out11
   reject "--set data.image_size" "data.image_size" out11 "${e[@]}" --checkpoint run --data px32 "${small[@]}" \
@@ -278,6 +281,14 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
   grep -q '"diag/code_spread"' oracle/metrics.jsonl || fail "no diag/code_spread in the oracle run's metrics"
   "$gdlam" diagnose --checkpoint oracle --data data --pairs 32 --out o.json --log-level warn > o.log 2>&1 || fail "oracle diagnose: $(cat o.log)"
   "$check" range o.json code/mu_norm 0 1e6
+  # The supervised ceiling (gdlam inverse-dynamics): trained on data, scored on the OOD episodes.
+  id=eval.inverse_dynamics
+  "$gdlam" inverse-dynamics --config "$smoke" --data data --held-out data-ood --out id.json --log-level warn \
+    --set $id.steps=30 --set $id.train_pairs=96 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 \
+    --set eval.threads=1 > id.log 2>&1 || fail "inverse-dynamics: $(cat id.log)"
+  grep -q "test NMSE" id.log || fail "inverse-dynamics printed no NMSE: $(cat id.log)"
+  "$check" has id.json nmse_per_dim nmse_by_dim.dx nmse_by_dim.gripper information.probe_nmse_id
+  "$check" range id.json nmse 1e-6 100
   e=("$gdlam" diagnose --log-level warn)
   reject "missing checkpoint" "no-such-run" none "${e[@]}" --checkpoint no-such-run --data data
   reject "missing data" "no-such-data" none "${e[@]}" --checkpoint run --data no-such-data
@@ -289,7 +300,10 @@ study)  # the CI miniature of scripts/study.sh: two variants, a few steps, table
   for d in train held ood; do  # small data in place of the study's (study.sh keeps what exists)
     synth "$STUDY_RUNS/data/$d" $([ $d = ood ] && echo --split ood) --set synth.seed=$([ $d = held ] && echo 2 || echo 1)
   done
-  bash "$src/scripts/study.sh" --only n4,no-mx > study.log 2>&1 || fail "study.sh: $(cat study.log)"
+  id=eval.inverse_dynamics  # the supervised ceiling, small: one line (study.sh reads the first only)
+  export STUDY_CEILING_SET="--set $id.steps=20 --set $id.train_pairs=64 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 --set eval.threads=1"
+  bash "$src/scripts/study.sh" --only n4,no-mx,supervised-ceiling > study.log 2>&1 || fail "study.sh: $(cat study.log)"
+  grep -q '^| supervised-ceiling | 1 |.*[0-9]' "$STUDY_OUT/tables.md" || fail "no supervised-ceiling row in the tables: $(grep -n ceiling "$STUDY_OUT/tables.md")"
   for v in n4 no-mx; do
     "$check" stat "$STUDY_OUT/$v/seed1/report.json" information.ksg causal.noise.leakage disentanglement.net_action.dci_d_group
     [ -s "$STUDY_OUT/$v/seed1/config.pbtxt" ] || fail "no config beside $v's report"

@@ -1,0 +1,219 @@
+// Symbols: x = [x_t, x_t1, x_t1 - x_t] on the channel axis [B, 9, H, W] (the difference given
+// outright: the action is in what changes); a = the net relative action, standardised with the
+// training pairs' mean and std while training, scored in its own units.
+#include "eval/inverse_dynamics.h"
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <nlohmann/json.hpp>
+#include <numeric>
+#include <random>
+
+#include "common/atomic_file.h"  // WriteFileAtomic
+#include "common/error.h"        // GDLAM_CHECK
+#include "common/progress.h"     // Progress
+#include "common/threads.h"      // ChooseThreads
+#include "config/config.h"       // Load, LoadFromString, ToText
+#include "data/episode_store.h"  // EpisodeStore
+#include "data/pair_loader.h"    // PairIndex, FillPairs
+
+namespace gdlam::eval {
+
+namespace {
+
+namespace F = torch::nn::functional;
+
+// conv(9 -> w, 3x3) then three stride-2 4x4 stages (w -> 2w -> 4w -> 4w), GELU after each; the
+// flattened map -> hidden -> A. Initialised as LibTorch's Conv2d / Linear are (U(+-1/sqrt(fan_in)))
+// but from the fit's own generator.
+class InverseDynamicsNetImpl : public torch::nn::Module {
+ public:
+  InverseDynamicsNetImpl(const pb::InverseDynamicsConfig& c, int64_t height, int64_t width, int64_t actions,
+                         torch::Generator& gen) {
+    const int64_t w = c.width();
+    const int64_t chans[5] = {9, w, 2 * w, 4 * w, 4 * w};
+    for (int i = 0; i < 4; ++i) {
+      const int64_t k = i == 0 ? 3 : 4;
+      conv_w.push_back(Param("conv" + std::to_string(i) + ".weight", {chans[i + 1], chans[i], k, k}, chans[i] * k * k, gen));
+      conv_b.push_back(Param("conv" + std::to_string(i) + ".bias", {chans[i + 1]}, chans[i] * k * k, gen));
+    }
+    int64_t h = height, wd = width;
+    for (int i = 0; i < 3; ++i) h = h / 2, wd = wd / 2;  // (n + 2 - 4) / 2 + 1 = n / 2 for even n
+    GDLAM_CHECK(h >= 1 && wd >= 1, "inverse dynamics: {}x{} frames are too small for three stride-2 stages", height, width);
+    const int64_t flat = chans[4] * h * wd;
+    fc_w = Param("fc.weight", {c.hidden(), flat}, flat, gen);
+    fc_b = Param("fc.bias", {c.hidden()}, flat, gen);
+    head_w = Param("head.weight", {actions, c.hidden()}, c.hidden(), gen);
+    head_b = Param("head.bias", {actions}, c.hidden(), gen);
+  }
+
+  torch::Tensor forward(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+    auto x = torch::cat({x_t, x_t1, x_t1 - x_t}, 1);  // [B, 9, H, W]
+    for (size_t i = 0; i < conv_w.size(); ++i)
+      x = F::gelu(F::conv2d(x, conv_w[i], F::Conv2dFuncOptions().bias(conv_b[i]).stride(i == 0 ? 1 : 2).padding(1)));
+    x = F::gelu(F::linear(x.flatten(1), fc_w, fc_b));
+    return F::linear(x, head_w, head_b);  // [B, A]
+  }
+
+  std::vector<torch::Tensor> conv_w, conv_b;
+  torch::Tensor fc_w, fc_b, head_w, head_b;
+
+ private:
+  torch::Tensor Param(const std::string& name, std::vector<int64_t> shape, int64_t fan_in, torch::Generator& gen) {
+    const double bound = 1.0 / std::sqrt(double(fan_in));
+    std::string key = name;
+    std::replace(key.begin(), key.end(), '.', '_');  // register_parameter refuses dots
+    return register_parameter(key, torch::empty(shape).uniform_(-bound, bound, gen));
+  }
+};
+TORCH_MODULE(InverseDynamicsNet);
+
+torch::Tensor PredictAll(InverseDynamicsNet& net, const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> parts;
+  for (int64_t s = 0; s < x_t.size(0); s += 256) {
+    const int64_t n = std::min<int64_t>(256, x_t.size(0) - s);
+    parts.push_back(net->forward(x_t.narrow(0, s, n), x_t1.narrow(0, s, n)));
+  }
+  return torch::cat(parts);
+}
+
+// The pairs `ids` of a store as tensors, read in chunks.
+struct Pairs {
+  torch::Tensor x_t, x_t1, a;
+};
+Pairs ReadPairs(const data::EpisodeStore& store, const data::PairIndex& index, const pb::DataConfig& data,
+                const std::vector<uint64_t>& ids, const std::string& what) {
+  std::vector<torch::Tensor> xt, xt1, a;
+  data::Batch b;
+  Progress progress("inverse dynamics: reading " + what, double(ids.size()), "pairs");
+  for (size_t s = 0; s < ids.size(); s += 256) {
+    std::vector<uint64_t> part(ids.begin() + long(s), ids.begin() + long(std::min(ids.size(), s + 256)));
+    data::FillPairs(store, index, data, part, &b);
+    const int64_t B = b.size;
+    xt.push_back(torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat).clone());
+    xt1.push_back(torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat).clone());
+    a.push_back(torch::from_blob(b.net_action.data(), {B, int64_t(b.net_action.size()) / B}, torch::kFloat).clone());
+    progress.Update(double(s + part.size()));
+  }
+  return {torch::cat(xt), torch::cat(xt1), torch::cat(a)};
+}
+
+// The first `count` pairs of a seeded shuffle of every pair of the store.
+std::vector<uint64_t> ShuffledPairs(uint64_t n, int count, uint64_t seed) {
+  std::vector<uint64_t> ids(n);
+  std::iota(ids.begin(), ids.end(), 0);
+  std::mt19937_64 rng(seed);
+  std::shuffle(ids.begin(), ids.end(), rng);
+  ids.resize(std::min<size_t>(ids.size(), size_t(count)));
+  return ids;
+}
+
+}  // namespace
+
+InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
+                                      const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
+                                      const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
+                                      const ProgressFn& progress) {
+  const int64_t n = x_t.size(0), A = a.size(1);
+  GDLAM_CHECK(n >= 10, "inverse dynamics: {} training pairs are too few (need at least 10)", n);
+  GDLAM_CHECK(test_x_t.size(0) >= 2, "inverse dynamics: {} test pairs are too few (need at least 2)", test_x_t.size(0));
+  GDLAM_CHECK(test_a.size(1) == A, "inverse dynamics: trained on {} action dimensions, tested on {}", A, test_a.size(1));
+  torch::Generator gen = MakeGenerator(seed);
+  // A tenth of the training pairs (at least one) for early stopping; the rest train.
+  const auto perm = torch::randperm(n, gen, torch::kLong);
+  const int64_t n_val = std::max<int64_t>(1, n / 10), n_train = n - n_val;
+  const auto train_idx = perm.narrow(0, 0, n_train), val_idx = perm.narrow(0, n_train, n_val);
+  const auto mean = a.index_select(0, train_idx).mean(0);
+  auto scale = a.index_select(0, train_idx).std(0, /*unbiased=*/false);
+  scale = torch::where(scale > 1e-12, scale, torch::ones_like(scale));  // a constant dimension stays constant
+  const auto target = (a - mean) / scale;
+
+  InverseDynamicsNet net(c, x_t.size(2), x_t.size(3), A, gen);
+  TrainOptions o;
+  o.what = "inverse dynamics", o.steps = c.steps(), o.batch_size = c.batch_size(), o.eval_every = c.eval_every();
+  o.patience = c.patience(), o.lr = c.lr(), o.progress = progress;
+  const auto val_xt = x_t.index_select(0, val_idx), val_xt1 = x_t1.index_select(0, val_idx);
+  const auto val_y = target.index_select(0, val_idx);
+  InverseDynamicsFit fit;
+  fit.stats = TrainWithEarlyStopping(
+      net->parameters(), n_train, o, gen,
+      [&](const torch::Tensor& idx) {
+        const auto rows = train_idx.index_select(0, idx);
+        return (net->forward(x_t.index_select(0, rows), x_t1.index_select(0, rows)) - target.index_select(0, rows))
+            .pow(2)
+            .mean();
+      },
+      [&] { return -(PredictAll(net, val_xt, val_xt1) - val_y).pow(2).mean().item<double>(); });
+
+  const auto pred = PredictAll(net, test_x_t, test_x_t1) * scale + mean;  // the action's own units
+  const auto err = (pred - test_a).to(torch::kDouble).pow(2).mean(0);      // [A]
+  const auto var = test_a.to(torch::kDouble).var(0, /*unbiased=*/false);   // [A]
+  GDLAM_CHECK(var.sum().item<double>() > 0, "inverse dynamics: the {} test actions are all equal; NMSE is undefined",
+              test_a.size(0));
+  for (int64_t k = 0; k < A; ++k) {
+    const double v = var[k].item<double>();
+    fit.nmse_per_dim.push_back(v > 0 ? err[k].item<double>() / v : 0.0);  // a constant dimension: 0, as the probe's
+  }
+  fit.nmse = err.sum().item<double>() / var.sum().item<double>();
+  return fit;
+}
+
+int RunInverseDynamics(const InverseDynamicsArgs& args) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const pb::Config cfg = args.config_path.empty() ? config::LoadFromString("", "(defaults)", args.overrides)
+                                                  : config::Load(args.config_path, args.overrides);
+  const auto& c = cfg.eval().inverse_dynamics();
+  torch::set_num_threads(ChooseThreads(cfg.eval().threads(), 1).threads);
+  const auto train_store = data::EpisodeStore::Open(args.data);
+  const auto test_store = data::EpisodeStore::Open(args.held_out);
+  GDLAM_CHECK(train_store->action_dim() > 0, "--data {}: the dataset has no actions; the supervised ceiling needs them",
+              args.data);
+  GDLAM_CHECK(test_store->action_dim() == train_store->action_dim(),
+              "--held-out {}: {} action dimension(s), but --data {} has {}", args.held_out, test_store->action_dim(),
+              args.data, train_store->action_dim());
+  const int stride = cfg.data().stride();
+  const data::PairIndex train_index(*train_store, stride), test_index(*test_store, stride);
+  const uint64_t seed = cfg.eval().seed();
+  const auto train = ReadPairs(*train_store, train_index, cfg.data(),
+                               ShuffledPairs(train_index.size(), c.train_pairs(), seed), "training pairs");
+  const auto test = ReadPairs(*test_store, test_index, cfg.data(),
+                              ShuffledPairs(test_index.size(), c.test_pairs(), seed ^ 0x5445535421ull), "test pairs");
+  auto progress = std::make_shared<Progress>("inverse dynamics", c.steps(), "steps (at most)");
+  const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, seed,
+                                      [progress](int step, double val) {
+                                        progress->Update(step, std::isnan(val) ? "" : fmt::format("validation MSE {:.4f}", -val));
+                                      });
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const int A = train_store->action_dim();
+  std::vector<std::string> dims = {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"};
+  if (A != 7) {
+    dims.clear();
+    for (int k = 0; k < A; ++k) dims.push_back("a" + std::to_string(k));
+  }
+  nlohmann::json j;
+  j["model_name"] = "supervised ceiling";
+  j["data"] = args.data, j["held_out"] = args.held_out;
+  j["stride"] = stride, j["image_size"] = cfg.data().image_size();
+  j["train_pairs"] = train.x_t.size(0), j["test_pairs"] = test.x_t.size(0);
+  j["dims"] = dims, j["nmse_per_dim"] = fit.nmse_per_dim, j["nmse"] = fit.nmse;
+  for (int k = 0; k < A; ++k) j["nmse_by_dim"][dims[size_t(k)]] = fit.nmse_per_dim[size_t(k)];
+  // The study's information tables read it in the linear probe's column (eval/study_tables.cpp).
+  j["information"]["probe_nmse_id"] = fit.nmse;
+  j["steps"] = fit.stats.steps, j["best_step"] = fit.stats.best_step, j["seconds"] = seconds;
+  j["config"] = config::ToText(cfg);
+  std::printf("inverse dynamics (supervised ceiling): %lld training pairs of %s, %lld test pairs of %s, %d steps "
+              "(best %d), %.1f s\n", (long long)train.x_t.size(0), args.data.c_str(), (long long)test.x_t.size(0),
+              args.held_out.c_str(), fit.stats.steps, fit.stats.best_step, seconds);
+  std::printf("  test NMSE %.3f; per dimension:", fit.nmse);
+  for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), fit.nmse_per_dim[size_t(k)]);
+  std::printf("\n");
+  if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
+  return 0;
+}
+
+}  // namespace gdlam::eval

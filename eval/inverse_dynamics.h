@@ -1,0 +1,44 @@
+// The supervised ceiling of the information tables (`gdlam inverse-dynamics`): a small CNN
+// trained on pairs (x_t, x_{t+k}) with their true net relative actions (Appendix B's target),
+// scored on the pairs of held-out episodes. Its NMSE per action dimension says how much of the
+// action the frames show at all: what no latent action model's probe can beat, and what a world
+// must reach before a code can be blamed for missing a dimension. Not one of the paper's metrics.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "eval/mlp_regressor.h"    // TrainStats
+#include "eval/neural_estimate.h"  // ProgressFn
+#include "proto/config.pb.h"       // pb::InverseDynamicsConfig
+
+namespace gdlam::eval {
+
+struct InverseDynamicsFit {
+  std::vector<double> nmse_per_dim;  // [A] test MSE of dimension k over the test split's variance of k
+  double nmse = 0;                   // total squared error over total variance (the linear probe's NMSE)
+  TrainStats stats;                  // early stopping on a tenth of the training pairs
+};
+
+/// Trains on (x_t, x_t1) [n, 3, H, W] (the loader's normalisation) with actions a [n, A], and
+/// scores the test pairs. Weights, the validation slice and the minibatch order come from
+/// `seed`; the global torch generator is not used.
+InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
+                                      const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
+                                      const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
+                                      const ProgressFn& progress = {});
+
+struct InverseDynamicsArgs {
+  std::string data, held_out;  // training and held-out episode stores (with actions)
+  std::string config_path;     // data.* (image size, stride, normalisation) and eval.inverse_dynamics
+  std::vector<std::string> overrides;
+  std::string out;             // JSON report (optional)
+};
+
+/// `gdlam inverse-dynamics`: prints the table, writes `out` when given; returns the exit code.
+int RunInverseDynamics(const InverseDynamicsArgs& args);
+
+}  // namespace gdlam::eval

@@ -1,0 +1,71 @@
+// The supervised ceiling (eval/inverse_dynamics.h) on a toy world whose answer is known: a square
+// moves by (dx, dy) between the frames, and a third action dimension is noise the frames never
+// show. The network must read the first two and not the third.
+#include <gtest/gtest.h>
+
+#include <torch/torch.h>
+
+#include "eval/inverse_dynamics.h"  // FitInverseDynamics
+
+namespace gdlam::eval {
+namespace {
+
+struct Toy {
+  torch::Tensor x_t, x_t1, a;  // [n, 3, 16, 16] x2, [n, 3]
+};
+
+// A 4x4 square at a random place in x_t, moved by dx, dy in {-2..2} in x_t1; a = (dx, dy, noise).
+Toy MakeToy(int64_t n, uint64_t seed) {
+  auto gen = at::make_generator<at::CPUGeneratorImpl>(seed);
+  Toy t{torch::zeros({n, 3, 16, 16}), torch::zeros({n, 3, 16, 16}), torch::zeros({n, 3})};
+  const auto pos = torch::randint(2, 10, {n, 2}, gen, torch::kLong);
+  const auto move = torch::randint(-2, 3, {n, 2}, gen, torch::kLong);
+  const auto noise = torch::randn({n}, gen);
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t x = pos[i][0].item<int64_t>(), y = pos[i][1].item<int64_t>();
+    const int64_t dx = move[i][0].item<int64_t>(), dy = move[i][1].item<int64_t>();
+    t.x_t[i].narrow(1, y, 4).narrow(2, x, 4).fill_(1.0);
+    t.x_t1[i].narrow(1, y + dy, 4).narrow(2, x + dx, 4).fill_(1.0);
+    t.a[i][0] = double(dx), t.a[i][1] = double(dy), t.a[i][2] = noise[i].item<double>();
+  }
+  return t;
+}
+
+pb::InverseDynamicsConfig Small() {
+  pb::InverseDynamicsConfig c;
+  c.set_width(8), c.set_hidden(32), c.set_steps(600), c.set_batch_size(32), c.set_lr(2e-3);
+  c.set_eval_every(50), c.set_patience(4);
+  return c;
+}
+
+TEST(InverseDynamics, ReadsTheVisibleMotionAndNotTheHiddenNoise) {
+  torch::set_num_threads(1);
+  const Toy train = MakeToy(600, 1), test = MakeToy(200, 2);
+  const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, Small(), 7);
+  ASSERT_EQ(fit.nmse_per_dim.size(), 3u);
+  std::printf("NMSE dx %.3f dy %.3f noise %.3f (all %.3f) after %d steps (best %d)\n", fit.nmse_per_dim[0],
+              fit.nmse_per_dim[1], fit.nmse_per_dim[2], fit.nmse, fit.stats.steps, fit.stats.best_step);
+  EXPECT_LT(fit.nmse_per_dim[0], 0.25);
+  EXPECT_LT(fit.nmse_per_dim[1], 0.25);
+  EXPECT_GT(fit.nmse_per_dim[2], 0.8);  // the frames carry nothing of it: the best guess is its mean
+  // The overall NMSE is the variance-weighted mean of the three.
+  const auto var = test.a.to(torch::kDouble).var(0, false);
+  double num = 0, den = 0;
+  for (int k = 0; k < 3; ++k) num += fit.nmse_per_dim[size_t(k)] * var[k].item<double>(), den += var[k].item<double>();
+  EXPECT_NEAR(fit.nmse, num / den, 1e-12);
+}
+
+TEST(InverseDynamics, TheSeedFixesTheFit) {
+  torch::set_num_threads(1);
+  const Toy train = MakeToy(100, 3), test = MakeToy(40, 4);
+  auto c = Small();
+  c.set_steps(60);
+  const auto a = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11);
+  const auto b = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11);
+  EXPECT_EQ(a.nmse_per_dim, b.nmse_per_dim);
+  const auto other = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 12);
+  EXPECT_NE(a.nmse_per_dim, other.nmse_per_dim);
+}
+
+}  // namespace
+}  // namespace gdlam::eval
