@@ -2,8 +2,11 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
+#include <tuple>
 
+#include "common/crc32c.h"       // Crc32c
 #include "config/config.h"       // config::LoadFromString
 #include "data/episode_store.h"  // EpisodeStore
 #include "data/synth_world.h"    // GenerateSynthEpisode, WriteSynthDataset
@@ -32,6 +35,30 @@ TEST(SynthWorld, SameSeedSameBits) {
   EXPECT_NE(a.actions, c.actions);
   const auto d = GenerateSynthEpisode(Synth(7, 40), 64, SynthSplit::kId, 4);
   EXPECT_NE(a.frames, d.frames);
+}
+
+// CRC-32C over frames, actions, factors and masks of a few episodes (both splits, two sizes).
+uint32_t EpisodesCrc(const pb::SynthConfig& cfg) {
+  uint32_t crc = 0;
+  for (const auto& [size, split, index] : {std::tuple{64, SynthSplit::kId, 0}, std::tuple{64, SynthSplit::kId, 5},
+                                           std::tuple{64, SynthSplit::kOod, 1}, std::tuple{32, SynthSplit::kOod, 2}}) {
+    const auto ep = GenerateSynthEpisode(cfg, size, split, index);
+    crc = Crc32c(ep.frames.data(), ep.frames.size(), crc);
+    crc = Crc32c(ep.actions.data(), ep.actions.size() * sizeof(float), crc);
+    crc = Crc32c(ep.factors.data(), ep.factors.size() * sizeof(float), crc);
+    crc = Crc32c(ep.masks.data(), ep.masks.size(), crc);
+  }
+  return crc;
+}
+
+// Pins world version 1 against unintended changes: the value was computed by the code before
+// world_version existed, so version 1 (the default) must keep producing today's bytes. The
+// bits depend on libm and OpenCV's rasteriser; a new platform may need the value re-derived
+// from a build of that older code, never from the current one.
+TEST(SynthWorld, Version1IsPinned) {
+  const uint32_t crc = EpisodesCrc(Synth(1, 24));
+  std::printf("version 1 episodes crc32c: 0x%08x\n", crc);
+  EXPECT_EQ(crc, 0x21fcce2bu);
 }
 
 TEST(SynthWorld, WrittenDatasetIsDeterministic) {
