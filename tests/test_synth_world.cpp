@@ -1,12 +1,14 @@
 // Synthetic world (DESIGN 6): bit-exact determinism per seed, independent causes, sane masks.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <tuple>
 
 #include "common/crc32c.h"       // Crc32c
+#include "common/error.h"        // UserError
 #include "config/config.h"       // config::LoadFromString
 #include "data/episode_store.h"  // EpisodeStore
 #include "data/synth_world.h"    // GenerateSynthEpisode, WriteSynthDataset
@@ -16,12 +18,15 @@ namespace {
 
 namespace fs = std::filesystem;
 
-pb::SynthConfig Synth(uint64_t seed, int length) {
+pb::SynthConfig Synth(uint64_t seed, int length, int version = 1, bool fixed_regions = false) {
   pb::SynthConfig c;
   c.set_seed(seed);
   c.set_episode_length(length);
+  c.set_world_version(version);
+  c.set_fixed_regions(fixed_regions);
   return c;
 }
+
 
 TEST(SynthWorld, SameSeedSameBits) {
   const auto a = GenerateSynthEpisode(Synth(7, 40), 64, SynthSplit::kId, 3);
@@ -139,6 +144,120 @@ TEST(SynthWorld, OodChangesLookNotCauses) {
   double mid = 0, mood = 0;
   for (size_t i = 0; i < id.frames.size(); i += 3) mid += id.frames[i + 1], mood += ood.frames[i + 1];
   EXPECT_GT(mood / mid, 1.1);  // the OOD table is green
+}
+
+TEST(SynthWorld, WorldVersionIsChecked) {
+  try {
+    config::LoadFromString("synth { world_version: 3 }", "bad.pbtxt");
+    FAIL() << "world_version 3 accepted";
+  } catch (const UserError& e) {
+    EXPECT_NE(std::string(e.what()).find("synth.world_version"), std::string::npos) << e.what();
+  }
+}
+
+// Version 2 draws differently but keeps the causes: same streams, same actions and factors.
+TEST(SynthWorld, Version2ChangesOnlyTheDrawing) {
+  for (const auto split : {SynthSplit::kId, SynthSplit::kOod}) {
+    const auto v1 = GenerateSynthEpisode(Synth(7, 40), 64, split, 2);
+    const auto v2 = GenerateSynthEpisode(Synth(7, 40, 2), 64, split, 2);
+    EXPECT_EQ(v1.actions, v2.actions);
+    EXPECT_EQ(v1.factors, v2.factors);
+    EXPECT_NE(v1.frames, v2.frames);
+    EXPECT_NE(v1.masks, v2.masks);
+    const auto again = GenerateSynthEpisode(Synth(7, 40, 2), 64, split, 2);
+    EXPECT_EQ(v2.frames, again.frames);
+    EXPECT_EQ(v2.masks, again.masks);
+  }
+}
+
+// The study's finding (docs/results.md): version 1 draws roll and pitch through cos, so at 0 a
+// step of +r and one of -r give the same frame. Version 2 must show each rotation and its sign:
+// frames at -r, 0 and +r (r = 0.06 rad, one std of a step) differ pairwise by at least 20
+// pixels (more than 8 levels), at 64 px.
+TEST(SynthWorld, Version2ShowsEveryRotationWithItsSign) {
+  const double r = 0.06;
+  for (const int version : {1, 2}) {
+    const auto cfg = Synth(3, 2, version);
+    for (const int k : {0, 1, 2}) {  // roll, pitch, yaw
+      auto at = [&](double angle) {
+        SynthPose p;
+        p.yaw = 0.7;
+        (k == 0 ? p.roll : k == 1 ? p.pitch : p.yaw) += angle;
+        return RenderSynthPose(cfg, 64, SynthSplit::kId, 0, p);
+      };
+      const auto minus = at(-r), zero = at(0), plus = at(r);
+      const int pm = ChangedPixels(plus, minus, 8), p0 = ChangedPixels(plus, zero, 8), m0 = ChangedPixels(minus, zero, 8);
+      std::printf("version %d %-5s: pixels changed +r/-r %3d, +r/0 %3d, -r/0 %3d\n", version,
+                  k == 0 ? "roll" : k == 1 ? "pitch" : "yaw", pm, p0, m0);
+      if (version == 1 && k < 2) {
+        EXPECT_EQ(plus.rgb, minus.rgb) << "version 1 is even in roll and pitch";
+      }
+      if (version == 2) {
+        EXPECT_GE(pm, 20);
+        EXPECT_GE(p0, 20);
+        EXPECT_GE(m0, 20);
+      }
+    }
+  }
+}
+
+// Depth is seen as size: a one-std depth step (0.04, the stationary std of its velocity at the
+// default ee_speed 0.02) widens the gripper by at least a pixel at 64 px in version 2. The
+// gripper lies along x (yaw = pi/2), the arm stands vertical inside its extent, so the end
+// effector mask's bounding-box width is the gripper's length.
+TEST(SynthWorld, Version2DepthStepChangesTheSize) {
+  auto width = [](int version, double z) {
+    SynthPose p;
+    p.x = 0.4, p.z = z, p.yaw = 1.5707963267948966;
+    const auto f = RenderSynthPose(Synth(3, 2, version), 64, SynthSplit::kId, 0, p);
+    int lo = 64, hi = -1;
+    for (int i = 0; i < 64 * 64; ++i)
+      if (f.mask[size_t(i)] & 1) lo = std::min(lo, i % 64), hi = std::max(hi, i % 64);
+    return hi - lo + 1;
+  };
+  for (const double z : {0.2, 0.35, 0.5, 0.65, 0.8}) {
+    const int w1 = width(1, z), w1s = width(1, z + 0.04), w2 = width(2, z), w2s = width(2, z + 0.04);
+    std::printf("z %.2f -> %.2f: gripper length v1 %d -> %d px, v2 %d -> %d px\n", z, z + 0.04, w1, w1s, w2, w2s);
+    EXPECT_GE(w2s - w2, 1) << "z = " << z;
+  }
+  EXPECT_LE(width(2, 1.0), 64 * 3 / 4) << "the nearest gripper spans at most three quarters of the frame";
+}
+
+// fixed_regions: every cause's mask stays in its own region in every frame (end effector: the
+// left half; object: the top-right quadrant; distractor: the bottom-right one), and each still
+// moves (the object by contact, judged in its region).
+TEST(SynthWorld, FixedRegionsKeepEachCauseInItsRegion) {
+  const int size = 64, half = size / 2;
+  for (const int version : {1, 2})
+    for (const auto split : {SynthSplit::kId, SynthSplit::kOod}) {
+      const auto ep = GenerateSynthEpisode(Synth(9, 400, version, true), size, split, 0);
+      for (int64_t t = 0; t < ep.num_frames; ++t) {
+        int count[3] = {0, 0, 0}, outside[3] = {0, 0, 0};
+        for (int y = 0; y < size; ++y)
+          for (int x = 0; x < size; ++x) {
+            const uint8_t m = ep.masks[size_t(t) * size * size + size_t(y * size + x)];
+            const bool in[3] = {x < half, x >= half && y < half, x >= half && y >= half};
+            for (int c = 0; c < 3; ++c)
+              if (m & (1 << c)) ++count[c], outside[c] += !in[c];
+          }
+        for (int c = 0; c < 3; ++c) {
+          ASSERT_EQ(outside[c], 0) << SynthMaskNames()[size_t(c)] << " outside its region in frame " << t << ", version "
+                                   << version;
+          ASSERT_GT(count[c], 0) << SynthMaskNames()[size_t(c)] << " not drawn in frame " << t;
+        }
+      }
+      const size_t K = ep.factor_names.size();
+      int moved[3] = {0, 0, 0};  // ee_dx, object_dx, distractor_dx
+      for (int64_t t = 0; t < ep.num_frames; ++t) {
+        const float* f = ep.factors.data() + size_t(t) * K;
+        moved[0] += f[0] != 0, moved[1] += f[7] != 0, moved[2] += f[11] != 0;
+      }
+      std::printf("version %d %s: steps moving the end effector %d, the object %d, the distractor %d of %lld\n", version,
+                  split == SynthSplit::kId ? "id " : "ood", moved[0], moved[1], moved[2], (long long)ep.num_frames);
+      EXPECT_GT(moved[0], 300);
+      EXPECT_GT(moved[1], 4) << "the object is never pushed";
+      EXPECT_GT(moved[2], 300);
+    }
 }
 
 }  // namespace
