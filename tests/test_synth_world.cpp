@@ -27,7 +27,6 @@ pb::SynthConfig Synth(uint64_t seed, int length, int version = 1, bool fixed_reg
   return c;
 }
 
-
 TEST(SynthWorld, SameSeedSameBits) {
   const auto a = GenerateSynthEpisode(Synth(7, 40), 64, SynthSplit::kId, 3);
   const auto b = GenerateSynthEpisode(Synth(7, 40), 64, SynthSplit::kId, 3);
@@ -85,33 +84,36 @@ TEST(SynthWorld, WrittenDatasetIsDeterministic) {
   EXPECT_EQ(a->action_dim(), 7);
 }
 
+// Also with fixed regions: contact judged in carried positions must not tie the object to the arm.
 TEST(SynthWorld, FactorsArePairwiseUncorrelated) {
-  auto cfg = Synth(11, 20000);
-  const auto ep = GenerateSynthEpisode(cfg, 32, SynthSplit::kId, 0);
-  const size_t K = ep.factor_names.size(), T = size_t(ep.num_frames);
-  std::vector<double> mean(K, 0), sd(K, 0);
-  for (size_t t = 0; t < T; ++t)
-    for (size_t k = 0; k < K; ++k) mean[k] += ep.factors[t * K + k] / double(T);
-  for (size_t t = 0; t < T; ++t)
-    for (size_t k = 0; k < K; ++k) sd[k] += std::pow(ep.factors[t * K + k] - mean[k], 2) / double(T);
-  double worst = 0;
-  std::string worst_pair;
-  for (size_t i = 0; i < K; ++i) {
-    ASSERT_GT(sd[i], 0) << ep.factor_names[i] << " never changes";
-    for (size_t j = i + 1; j < K; ++j) {
-      double c = 0;
-      for (size_t t = 0; t < T; ++t) c += (ep.factors[t * K + i] - mean[i]) * (ep.factors[t * K + j] - mean[j]);
-      const double r = c / double(T) / std::sqrt(sd[i] * sd[j]);
-      if (std::abs(r) > worst) worst = std::abs(r), worst_pair = ep.factor_names[i] + " vs " + ep.factor_names[j];
+  for (const bool fixed : {false, true}) {
+    const auto ep = GenerateSynthEpisode(Synth(11, 20000, 1, fixed), 32, SynthSplit::kId, 0);
+    const size_t K = ep.factor_names.size(), T = size_t(ep.num_frames);
+    std::vector<double> mean(K, 0), sd(K, 0);
+    for (size_t t = 0; t < T; ++t)
+      for (size_t k = 0; k < K; ++k) mean[k] += ep.factors[t * K + k] / double(T);
+    for (size_t t = 0; t < T; ++t)
+      for (size_t k = 0; k < K; ++k) sd[k] += std::pow(ep.factors[t * K + k] - mean[k], 2) / double(T);
+    double worst = 0;
+    std::string worst_pair;
+    for (size_t i = 0; i < K; ++i) {
+      ASSERT_GT(sd[i], 0) << ep.factor_names[i] << " never changes";
+      for (size_t j = i + 1; j < K; ++j) {
+        double c = 0;
+        for (size_t t = 0; t < T; ++t) c += (ep.factors[t * K + i] - mean[i]) * (ep.factors[t * K + j] - mean[j]);
+        const double r = c / double(T) / std::sqrt(sd[i] * sd[j]);
+        if (std::abs(r) > worst) worst = std::abs(r), worst_pair = ep.factor_names[i] + " vs " + ep.factor_names[j];
+      }
     }
+    // The object moves only on contact: it must move sometimes, and rest most of the time.
+    size_t moving = 0;
+    for (size_t t = 0; t < T; ++t) moving += ep.factors[t * K + 7] != 0.f;
+    std::printf("fixed_regions %d: largest |correlation| between factors over %zu steps: %.4f (%s); object moves in %zu\n",
+                int(fixed), T, worst, worst_pair.c_str(), moving);
+    EXPECT_LT(worst, 0.1) << worst_pair;
+    EXPECT_GT(moving, T / 200);
+    EXPECT_LT(moving, T / 2);
   }
-  std::printf("largest |correlation| between factors over %zu steps: %.4f (%s)\n", T, worst, worst_pair.c_str());
-  EXPECT_LT(worst, 0.1) << worst_pair;
-  // The object moves only on contact: it must move sometimes, and rest most of the time.
-  size_t moving = 0;
-  for (size_t t = 0; t < T; ++t) moving += ep.factors[t * K + 7] != 0.f;
-  EXPECT_GT(moving, T / 200);
-  EXPECT_LT(moving, T / 2);
 }
 
 TEST(SynthWorld, ActionsAreTheEndEffectorFactors) {
@@ -122,18 +124,21 @@ TEST(SynthWorld, ActionsAreTheEndEffectorFactors) {
 }
 
 TEST(SynthWorld, MasksPartitionEveryFrame) {
-  const auto ep = GenerateSynthEpisode(Synth(5, 20), 64, SynthSplit::kOod, 1);
-  const size_t plane = 64 * 64;
-  for (int64_t t = 0; t < ep.num_frames; ++t) {
-    size_t ee = 0, bg = 0;
-    for (size_t i = 0; i < plane; ++i) {
-      const uint8_t m = ep.masks[size_t(t) * plane + i];
-      ASSERT_TRUE(m == 1 || m == 2 || m == 4 || m == 8) << "pixel " << i << " of frame " << t << " has mask " << int(m);
-      ee += m == 1;
-      bg += m == 8;
+  for (const int version : {1, 2}) {
+    const auto ep = GenerateSynthEpisode(Synth(5, 20, version), 64, SynthSplit::kOod, 1);
+    const size_t plane = 64 * 64;
+    for (int64_t t = 0; t < ep.num_frames; ++t) {
+      size_t ee = 0, bg = 0;
+      for (size_t i = 0; i < plane; ++i) {
+        const uint8_t m = ep.masks[size_t(t) * plane + i];
+        ASSERT_TRUE(m == 1 || m == 2 || m == 4 || m == 8)
+            << "pixel " << i << " of frame " << t << " has mask " << int(m);
+        ee += m == 1;
+        bg += m == 8;
+      }
+      EXPECT_GT(ee, 10u);
+      EXPECT_GT(bg, plane / 2);
     }
-    EXPECT_GT(ee, 10u);
-    EXPECT_GT(bg, plane / 2);
   }
 }
 
@@ -186,9 +191,10 @@ TEST(SynthWorld, Version2ShowsEveryRotationWithItsSign) {
         return RenderSynthPose(cfg, 64, SynthSplit::kId, 0, p);
       };
       const auto minus = at(-r), zero = at(0), plus = at(r);
-      const int pm = ChangedPixels(plus, minus, 8), p0 = ChangedPixels(plus, zero, 8), m0 = ChangedPixels(minus, zero, 8);
-      std::printf("version %d %-5s: pixels changed +r/-r %3d, +r/0 %3d, -r/0 %3d\n", version,
-                  k == 0 ? "roll" : k == 1 ? "pitch" : "yaw", pm, p0, m0);
+      const int pm = ChangedPixels(plus, minus, 8), p0 = ChangedPixels(plus, zero, 8);
+      const int m0 = ChangedPixels(minus, zero, 8);
+      const char* name[] = {"roll", "pitch", "yaw"};
+      std::printf("version %d %-5s: pixels changed +r/-r %3d, +r/0 %3d, -r/0 %3d\n", version, name[k], pm, p0, m0);
       if (version == 1 && k < 2) {
         EXPECT_EQ(plus.rgb, minus.rgb) << "version 1 is even in roll and pitch";
       }
@@ -241,8 +247,8 @@ TEST(SynthWorld, FixedRegionsKeepEachCauseInItsRegion) {
               if (m & (1 << c)) ++count[c], outside[c] += !in[c];
           }
         for (int c = 0; c < 3; ++c) {
-          ASSERT_EQ(outside[c], 0) << SynthMaskNames()[size_t(c)] << " outside its region in frame " << t << ", version "
-                                   << version;
+          ASSERT_EQ(outside[c], 0) << SynthMaskNames()[size_t(c)] << " outside its region in frame " << t
+                                   << ", version " << version;
           ASSERT_GT(count[c], 0) << SynthMaskNames()[size_t(c)] << " not drawn in frame " << t;
         }
       }
@@ -252,8 +258,9 @@ TEST(SynthWorld, FixedRegionsKeepEachCauseInItsRegion) {
         const float* f = ep.factors.data() + size_t(t) * K;
         moved[0] += f[0] != 0, moved[1] += f[7] != 0, moved[2] += f[11] != 0;
       }
-      std::printf("version %d %s: steps moving the end effector %d, the object %d, the distractor %d of %lld\n", version,
-                  split == SynthSplit::kId ? "id " : "ood", moved[0], moved[1], moved[2], (long long)ep.num_frames);
+      std::printf("version %d %s: steps moving the end effector %d, the object %d, the distractor %d of %lld\n",
+                  version, split == SynthSplit::kId ? "id " : "ood", moved[0], moved[1], moved[2],
+                  (long long)ep.num_frames);
       EXPECT_GT(moved[0], 300);
       EXPECT_GT(moved[1], 4) << "the object is never pushed";
       EXPECT_GT(moved[2], 300);
