@@ -13,6 +13,7 @@
 #include "common/npy.h"         // WriteNpy
 #include "data/ingest_sink.h"   // LetterboxToRgb
 #include "model/flops.h"        // AnalyticForwardFlops
+#include "model/family.h"       // BuildModel
 #include "model/gdlam_model.h"  // GdlamModel
 #include "model/device.h"       // ParseDeviceFlag
 #include "model/profile.h"      // FlopCounter, MemoryCounter
@@ -88,9 +89,9 @@ void AddPrecompute(CLI::App* app) {
     try {
       const torch::Device dev = model::ParseDeviceFlag(*device, ranks.local_rank);
       torch::manual_seed(int64_t(cfg.train().seed()));  // the tokenizer the trainer builds (worker/trainer.cpp)
-      model::GdlamModel m(cfg, *weights);  // built on the CPU, then moved: the same weights on any device
+      auto m = model::BuildModel(cfg, *weights);  // built on the CPU, then moved: the same weights on any device
       m->to(dev);
-      s = worker::Precompute(m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size});
+      s = worker::Precompute(*m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size});
     } catch (const UserError& e) {
       if (ranks.mpi && ranks.size > 1) {  // the others may wait in the gather below
         std::fprintf(stderr, "gdlam: error: %s\n", e.what());
@@ -123,6 +124,8 @@ void AddModelInfo(CLI::App* app) {
   cmd->callback([=] {
     model::MemoryCounter::Install();
     const pb::Config cfg = args->Load(*weights);
+    GDLAM_CHECK(cfg.model().family() == pb::ModelConfig::GDLAM, "model-info counts GDLAM's modules (Appendix J); model.family = {}",
+                pb::ModelConfig::Family_Name(cfg.model().family()));
     torch::manual_seed(0);
     model::GdlamModel m(cfg, *weights);
     m->eval();

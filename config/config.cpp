@@ -220,6 +220,18 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
   CheckDivides(o, "model.grouped_encoder.width", m.grouped_encoder().width(), "model.grouped_encoder.num_heads",
                m.grouped_encoder().num_heads());
   CheckDivides(o, "model.predictor.width", m.predictor().width(), "model.predictor.num_heads", m.predictor().num_heads());
+  CheckDivides(o, "model.univla.width", m.univla().width(), "model.univla.num_heads", m.univla().num_heads());
+  CheckDivides(o, "model.dreamdojo.width", m.dreamdojo().width(), "model.dreamdojo.num_heads", m.dreamdojo().num_heads());
+  if (m.family() == pb::ModelConfig::DREAMDOJO) {
+    GDLAM_CHECK(c.data().image_size() % m.dreamdojo().patch_size() == 0,
+                "{}: model.dreamdojo.patch_size = {} does not divide data.image_size = {}",
+                Origin(o, "model.dreamdojo.patch_size"), m.dreamdojo().patch_size(), c.data().image_size());
+    GDLAM_CHECK(c.data().feature_cache().empty(), "{}: model.family = DREAMDOJO reads pixels; the feature cache serves "
+                "the families that read the tokenizer's features", Origin(o, "data.feature_cache"));
+  }
+  GDLAM_CHECK(m.family() == pb::ModelConfig::GDLAM || c.train().oracle_code() == pb::TrainConfig::OFF,
+              "{}: train.oracle_code replaces GDLAM's code; model.family = {} has none to replace",
+              Origin(o, "train.oracle_code"), pb::ModelConfig::Family_Name(m.family()));
   const auto& l = c.loss();
   for (const auto* name : {"beta_kl", "lambda_mx", "lambda_gs", "lambda_ge", "lambda_orth"}) {
     const auto* f = l.GetDescriptor()->FindFieldByName(name);

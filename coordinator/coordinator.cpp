@@ -90,18 +90,7 @@ std::map<std::string, double> Aggregate(const std::vector<pb::StepReport>& repor
   const double W = double(reports.size());
   int64_t pairs = 0;
   for (const auto& r : reports) {
-    m["loss/total"] += r.total() / W;
-    m["loss/rec"] += r.rec() / W;
-    m["loss/pixel_mse"] += r.pixel_mse() / W;
-    m["loss/pixel_lpips"] += r.pixel_lpips() / W;
-    m["loss/anchor"] += r.anchor() / W;
-    m["loss/latent_mse"] += r.latent_mse() / W;
-    m["loss/latent_cos"] += r.latent_cos() / W;
-    m["loss/kl"] += r.kl() / W;
-    m["loss/mx"] += r.mx() / W;
-    m["loss/gs"] += r.gs() / W;
-    m["loss/ge"] += r.ge() / W;
-    m["loss/orth"] += r.orth() / W;
+    for (const auto& [name, v] : r.losses()) m["loss/" + name] += v / W;  // the family's terms
     for (int g = 0; g < r.kl_per_group_size(); ++g) m[fmt::format("loss/kl_group{}", g)] += r.kl_per_group(g) / W;
     for (const auto& [name, v] : r.diagnostics()) m["diag/" + name] += v / W;
     m["time/data_s"] = std::max(m["time/data_s"], r.data_s());
@@ -123,6 +112,17 @@ std::map<std::string, double> Aggregate(const std::vector<pb::StepReport>& repor
   m["pairs_per_s"] = double(pairs) / std::max(step_s, 1e-9);
   m["time/step_s"] = step_s;
   return m;
+}
+
+// The family's terms for the log line: GDLAM's rec and kl, or every term of a family without them.
+std::string LossSummary(const std::map<std::string, double>& m) {
+  std::string out;
+  const bool gdlam_terms = m.count("loss/rec") && m.count("loss/kl");
+  if (gdlam_terms) return fmt::format("  rec {:.4f}  kl {:.3f}", m.at("loss/rec"), m.at("loss/kl"));
+  for (const auto& [k, v] : m)
+    if (k.rfind("loss/", 0) == 0 && k != "loss/total" && k.find("kl_group") == std::string::npos)
+      out += fmt::format("  {} {:.4g}", k.substr(5), v);
+  return out;
 }
 
 double ProcessCpuSeconds() {
@@ -260,9 +260,8 @@ int RunCoordinator(const protocol::TrainArgs& args) {
     if (step % cfg.train().log_every() == 0 || last || ckpt || too_many) {
       const double elapsed = std::chrono::duration<double>(Clock::now() - run_t0).count();
       const double eta = elapsed / double(step - start.start_step() + 1) * double(steps - step - 1);
-      spdlog::info("step {}/{}  loss {:.4f}  rec {:.4f}  kl {:.3f}  grad {:.3f}  lr {:.2e}  {:.1f} pairs/s  ETA {}", step + 1,
-                   steps, m.at("loss/total"), m.at("loss/rec"), m.at("loss/kl"), m.at("grad_norm"), plan.lr(),
-                   m.at("pairs_per_s"), Hms(eta));
+      spdlog::info("step {}/{}  loss {:.4f}{}  grad {:.3f}  lr {:.2e}  {:.1f} pairs/s  ETA {}", step + 1, steps,
+                   m.at("loss/total"), LossSummary(m), m.at("grad_norm"), plan.lr(), m.at("pairs_per_s"), Hms(eta));
     }
     log.Log(step + 1, m);
     // 5. Maybe checkpoint. A skipped step left the parameters unchanged: the state is the last good one.

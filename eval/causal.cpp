@@ -4,14 +4,6 @@
 
 namespace gdlam::eval {
 
-namespace F = torch::nn::functional;
-
-namespace {
-
-torch::Tensor Renorm(const torch::Tensor& x) { return F::normalize(x, F::NormalizeFuncOptions().dim(-1).eps(1e-6)); }
-
-}  // namespace
-
 torch::Tensor SubjectCode(const torch::Tensor& a) {
   const int64_t B = a.size(0), N = a.size(1), U = a.size(2) * a.size(3);
   if (N > 1) return a.reshape({B, N, U});
@@ -19,28 +11,24 @@ torch::Tensor SubjectCode(const torch::Tensor& a) {
   return a.reshape({B, 2, U / 2});
 }
 
-CausalSubject GdlamSubject(model::GdlamModel& m, const torch::Tensor& c_t) {
-  const auto& mc = m->cfg_.model();
-  const int64_t N = mc.num_groups(), T = mc.tokens_per_group(), d = mc.latent_dim(), G = m->grid();
+CausalSubject ModelSubject(model::LatentActionModel& m, const torch::Tensor& frame) {
+  const auto shape = m.code_shape();
+  const int64_t N = shape.groups, T = shape.tokens, d = shape.dim, G = m.grid();
   CausalSubject s;
   s.groups = N > 1 ? int(N) : 2;
   auto to_model = [=](const torch::Tensor& a) { return a.reshape({a.size(0), N, T, d}); };
   auto from_model = [=](const torch::Tensor& a) {
     return N > 1 ? a.reshape({a.size(0), N, T * d}) : a.reshape({a.size(0), 2, T * d / 2});
   };
-  s.decode = [m, c_t, to_model](const torch::Tensor& a) mutable { return m->Predict(c_t, to_model(a)).z; };
-  s.reencode = [m, c_t, from_model](const torch::Tensor& future) mutable {
-    return from_model(m->grouped_encoder(c_t, future).a);
-  };
-  s.project = [to_model, from_model](const torch::Tensor& a) {
-    // GDLAM's group tokens live on the unit sphere (renorm), so a perturbed code is projected back.
-    return from_model(Renorm(to_model(a)));
-  };
+  auto* model = &m;  // the subject lives for one batch, within the model's lifetime
+  s.decode = [model, frame, to_model](const torch::Tensor& a) { return model->PredictNext(frame, to_model(a)); };
+  s.reencode = [model, frame, from_model](const torch::Tensor& future) { return from_model(model->Reencode(frame, future)); };
+  s.project = [model, to_model, from_model](const torch::Tensor& a) { return from_model(model->ProjectCode(to_model(a))); };
   if (N > 1) {
-    s.gates = [m, c_t, to_model](const torch::Tensor& a) mutable { return m->Gates(c_t, to_model(a)); };
+    s.gates = [model, frame, to_model](const torch::Tensor& a) { return model->Gates(frame, to_model(a)); };
   } else {
     // Appendix H: monolithic models get a fixed half-image split (left / right token columns).
-    auto cols = torch::arange(G, c_t.options().dtype(torch::kLong)).repeat({G});  // column of each token, row-major grid
+    auto cols = torch::arange(G, frame.options().dtype(torch::kLong)).repeat({G});  // column of each token, row-major grid
     auto left = (cols < (G + 1) / 2).to(torch::kFloat);
     auto halves = torch::stack({left, 1 - left});  // [2, P]
     s.gates = [halves](const torch::Tensor& a) { return halves.unsqueeze(0).expand({a.size(0), 2, halves.size(1)}); };

@@ -10,7 +10,7 @@
 #include <functional>
 #include <vector>
 
-#include "model/gdlam_model.h"  // GdlamModel
+#include "model/latent_action_model.h"  // LatentActionModel
 
 namespace gdlam::eval {
 
@@ -27,10 +27,11 @@ struct CausalSubject {
   std::function<torch::Tensor(const torch::Tensor& a)> project;
 };
 
-/// The GDLAM model on the batch whose compressed tokens are c_t [B, P, d]. Monolithic models
-/// (N = 1) are split in half (Appendix H): units [0, U/2) and [U/2, U) are the two "groups", and
-/// their gates are the fixed left and right halves of the token grid.
-CausalSubject GdlamSubject(model::GdlamModel& m, const torch::Tensor& c_t);
+/// A model of any family on the batch whose current states are `frame` [B, P, F] (GDLAM: the
+/// compressed tokens c_t). Monolithic models (N = 1) are split in half (Appendix H): units
+/// [0, U/2) and [U/2, U) are the two "groups", and their gates are the fixed left and right
+/// halves of the token grid.
+CausalSubject ModelSubject(model::LatentActionModel& m, const torch::Tensor& frame);
 /// The code a [B, N, tau, d] in the subject's [B, N', U'] layout (the half split for N = 1).
 torch::Tensor SubjectCode(const torch::Tensor& a);
 

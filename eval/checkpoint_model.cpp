@@ -8,6 +8,7 @@
 #include "checkpoints/checkpoint.h"  // VerifyCheckpoint, FindLatestGood, ReadTensors, LoadInto
 #include "common/error.h"            // GDLAM_CHECK
 #include "config/config.h"           // LoadFromString
+#include "model/family.h"            // BuildModel
 
 namespace gdlam::eval {
 
@@ -44,7 +45,7 @@ LoadedModel LoadCheckpointModel(const std::string& path, const std::string& weig
 
   // The trainer seeds before building, so a random-weight tokenizer is rebuilt bit for bit.
   torch::manual_seed(int64_t(out.cfg.train().seed()));
-  out.model = model::GdlamModel(out.cfg, weights);
+  out.model = model::BuildModel(out.cfg, weights);
   out.model->eval();
   checkpoints::NamedTensors trainable;
   std::vector<torch::Tensor> frozen;

@@ -8,14 +8,14 @@
 #include <string>
 #include <vector>
 
-#include "model/gdlam_model.h"       // GdlamModel
+#include "model/latent_action_model.h"  // LatentActionModel
 #include "proto/checkpoint.pb.h"     // pb::Manifest
 #include "proto/config.pb.h"         // pb::Config
 
 namespace gdlam::eval {
 
 struct LoadedModel {
-  model::GdlamModel model{nullptr};  // eval mode, no gradients needed
+  model::LatentActionModelPtr model;  // the checkpoint's family, eval mode, no gradients needed
   pb::Config cfg;                    // the checkpoint's config (plus overrides)
   pb::Manifest manifest;
   std::string dir;                   // the checkpoint directory used

@@ -18,6 +18,7 @@
 #include "eval/encode.h"            // CheckDataMatchesModel
 #include "eval/linear_probe.h"      // LinearProbe, Nmse
 #include "model/device.h"           // ParseDeviceFlag
+#include "model/gdlam_model.h"      // GdlamModelImpl
 #include "model/losses.h"           // LossMx, LossGs, LossGe, LossOrth, LossLatentMse, LossLatentCos
 
 namespace gdlam::eval {
@@ -73,6 +74,11 @@ int RunDiagnose(const DiagnoseArgs& args) {
   LoadedModel m = LoadCheckpointModel(args.checkpoint, args.weights, args.overrides);
   const torch::Device device = model::ParseDeviceFlag(args.device);
   m.model->to(device);  // loaded on the CPU; frames and actions are made there and moved
+  // Diagnose reads GDLAM's own parts (the compressed tokens, the predictor, the pixel decoder).
+  auto* gdlam = dynamic_cast<model::GdlamModelImpl*>(m.model.get());
+  GDLAM_CHECK(gdlam != nullptr, "{}: diagnose reads GDLAM's parts; this checkpoint is a {} model (use gdlam eval)",
+              m.dir, m.model->family());
+  model::GdlamModelImpl& gm = *gdlam;
   torch::set_num_threads(ChooseThreads(m.cfg.eval().threads(), 1).threads);
   const auto store = data::EpisodeStore::Open(args.data);
   CheckDataMatchesModel(*store, m);
@@ -100,10 +106,10 @@ int RunDiagnose(const DiagnoseArgs& args) {
     const int64_t B = b.size;
     auto x_t = torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat).to(device);
     auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat).to(device);
-    auto [e_t, e_t1] = m.model->EncodeFrames(x_t, x_t1);
+    auto [e_t, e_t1] = gm.EncodeFrames(x_t, x_t1);
     const auto& c_t = e_t.c;
     const auto& c_t1 = e_t1.c;
-    const auto lat = m.model->grouped_encoder(c_t, c_t1);
+    const auto lat = gm.grouped_encoder(c_t, c_t1);
     auto a = lat.a;  // eval mode: renorm(mu), [B, N, tau, d]
     if (m.cfg.train().oracle_code() != pb::TrainConfig::OFF) {  // the run was trained on the oracle code
       const auto& v = m.cfg.train().oracle_code() == pb::TrainConfig::ACTION ? b.net_action : b.factors;
@@ -115,8 +121,8 @@ int RunDiagnose(const DiagnoseArgs& args) {
     s.Add("code/mu_norm", lat.mu.pow(2).sum({2, 3}).sqrt().mean(1));
     s.Add("code/sigma", (0.5 * lat.logvar).exp().mean({1, 2, 3}));
     const auto other = a.roll(1, 0);                        // each pair gets its neighbour's code
-    const auto pred = m.model->Predict(c_t, a);
-    const auto pred_other = m.model->Predict(c_t, other).z;
+    const auto pred = gm.Predict(c_t, a);
+    const auto pred_other = gm.Predict(c_t, other).z;
     s.Add("latent/copy", PerPairMse(c_t, c_t1));
     s.Add("latent/pred", PerPairMse(pred.z, c_t1));
     s.Add("latent/pred_other_code", PerPairMse(pred_other, c_t1));
@@ -125,14 +131,14 @@ int RunDiagnose(const DiagnoseArgs& args) {
     for (int64_t g = 0; g < N; ++g) {  // group g's code from the partner, the others kept
       auto mixed = a.clone();
       mixed.select(1, g).copy_(other.select(1, g));
-      s.Add("latent/group_effect" + std::to_string(g), PerPairMse(pred.z, m.model->Predict(c_t, mixed).z));
+      s.Add("latent/group_effect" + std::to_string(g), PerPairMse(pred.z, gm.Predict(c_t, mixed).z));
     }
     {  // The pull on the code: reconstruction against the regularisers at their final weights.
       torch::AutoGradMode grad_on(true);
       const auto& L = m.cfg.loss();
       auto ag = a.detach().clone().requires_grad_(true);
-      const auto p = m.model->Predict(c_t, ag);
-      auto rec = L.pixel_mse() * (m.model->Decode(p.z) - x_t1).pow(2).mean() +
+      const auto p = gm.Predict(c_t, ag);
+      auto rec = L.pixel_mse() * (gm.Decode(p.z) - x_t1).pow(2).mean() +
                  L.latent_mse() * model::LossLatentMse(p.z, c_t1) + L.latent_cos() * model::LossLatentCos(p.z, c_t1);
       auto reg = L.lambda_mx().end() * model::LossMx(ag) + L.lambda_gs().end() * model::LossGs(ag) +
                  L.lambda_ge().end() * model::LossGe(p.gates) +
@@ -145,17 +151,17 @@ int RunDiagnose(const DiagnoseArgs& args) {
     if (store->action_dim() > 0) {  // where is the action linearly visible: code, compressed tokens, frozen tokens
       AppendRows(&f_code, a);
       AppendRows(&f_tokens, c_t1 - c_t);
-      const auto u = m.model->Tokenize(torch::cat({x_t, x_t1}, 0));
+      const auto u = gm.Tokenize(torch::cat({x_t, x_t1}, 0));
       AppendRows(&f_frozen, u.narrow(0, B, B) - u.narrow(0, 0, B));
       f_action.insert(f_action.end(), b.net_action.begin(), b.net_action.end());
     }
-    const auto dec_t = m.model->Decode(c_t), dec_t1 = m.model->Decode(c_t1);
+    const auto dec_t = gm.Decode(c_t), dec_t1 = gm.Decode(c_t1);
     s.Add("pixel/change", PerPairMse(x_t, x_t1));
     s.Add("pixel/anchor", PerPairMse(dec_t, x_t));
     s.Add("pixel/floor", PerPairMse(dec_t1, x_t1));
     s.Add("pixel/copy", PerPairMse(dec_t, x_t1));
-    s.Add("pixel/pred", PerPairMse(m.model->Decode(pred.z), x_t1));
-    s.Add("pixel/pred_other_code", PerPairMse(m.model->Decode(pred_other), x_t1));
+    s.Add("pixel/pred", PerPairMse(gm.Decode(pred.z), x_t1));
+    s.Add("pixel/pred_other_code", PerPairMse(gm.Decode(pred_other), x_t1));
     s.Add("pixel/decoded_change", PerPairMse(dec_t, dec_t1));
     const auto cs = c_t.sum(0), cq = c_t.pow(2).sum(0), gs = pred.gates.sum(std::vector<int64_t>{0, 2}) / double(pred.gates.size(2));
     c_sum = c_sum.defined() ? c_sum + cs : cs;

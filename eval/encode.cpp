@@ -49,7 +49,9 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
   const data::PairIndex index(store, m.cfg.data().stride());
   const auto [begin, end] = ranks.BatchSlice(int64_t(pairs.size()), batch_size);
   EncodedPairs local;
-  local.groups = int(m.cfg.model().num_groups());
+  const auto shape = m.model->code_shape();
+  local.groups = int(shape.groups);
+  local.variational = m.model->variational();
   local.action_dim = store.action_dim();
   local.num_factors = int(store.factor_names().size());
   torch::NoGradGuard no_grad;
@@ -62,21 +64,22 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
     const int64_t B = b.size, H = b.height, W = b.width;
     auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).to(device);
     auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).to(device);
-    const auto lat = m.model->Encode(x_t, x_t1);  // [B, N, tau, d]
-    local.units = int(lat.mu.size(2) * lat.mu.size(3));
-    // Posterior samples keyed by pair index: the same pair gets the same eps on any rank or batch.
-    std::vector<torch::Tensor> eps;
-    for (int64_t i = 0; i < B; ++i) {
-      auto gen = at::detail::createCPUGenerator(seed * 0x9E3779B97F4A7C15ull + ids[size_t(i)]);
-      eps.push_back(at::normal(0.0, 1.0, lat.mu[i].sizes(), gen));
+    const auto lat = m.model->EncodeCode(x_t, x_t1);  // [B, N, tau, d]
+    local.units = int(lat.code.size(2) * lat.code.size(3));
+    Append(&local.code, Flat(lat.code));
+    if (local.variational) {  // a variational family: its posterior and samples of it too
+      // Posterior samples keyed by pair index: the same pair gets the same eps on any rank or batch.
+      std::vector<torch::Tensor> eps;
+      for (int64_t i = 0; i < B; ++i) {
+        auto gen = at::detail::createCPUGenerator(seed * 0x9E3779B97F4A7C15ull + ids[size_t(i)]);
+        eps.push_back(at::normal(0.0, 1.0, lat.mu[i].sizes(), gen));
+      }
+      // Drawn on the CPU and copied: the same samples on any device.
+      const auto sample = m.model->PosteriorSample(lat.mu, lat.logvar, torch::stack(eps).to(device));
+      Append(&local.mu, Flat(lat.mu));
+      Append(&local.logvar, Flat(lat.logvar));
+      Append(&local.sample, Flat(sample));
     }
-    // Drawn on the CPU and copied: the same samples on any device.
-    auto sample = lat.mu + torch::exp(0.5 * lat.logvar) * torch::stack(eps).to(device);
-    sample = torch::nn::functional::normalize(sample, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
-    Append(&local.code, Flat(lat.a));
-    Append(&local.mu, Flat(lat.mu));
-    Append(&local.logvar, Flat(lat.logvar));
-    Append(&local.sample, Flat(sample));
     Append(&local.net_action, b.net_action);
     Append(&local.factors, b.factors);
     for (int64_t i = 0; i < B; ++i) {
@@ -87,7 +90,7 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
     if (progress && ranks.root()) progress(std::min<int64_t>(int64_t(pairs.size()), (e - begin) * ranks.size), int64_t(pairs.size()));
   }
   if (local.units == 0) {  // this rank had no pairs: the unit count still has to be known
-    local.units = int(m.cfg.model().tokens_per_group() * m.cfg.model().latent_dim());
+    local.units = int(shape.tokens * shape.dim);
   }
   EncodedPairs all = local;
   all.code = GatherFloats(ranks, local.code);
@@ -114,10 +117,12 @@ void WriteEncodeFile(const std::string& path, const EncodedPairs& e, const Loade
     auto write3 = [&](const char* name, const std::vector<float>& v) {
       h5::WriteDataset(fid.get(), name, H5T_NATIVE_FLOAT, {n, G, U}, v.data(), n ? chunk3 : std::vector<hsize_t>{}, 1, path);
     };
-    write3("latent_mean", e.mu);
     write3("latent_code", e.code);
-    write3("latent_sample", e.sample);
-    write3("logvar", e.logvar);
+    if (e.variational) {  // the posterior of a variational family
+      write3("latent_mean", e.mu);
+      write3("latent_sample", e.sample);
+      write3("logvar", e.logvar);
+    }
     h5::WriteDataset(fid.get(), "pooled", H5T_NATIVE_FLOAT, {n, G * U}, e.code.data(), {}, 0, path);
     h5::WriteDataset(fid.get(), "episode", H5T_NATIVE_INT64, {n}, e.episode.data(), {}, 0, path);
     h5::WriteDataset(fid.get(), "step", H5T_NATIVE_INT64, {n}, e.t.data(), {}, 0, path);
@@ -141,7 +146,7 @@ void WriteEncodeFile(const std::string& path, const EncodedPairs& e, const Loade
     h5::WriteAttr(fid.get(), "stride", int64_t(m.cfg.data().stride()), path);
     h5::WriteAttr(fid.get(), "num_groups", int64_t(e.groups), path);
     h5::WriteAttr(fid.get(), "units_per_group", int64_t(e.units), path);
-    h5::WriteAttr(fid.get(), "static_group", int64_t(m.cfg.model().static_group()), path);
+    h5::WriteAttr(fid.get(), "static_group", int64_t(m.model->static_group()), path);
     GDLAM_CHECK(H5Fclose(fid.get()) >= 0, "{}: closing failed (disk full?)", path);
     fid = h5::Handle();
   }

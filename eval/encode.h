@@ -21,7 +21,8 @@ struct EncodedPairs {
   int64_t n = 0;
   int groups = 0, units = 0;        // G, U
   int action_dim = 0, num_factors = 0;
-  std::vector<float> code;          // renorm(mu): the eval-mode code the predictor consumes
+  std::vector<float> code;          // the eval-mode code the predictor consumes (GDLAM: renorm(mu))
+  bool variational = false;         // a posterior below (GDLAM); else code only
   std::vector<float> mu, logvar;    // the posterior's mean and (clamped) log-variance
   std::vector<float> sample;        // renorm(mu + exp(logvar / 2) * eps), eps seeded per pair
   std::vector<float> net_action;    // [n, A] Appendix B net relative action (A = 0: none)

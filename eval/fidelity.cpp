@@ -10,18 +10,18 @@ std::pair<torch::Tensor, torch::Tensor> TokenMseCos(const torch::Tensor& pred, c
   return {mse, cos};
 }
 
-void AccumulateFidelity(model::GdlamModel& m, const torch::Tensor& x_t1, const torch::Tensor& c_t,
-                        const torch::Tensor& c_t1, const torch::Tensor& a, FidelitySums* out) {
+void AccumulateFidelity(model::LatentActionModel& m, const torch::Tensor& x_t1, const model::PairEncoding& pair,
+                        FidelitySums* out) {
   torch::NoGradGuard no_grad;
-  const auto pred = m->Predict(c_t, a).z;  // [B, P, d]
-  auto [lm, lc] = TokenMseCos(pred, c_t1);
-  // Appendix C: the predicted frame re-embedded by the frozen tokenizer vs the true next frame's tokens.
-  auto [tm, tc] = TokenMseCos(m->Tokenize(m->Decode(pred)), m->Tokenize(x_t1));
+  const auto pred = m.PredictNext(pair.frame, pair.code);  // [B, P, F]
+  auto [lm, lc] = TokenMseCos(pred, pair.future);
+  // Appendix C: the predicted frame in the frozen tokenizer's space vs the true next frame's tokens.
+  auto [tm, tc] = TokenMseCos(m.TokenizerSpace(pred), m.Tokenize(x_t1));
   out->latent_mse += lm.sum().item<double>();
   out->latent_cos += lc.sum().item<double>();
   out->tokenizer_mse += tm.sum().item<double>();
   out->tokenizer_cos += tc.sum().item<double>();
-  out->count += double(a.size(0));
+  out->count += double(pair.code.size(0));
 }
 
 }  // namespace gdlam::eval

@@ -7,7 +7,7 @@
 
 #include <torch/torch.h>
 
-#include "model/gdlam_model.h"  // GdlamModel
+#include "model/latent_action_model.h"  // LatentActionModel
 
 namespace gdlam::eval {
 
@@ -18,9 +18,11 @@ struct FidelitySums {
 };
 
 /// MSE = mean over tokens and channels of (pred - true)^2; cosine = mean over tokens.
-/// x_t, x_t1 [B, 3, H, W]; c_t, c_t1 their compressed tokens; a the eval-mode code.
-void AccumulateFidelity(model::GdlamModel& m, const torch::Tensor& x_t1, const torch::Tensor& c_t,
-                        const torch::Tensor& c_t1, const torch::Tensor& a, FidelitySums* out);
+/// x_t1 [B, 3, H, W]; `pair` the model's states and eval-mode code of the pairs. "latent" is the
+/// family's own prediction space (GDLAM: the compressed tokens; feature-space families: the
+/// tokenizer's, where both readings agree).
+void AccumulateFidelity(model::LatentActionModel& m, const torch::Tensor& x_t1, const model::PairEncoding& pair,
+                        FidelitySums* out);
 
 /// Per-sample MSE and cosine of token maps [B, P, D] (exposed for tests).
 std::pair<torch::Tensor, torch::Tensor> TokenMseCos(const torch::Tensor& pred, const torch::Tensor& target);

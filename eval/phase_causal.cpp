@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "common/error.h"         // UserError
 #include "common/progress.h"      // Progress
 #include "data/pair_loader.h"     // PairIndex, FillPairs
 #include "eval/gate_leakage.h"
@@ -26,7 +27,7 @@ torch::Tensor SubjectCodes(LoadedModel& m, const data::EpisodeStore& store, cons
   const torch::Device device = model::DeviceOf(*m.model);
   auto x_t = torch::from_blob(b->x_t.data(), {B, 3, H, W}, torch::kFloat).to(device);
   auto x_t1 = torch::from_blob(b->x_t1.data(), {B, 3, H, W}, torch::kFloat).to(device);
-  return SubjectCode(m.model->Encode(x_t, x_t1).a);
+  return SubjectCode(m.model->EncodePair(x_t, x_t1).code);
 }
 
 torch::Tensor Noise(uint64_t seed, uint64_t pair, int j, int64_t units) {
@@ -94,7 +95,8 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   const auto seeds = Seeds(e);
   const int64_t R = int64_t(causal.size());
   const auto [begin, end] = ranks.BatchSlice(R, e.batch_size());
-  const int N = m.cfg.model().num_groups() > 1 ? m.cfg.model().num_groups() : 2;
+  const int model_groups = int(m.model->code_shape().groups);
+  const int N = model_groups > 1 ? model_groups : 2;
   CausalResult out;
   // Every accumulator as one flat vector, to sum per batch and then over batches in batch order
   // (DESIGN 8): the result is bitwise that of one process, whatever the number of ranks.
@@ -122,7 +124,6 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   CausalResult zero;
   zero.noise.assign(seeds.size(), ResponseSums(N));
   zero.resample = zero.swap = zero.noise;
-  const int model_groups = m.cfg.model().num_groups();
   if (model_groups >= 2) zero.gate_mean = zero.gate_coverage = std::vector<double>(size_t(model_groups), 0.0);
   std::vector<double> per_batch;  // [local batches][accumulators]
   int bg_bit = -1;
@@ -141,18 +142,17 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     const int64_t B = b.size, H = b.height, W = b.width;
     auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).clone().to(device);
     auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).clone().to(device);
-    auto [e_t, e_t1] = m.model->EncodeFrames(x_t, x_t1);
-    const auto lat = m.model->grouped_encoder(e_t.c, e_t1.c);
-    const auto subject = GdlamSubject(m.model, e_t.c);
-    const auto A = SubjectCode(lat.a);  // [B, N', U']
+    const auto pair = m.model->EncodePair(x_t, x_t1);
+    const auto subject = ModelSubject(*m.model, pair.frame);
+    const auto A = SubjectCode(pair.code);  // [B, N', U']
     const int64_t U = A.size(2);
-    AccumulateFidelity(m.model, x_t1, e_t.c, e_t1.c, lat.a, &acc.fidelity);
-    const auto gates = m.model->Gates(e_t.c, lat.a);  // [B, N, P]
-    if (with_masks && bg_bit >= 0) {
+    AccumulateFidelity(*m.model, x_t1, pair, &acc.fidelity);
+    const auto gates = m.model->Gates(pair.frame, pair.code);  // [B, N, P], undefined without gates
+    if (with_masks && bg_bit >= 0 && gates.defined()) {
       auto masks = torch::empty({B, H, W}, torch::kUInt8);
       for (int64_t i = 0; i < B; ++i) store.ReadMask(b.episode[size_t(i)], b.t[size_t(i)], masks[i].data_ptr<uint8_t>());
       const auto background = BackgroundPerToken(masks, bg_bit, G).to(device);
-      const auto leak = GateLeakage(gates, background, m.cfg.model().static_group());
+      const auto leak = GateLeakage(gates, background, m.model->static_group());
       acc.leak_sum += leak.sum().item<double>();
       acc.leak_count += double(B);
     }
@@ -228,7 +228,11 @@ void ReportCausal(const CausalResult& causal, bool half_split, const pb::EvalCon
     for (int64_t i = 0; i < rows; ++i)
       for (int64_t j = 0; j < cs.codes.cols(); ++j) cs.codes(i, j) = causal.codes[size_t(i * cs.codes.cols() + j)];
     cs.groups.assign(size_t(Ng), int(cs.codes.cols()) / Ng);
-    c["cross_r2"] = CrossR2Stat(cs, e, clock);
+    try {
+      c["cross_r2"] = CrossR2Stat(cs, e, clock);
+    } catch (const UserError& err) {  // a collapsed code (e.g. one VQ code for every pair): say so, go on
+      skipped->push_back({{"metric", "Cross-R^2"}, {"reason", err.what()}});
+    }
   }
   (*report)["causal"] = c;
   WriteMatrixHeatmap(out + "/response_matrix.png", "response matrix M (noise; Appendix H)", Mn, causal.noise.front().groups,

@@ -65,17 +65,16 @@ int StrideFor(const pb::DataConfig& run, const std::string& path, size_t k, size
 
 std::vector<PlanItem> PlanCheckpoint(LoadedModel& m, const data::EpisodeStore& store, const PairSets& sets,
                                      int64_t ood_pairs, const pb::EvalConfig& e) {
-  const int N = int(m.cfg.model().num_groups()), S = m.cfg.data().image_size();
+  const int N = int(m.model->code_shape().groups), S = m.cfg.data().image_size();
   const int64_t B = std::min<int64_t>(4, e.batch_size());
   torch::NoGradGuard no_grad;  // the model's part only: PlanEstimators trains
   const torch::Device device = model::DeviceOf(*m.model);
   const auto x = torch::randn({B, 3, S, S}).to(device), x1 = torch::randn({B, 3, S, S}).to(device);
-  const auto lat = m.model->Encode(x, x1);
-  const auto c = m.model->EncodeFrames(x, x1).first.c;
-  const double encode = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) m.model->Encode(x, x1); }) / double(B);
-  // A decode of the response matrix: the predictor, then the grouped encoder re-reads the result.
+  const auto pair = m.model->EncodePair(x, x1);
+  const double encode = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) m.model->EncodePair(x, x1); }) / double(B);
+  // A decode of the response matrix: the predictor, then the encoder re-reads the result.
   const double decode = SecondsPerUnit([&](int k) {
-    for (int i = 0; i < k; ++i) m.model->grouped_encoder(c, m.model->Predict(c, lat.a).z);
+    for (int i = 0; i < k; ++i) m.model->Reencode(pair.frame, m.model->PredictNext(pair.frame, pair.code));
   }) / double(B);
   const int Nc = N > 1 ? N : 2, P = e.swap_partners();
   // Per causal pair and seed: donors encoded for resampling (Nc) and swaps (P); decodes for noise
@@ -91,7 +90,7 @@ std::vector<PlanItem> PlanCheckpoint(LoadedModel& m, const data::EpisodeStore& s
   shape.probe_pairs = int64_t(sets.probe.size());
   shape.mi_pairs = int64_t(sets.mi.size());
   shape.cross_pairs = R;
-  shape.units = int(lat.a.size(1) * lat.a.size(2) * lat.a.size(3));
+  shape.units = int(pair.code.size(1) * pair.code.size(2) * pair.code.size(3));
   shape.cross_groups = Nc;
   shape.action_dim = store.action_dim();
   if (store.action_dim() > 0) shape.factor_sets.push_back(store.action_dim());

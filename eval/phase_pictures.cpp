@@ -18,10 +18,10 @@ namespace {
 
 /// Gate maps [B, N, P] on the CPU of the pairs (x_t, x_t1), CPU frames computed on the model's
 /// device: eval-mode code on the current frame's tokens.
-torch::Tensor PairGates(model::GdlamModel& m, const torch::Tensor& x_t, const torch::Tensor& x_t1) {
-  const torch::Device device = model::DeviceOf(*m);
-  auto [e_t, e_t1] = m->EncodeFrames(x_t.to(device), x_t1.to(device));
-  return m->Gates(e_t.c, m->grouped_encoder(e_t.c, e_t1.c).a).to(torch::kCPU);
+torch::Tensor PairGates(model::LatentActionModel& m, const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+  const torch::Device device = model::DeviceOf(m);
+  const auto pair = m.EncodePair(x_t.to(device), x_t1.to(device));
+  return m.Gates(pair.frame, pair.code).to(torch::kCPU);
 }
 
 }  // namespace
@@ -37,7 +37,7 @@ GateFrames CaptureGateFrames(LoadedModel& m, const data::EpisodeStore& store, co
   out.pairs.assign(pairs.begin(), pairs.begin() + F);
   data::FillPairs(store, index, m.cfg.data(), out.pairs, &b);
   const int64_t H = b.height, W = b.width, G = m.model->grid();
-  const auto gates = PairGates(m.model, torch::from_blob(b.x_t.data(), {F, 3, H, W}, torch::kFloat),
+  const auto gates = PairGates(*m.model, torch::from_blob(b.x_t.data(), {F, 3, H, W}, torch::kFloat),
                                torch::from_blob(b.x_t1.data(), {F, 3, H, W}, torch::kFloat));  // [F, N, P]
   for (int64_t i = 0; i < F; ++i) {
     GateCell c;
@@ -54,11 +54,11 @@ GateFrames CaptureGateFrames(LoadedModel& m, const data::EpisodeStore& store, co
 void GatePictures(const GateFrames& c, LoadedModel& m, const data::EpisodeStore& store, const std::string& checkpoint,
                   const std::string& weights, const std::string& out) {
   if (c.frames.empty()) return;
-  const int N = int(m.cfg.model().num_groups());
+  const int N = int(m.model->code_shape().groups);
   const int P = c.frames[0].grid * c.frames[0].grid;
   std::vector<std::vector<GateCell>> cells(static_cast<size_t>(N));
   std::vector<std::string> rows, cols;
-  for (int g = 0; g < N; ++g) rows.push_back("g" + std::to_string(g) + (g == m.cfg.model().static_group() ? " (s)" : ""));
+  for (int g = 0; g < N; ++g) rows.push_back("g" + std::to_string(g) + (g == m.model->static_group() ? " (s)" : ""));
   for (size_t f = 0; f < c.frames.size(); ++f) {
     cols.push_back("pair " + std::to_string(c.pairs[f]));
     for (int g = 0; g < N; ++g) {
@@ -96,7 +96,7 @@ void GatePictures(const GateFrames& c, LoadedModel& m, const data::EpisodeStore&
     mk.model->to(model::DeviceOf(*m.model));
     torch::NoGradGuard no_grad;
     data::FillPairs(store, index, mk.cfg.data(), {c.pairs[0]}, &b);
-    auto gates = PairGates(mk.model, torch::from_blob(b.x_t.data(), {1, 3, b.height, b.width}, torch::kFloat),
+    auto gates = PairGates(*mk.model, torch::from_blob(b.x_t.data(), {1, 3, b.height, b.width}, torch::kFloat),
                            torch::from_blob(b.x_t1.data(), {1, 3, b.height, b.width}, torch::kFloat))[0]
                      .contiguous();  // [N, P]
     steps.push_back("step " + std::to_string(ck.step));

@@ -159,9 +159,10 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
   if (!ranks.root()) return 0;
 
   const std::string out = stage->path();
-  const std::string name = args.name.empty() ? "GDLAM (ours)" : args.name;
+  const std::string name = args.name.empty() ? m.model->display_name() : args.name;
   report["model_name"] = name;
-  report["source"] = {{"checkpoint", m.dir}, {"step", m.manifest.step()}, {"checkpoint_hash", m.hash}, {"data", args.data}};
+  report["source"] = {{"checkpoint", m.dir},     {"step", m.manifest.step()}, {"checkpoint_hash", m.hash},
+                      {"data", args.data},     {"family", m.model->family()}};
   if (!args.ood.empty()) report["source"]["ood"] = args.ood;
   report["seeds"] = Seeds(e);
   report["sets"] = {{"probe", sets.probe.size()}, {"mi", sets.mi.size()}, {"causal", sets.causal.size()}};
@@ -213,9 +214,12 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
     skipped.push_back({{"metric", "OOD linear probe"}, {"reason", args.data + " holds no actions"}});
   }
 
-  ReportCausal(causal, m.cfg.model().num_groups() == 1, e, args.data, out, &clock, &report, &skipped);
+  ReportCausal(causal, m.model->code_shape().groups == 1, e, args.data, out, &clock, &report, &skipped);
+  if (!m.model->has_gates())
+    skipped.push_back({{"metric", "gate leakage and gate pictures"}, {"reason", m.model->family() + " has no gates"}});
   clock.Time("pictures", [&] {
-    GatePictures(CaptureGateFrames(m, *store, sets.causal, e), m, *store, args.checkpoint, args.weights, out);
+    if (m.model->has_gates())
+      GatePictures(CaptureGateFrames(m, *store, sets.causal, e), m, *store, args.checkpoint, args.weights, out);
     const fs::path run = fs::path(m.dir).parent_path() / "metrics.jsonl";
     WriteLossCurves(out + "/loss_curves.png", run.string());
   });

@@ -48,6 +48,9 @@ const std::vector<Variant>& Variants() {
       {"no-antileak", "without anti-leak", 0.82, kNone, 1.06},
       {"weights-x0.5", "disentanglement weights x 0.5", 0.85, kNone, 1.23},
       {"weights-x2", "disentanglement weights x 2", 0.86, kNone, 1.19},
+      // The baselines: other model families (configs/study/baselines/), the paper's rows of Tables 1 and 2.
+      {"univla", "UniVLA (VQ 16 x 128, 4 tokens)", 0.51, 0.33, kNone},
+      {"dreamdojo", "DreamDojo (continuous, 32-d)", 0.58, 0.26, kNone},
   };
   return v;
 }
@@ -219,24 +222,35 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
       "Each cell: mean ± sample std over training seeds (one seed: the value). Paper: the paper's number for the "
       "same cell where it gives one. Regenerate with `scripts/study.sh --tables-only`.\n\n",
       dir, r.count());
-  const std::vector<std::string> main = {"n4", "n1", "n1-wide"};
+  const std::vector<std::string> main = {"n4", "n1", "n1-wide", "univla", "dreamdojo"};
+  // The paper's ordering against each baseline that has run: GDLAM above on `metric` (or below).
+  const auto against_baselines = [&](const std::string& path, bool higher, const char* metric) {
+    std::string s;
+    for (const char* b : {"univla", "dreamdojo"})
+      if (r.seeds(b) > 0) s += fmt::format("; against {}: {}", b, Ordering(r.Get("n4", path), r.Get(b, path), higher, metric));
+    return s;
+  };
   for (const char* target : {"net_action", "synthetic_factors"}) {
     const std::string t = std::string("disentanglement.") + target + ".";
     Table(&md, r, fmt::format("Table 1 analogue: disentanglement against {}", target == std::string("net_action") ? "the 7-D net action" : "the 15 ground-truth factors"),
           main, {{"Modularity", t + "modularity_group"}, {"MIG", t + "mig"}, {"DCI", t + "dci_d_group"},
                  {"DCI (units)", t + "dci_d_unit"}},
-          {{"n4", {0.86, 0.68, 0.88, kNone}}, {"n1", {kNone, kNone, 0.48, kNone}}});
+          {{"n4", {0.86, 0.68, 0.88, kNone}}, {"n1", {kNone, kNone, 0.48, kNone}}, {"univla", {0.47, 0.31, 0.51, kNone}},
+           {"dreamdojo", {0.55, 0.35, 0.58, kNone}}});
     md += "Paper's ordering (N = 4 above N = 1): " +
           Ordering(r.Get("n4", t + "modularity_group"), r.Get("n1", t + "modularity_group"), true, "Modularity") + "; " +
           Ordering(r.Get("n4", t + "mig"), r.Get("n1", t + "mig"), true, "MIG") + "; " +
           Ordering(r.Get("n4", t + "dci_d_unit"), r.Get("n1", t + "dci_d_unit"), true, "DCI over code units") +
-          " (the group-level D of a one-group code is 0 by construction, so N = 1 is compared on units).\n\n";
+          " (the group-level D of a one-group code is 0 by construction, so N = 1 is compared on units)" +
+          against_baselines(t + "modularity_group", true, "Modularity") + against_baselines(t + "mig", true, "MIG") +
+          against_baselines(t + "dci_d_unit", true, "DCI over code units") + ".\n\n";
   }
   Table(&md, r, "Table 2 analogue: causal separation (noise interventions)", main,
         {{"Diag", "causal.noise.diag"}, {"Leakage", "causal.noise.leakage"}, {"Cross-R^2", "causal.cross_r2"}},
-        {{"n4", {0.91, 0.05, 0.14}}});
+        {{"n4", {0.91, 0.05, 0.14}}, {"univla", {0.58, 0.33, 0.56}}, {"dreamdojo", {0.66, 0.26, 0.49}}});
   md += "Paper's ordering (Leakage of N = 4 below N = 1): " +
-        Ordering(r.Get("n4", "causal.noise.leakage"), r.Get("n1", "causal.noise.leakage"), false, "Leakage") + "; Diag / Leakage of n4: " +
+        Ordering(r.Get("n4", "causal.noise.leakage"), r.Get("n1", "causal.noise.leakage"), false, "Leakage") +
+        against_baselines("causal.noise.leakage", false, "Leakage") + "; Diag / Leakage of n4: " +
         [&] {
           const Stat d = r.Get("n4", "causal.noise.diag"), l = r.Get("n4", "causal.noise.leakage");
           return d.n && l.n && l.mean > 0 ? fmt::format("{:.2f}", d.mean / l.mean) : std::string("-");
@@ -263,6 +277,17 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
                                    a.mean >= 0.9 * b.mean ? "holds" : "does not hold")
                      : std::string("not run yet.\n\n");
   }
+  md += "Paper's claim against the baselines (MI at least as high)" +
+        [&] {
+          const std::string s = against_baselines("information.ksg", true, "KSG");
+          return s.empty() ? std::string(": not run yet") : s.substr(1);
+        }() + ".\n\n";
+  Table(&md, r, "Next-frame prediction error in the frozen tokenizer's space (the paper's \"Next-frame prediction error\")",
+        main, {{"MSE", "fidelity.tokenizer_mse"}, {"cosine", "fidelity.tokenizer_cos"}},
+        {{"n4", {0.126, 0.905}}, {"univla", {0.148, 0.881}}, {"dreamdojo", {0.133, 0.898}}});
+  md += "GDLAM's and DreamDojo's predictions are decoded (or are) pixels, re-embedded; UniVLA predicts the tokens "
+        "themselves. The paper's numbers are on real DINOv2 features, ours on the study's small random tokenizer: "
+        "compare the rows, not the scales.\n\n";
   md += "supervised-ceiling: a CNN trained on the frame pairs with the true actions (`gdlam inverse-dynamics`), its "
         "test NMSE in the probe ID column: how much of the action the frames show at all (not a paper row).\n\n";
   {

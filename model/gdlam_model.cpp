@@ -5,7 +5,6 @@
 #include <cmath>
 #include <limits>
 
-#include "common/crc32c.h"  // Crc32c
 #include "common/error.h"   // GDLAM_CHECK
 
 namespace gdlam::model {
@@ -53,18 +52,10 @@ std::vector<std::pair<std::string, double>> CodeDiagnostics(const GroupLatents& 
 
 GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights_arg) : cfg_(cfg) {
   const auto& m = cfg.model();
-  const std::string weights = weights_arg.empty() ? m.tokenizer().weights() : weights_arg;
-  arch_ = ResolveTokenizerArch(m.tokenizer(), cfg.data().image_size(), weights);
+  tokenizer = register_module("tokenizer", BuildFrozenTokenizer(cfg, weights_arg, &arch_));
   const int64_t D = arch_.hidden, d = m.latent_dim(), N = m.num_groups(), G = arch_.grid(), T = m.tokens_per_group();
   GDLAM_CHECK(D % m.delta_encoder().num_heads() == 0, "model.delta_encoder.num_heads = {} does not divide the tokenizer width {}",
               m.delta_encoder().num_heads(), D);
-  tokenizer = register_module("tokenizer", Tokenizer(arch_));
-  if (!weights.empty()) {
-    GDLAM_CHECK(arch_.kind == pb::TokenizerConfig::DINOV2, "{}: weights given but model.tokenizer.kind is PATCH", weights);
-    tokenizer->LoadSafetensors(weights);
-  } else if (arch_.kind == pb::TokenizerConfig::DINOV2) {
-    spdlog::info("tokenizer: no weights given (--weights or model.tokenizer.weights): random DINOv2-shaped weights");
-  }
   delta_encoder = register_module(
       "delta_encoder", DeltaEncoder(DeltaEncoderOptions(D, d, G)
                                         .depth(m.delta_encoder().depth())
@@ -138,19 +129,7 @@ Prediction GdlamModelImpl::Predict(const torch::Tensor& c_t, const torch::Tensor
 
 torch::Tensor GdlamModelImpl::Gates(const torch::Tensor& c_t, const torch::Tensor& a) { return predictor->gate(a, c_t); }
 
-std::string GdlamModelImpl::TokenizerHash() {
-  uint32_t crc = 0;
-  auto add = [&](const std::string& name, const torch::Tensor& t) {
-    crc = Crc32c(name.data(), name.size(), crc);
-    const auto sizes = t.sizes().vec();
-    crc = Crc32c(sizes.data(), sizes.size() * sizeof(int64_t), crc);
-    const auto c = t.detach().to(torch::kCPU, torch::kFloat).contiguous();
-    crc = Crc32c(c.data_ptr(), size_t(c.numel()) * sizeof(float), crc);
-  };
-  for (const auto& p : tokenizer->named_parameters()) add(p.key(), p.value());
-  for (const auto& b : tokenizer->named_buffers()) add(b.key(), b.value());
-  return fmt::format("crc32c:{:08x}", crc);
-}
+std::string GdlamModelImpl::TokenizerHash() { return TokenizerHashOf(*tokenizer); }
 
 torch::Tensor GdlamModelImpl::Decode(const torch::Tensor& c) { return pixel_decoder(c); }
 
@@ -193,6 +172,48 @@ StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tenso
   L.orth = LossOrth(out.latents.a, cfg_.model().static_group());
   L.total = L.rec + w.beta_kl * L.kl + w.lambda_mx * L.mx + w.lambda_gs * L.gs + w.lambda_ge * L.ge + w.lambda_orth * L.orth;
   return out;
+}
+
+}  // namespace gdlam::model
+
+namespace gdlam::model {
+
+CodeShape GdlamModelImpl::code_shape() const {
+  const auto& m = cfg_.model();
+  return {m.num_groups(), m.tokens_per_group(), m.latent_dim()};
+}
+
+PairEncoding GdlamModelImpl::EncodePair(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+  auto [e_t, e_t1] = EncodeFrames(x_t, x_t1);
+  auto a = grouped_encoder(e_t.c, e_t1.c).a;
+  return {e_t.c, e_t1.c, a};
+}
+
+torch::Tensor GdlamModelImpl::Reencode(const torch::Tensor& c_t, const torch::Tensor& future) {
+  return grouped_encoder(c_t, future).a;
+}
+
+torch::Tensor GdlamModelImpl::ProjectCode(const torch::Tensor& a) {
+  // The group tokens live on the unit sphere (renorm), so a perturbed code is projected back.
+  return torch::nn::functional::normalize(a, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
+}
+
+std::vector<int64_t> GdlamModelImpl::NoiseShape() const {
+  const auto s = code_shape();
+  return {s.groups, s.tokens, s.dim};
+}
+
+TrainOutputs GdlamModelImpl::TrainForward(const TrainInputs& in) {
+  auto out = Forward(in.x_t, in.x_t1, in.weights, in.anti_leak_p, in.noise, in.u_t, in.u_t1);
+  const auto& L = out.loss;
+  TrainOutputs r;
+  r.total = L.total;
+  r.terms = {{"total", L.total}, {"rec", L.rec},   {"pixel_mse", L.pixel_mse}, {"pixel_lpips", L.pixel_lpips},
+             {"anchor", L.anchor}, {"latent_mse", L.latent_mse}, {"latent_cos", L.latent_cos}, {"kl", L.kl},
+             {"mx", L.mx}, {"gs", L.gs}, {"ge", L.ge}, {"orth", L.orth}};
+  r.kl_per_group = L.kl_per_group;
+  r.diagnostics = CodeDiagnosticTensors(out.latents);
+  return r;
 }
 
 }  // namespace gdlam::model

@@ -9,6 +9,7 @@
 #include <map>
 #include <set>
 
+#include "common/crc32c.h"       // Crc32c
 #include "common/error.h"        // GDLAM_CHECK, UserError
 #include "common/safetensors.h"  // SafetensorsFile, ToFloat32
 #include "config/config.h"       // ApplyTokenizerJson
@@ -191,6 +192,34 @@ void TokenizerImpl::LoadSafetensors(const std::string& path) {
     item.value().copy_(torch::from_blob(const_cast<float*>(values.data()), item.value().sizes(), torch::kFloat));
   }
   spdlog::info("{}: loaded {} tokenizer tensors", path, params.size());
+}
+
+Tokenizer BuildFrozenTokenizer(const pb::Config& cfg, const std::string& weights_arg, TokenizerArch* arch) {
+  const auto& t = cfg.model().tokenizer();
+  const std::string weights = weights_arg.empty() ? t.weights() : weights_arg;
+  *arch = ResolveTokenizerArch(t, cfg.data().image_size(), weights);
+  Tokenizer tok(*arch);
+  if (!weights.empty()) {
+    GDLAM_CHECK(arch->kind == pb::TokenizerConfig::DINOV2, "{}: weights given but model.tokenizer.kind is PATCH", weights);
+    tok->LoadSafetensors(weights);
+  } else if (arch->kind == pb::TokenizerConfig::DINOV2) {
+    spdlog::info("tokenizer: no weights given (--weights or model.tokenizer.weights): random DINOv2-shaped weights");
+  }
+  return tok;
+}
+
+std::string TokenizerHashOf(TokenizerImpl& t) {
+  uint32_t crc = 0;
+  auto add = [&](const std::string& name, const torch::Tensor& v) {
+    crc = Crc32c(name.data(), name.size(), crc);
+    const auto sizes = v.sizes().vec();
+    crc = Crc32c(sizes.data(), sizes.size() * sizeof(int64_t), crc);
+    const auto c = v.detach().to(torch::kCPU, torch::kFloat).contiguous();
+    crc = Crc32c(c.data_ptr(), size_t(c.numel()) * sizeof(float), crc);
+  };
+  for (const auto& p : t.named_parameters()) add(p.key(), p.value());
+  for (const auto& b : t.named_buffers()) add(b.key(), b.value());
+  return fmt::format("crc32c:{:08x}", crc);
 }
 
 }  // namespace gdlam::model

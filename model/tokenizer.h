@@ -75,4 +75,11 @@ class TokenizerImpl : public torch::nn::Module {
 };
 TORCH_MODULE(Tokenizer);
 
+/// The frozen tokenizer every family reads (model.tokenizer; weights: `weights`, else
+/// model.tokenizer.weights; none: random DINOv2-shaped weights, logged). `arch` gets what was built.
+Tokenizer BuildFrozenTokenizer(const pb::Config& cfg, const std::string& weights, TokenizerArch* arch);
+/// "crc32c:XXXXXXXX" over the tokenizer's tensors (names, shapes and values): the identity a
+/// feature cache is checked against.
+std::string TokenizerHashOf(TokenizerImpl& t);
+
 }  // namespace gdlam::model

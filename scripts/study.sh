@@ -29,7 +29,8 @@ read -r -a EVAL_EXTRA <<< "${STUDY_EVAL_SET:-}"
 read -r -a CEILING_EXTRA <<< "${STUDY_CEILING_SET:-}"
 # supervised-ceiling is no variant: `gdlam inverse-dynamics` on the same data, a row of the
 # information tables (how much of the action the frames show).
-VARIANTS=(n4 n1 n1-wide n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
+# The baselines (other model families, Table 1) have their configs in configs/study/baselines/.
+VARIANTS=(n4 n1 n1-wide univla dreamdojo n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
           no-antileak weights-x0.5 weights-x2 supervised-ceiling)
 tables_only=0 over=0
 while [ $# -gt 0 ]; do
@@ -41,13 +42,17 @@ while [ $# -gt 0 ]; do
   esac
   shift
 done
+config_of() {  # VARIANT -> its config file
+  if [ -f configs/study/$1.pbtxt ]; then echo configs/study/$1.pbtxt; else echo configs/study/baselines/$1.pbtxt; fi
+}
 for v in "${VARIANTS[@]}"; do
-  [ "$v" = supervised-ceiling ] || [ -f configs/study/$v.pbtxt ] || { echo "study.sh: no configs/study/$v.pbtxt" >&2; exit 2; }
+  [ "$v" = supervised-ceiling ] || [ -f "$(config_of "$v")" ] ||
+    { echo "study.sh: no configs/study/$v.pbtxt or configs/study/baselines/$v.pbtxt" >&2; exit 2; }
 done
 [ -x $G ] || { echo "study.sh: $G not built (./scripts/build.sh)" >&2; exit 2; }
 seeds() {
   if [ -n "${STUDY_SEEDS:-}" ]; then seq 1 "$STUDY_SEEDS"; return; fi
-  case $1 in n4 | n1 | n1-wide) echo 1 2 3 ;; *) echo 1 ;; esac
+  case $1 in n4 | n1 | n1-wide | univla | dreamdojo) echo 1 2 3 ;; *) echo 1 ;; esac
 }
 export OMP_WAIT_POLICY=PASSIVE
 F=(--oversubscribe --bind-to none)
@@ -58,7 +63,7 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
   [ -f "$out/report.json" ] && { echo "study: $v seed $k: done, skipped"; return 0; }
   mkdir -p "$run" "$(dirname "$out")"
   local t0=$SECONDS
-  mpirun "${F[@]}" -np 2 $G train --config configs/study/$v.pbtxt --set data.path="$RUNS/data/train" \
+  mpirun "${F[@]}" -np 2 $G train --config "$(config_of "$v")" --set data.path="$RUNS/data/train" \
     --set train.seed="$k" "${EXTRA[@]}" --run-dir "$run" --resume auto --log-level warn > "$run/train.log" 2>&1 ||
     { echo "study: $v seed $k: training failed, see $run/train.log" >&2; return 1; }
   rm -rf "$out.partial"

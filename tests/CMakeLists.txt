@@ -23,6 +23,9 @@ target_link_options(test_safetensors_asan PRIVATE -fsanitize=address)
 gdlam_test(test_model SOURCES test_model.cpp DEPS gdlam_model gdlam_config)
 gdlam_use_torch(test_model)
 target_compile_definitions(test_model PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+gdlam_test(test_families SOURCES test_families.cpp DEPS gdlam_model gdlam_config)
+gdlam_use_torch(test_families)
+target_compile_definitions(test_families PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gdlam_test(test_tokenizer SOURCES test_tokenizer.cpp DEPS gdlam_model)
 gdlam_use_torch(test_tokenizer)
 gdlam_test(test_feature_cache SOURCES test_feature_cache.cpp DEPS gdlam_worker gdlam_data gdlam_model gdlam_config)
@@ -45,7 +48,7 @@ target_compile_options(train_check PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(train_check PRIVATE gdlam_coordinator gdlam_checkpoints)
 gdlam_use_torch(train_check)
 foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonfinite commitfail cache sharding
-             mixture)
+             mixture family)
   add_test(NAME train_${case}
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:train_check>
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/train_${case})

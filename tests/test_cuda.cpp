@@ -140,7 +140,7 @@ TEST_F(CudaTraining, TwentyStepsFollowTheCpu) {
     auto t = MakeTrainer(on_gpu ? "CUDA" : "CPU");
     EXPECT_EQ(t->device().is_cuda(), bool(on_gpu));
     t->SyncParameters();
-    for (int64_t s = 0; s < 20; ++s) loss[on_gpu].push_back(t->Step(coordinator::PlanStep(cfg_, s)).total());
+    for (int64_t s = 0; s < 20; ++s) loss[on_gpu].push_back(t->Step(coordinator::PlanStep(cfg_, s)).losses().at("total"));
   }
   for (size_t s = 0; s < loss[0].size(); ++s) {
     std::printf("step %2zu: loss CPU %.7f GPU %.7f\n", s, loss[0][s], loss[1][s]);
@@ -184,8 +184,8 @@ TEST_F(CudaTraining, PrecomputeOnTheGpuIsTheCpusWithinFloat16Rounding) {
     const std::string out = (root_ / (on_gpu ? "cache_gpu" : "cache_cpu")).string();
     worker::PrecomputeOptions o;
     o.out = out, o.batch = 3;  // on the device the model is on
-    worker::Precompute(m, cfg_, *store, o);
-    auto cache = data::FeatureCache::Open(out, *store, worker::FeatureIdentityOf(m, cfg_));
+    worker::Precompute(*m, cfg_, *store, o);
+    auto cache = data::FeatureCache::Open(out, *store, worker::FeatureIdentityOf(*m, cfg_));
     std::vector<float> one(size_t(cache->tokens() * cache->dim()));
     for (size_t e = 0; e < store->episodes().size(); ++e)
       for (int64_t t = 0; t < store->episodes()[e].num_frames; ++t) {

@@ -17,6 +17,7 @@
 #include "data/feature_cache.h"   // FeatureCache
 #include "data/pair_loader.h"     // FillPairs
 #include "data/synth_world.h"     // WriteSynthDataset
+#include "model/gdlam_model.h"     // GdlamModel
 #include "worker/precompute.h"    // Precompute
 
 namespace gdlam {
@@ -66,7 +67,7 @@ class CacheTest : public ::testing::Test {
   }
   std::string Precompute(const std::string& name, bool float32, worker::PrecomputeSummary* s = nullptr) {
     const std::string out = (root_ / name).string();
-    auto r = worker::Precompute(model_, cfg_, *store_, {out, float32, 3, 0, 1});
+    auto r = worker::Precompute(*model_, cfg_, *store_, {out, float32, 3, 0, 1});
     if (s) *s = r;
     return out;
   }
@@ -88,7 +89,7 @@ class CacheTest : public ::testing::Test {
 };
 
 TEST_F(CacheTest, TokensAreTheTokenizersWithinTheStorageRounding) {
-  const auto id = worker::FeatureIdentityOf(model_, cfg_);
+  const auto id = worker::FeatureIdentityOf(*model_, cfg_);
   EXPECT_EQ(data::StoreFiles(*store_).size(), 3u);  // 5 episodes, 2 per file
   for (bool float32 : {false, true}) {
     SCOPED_TRACE(float32 ? "float32" : "float16");
@@ -111,7 +112,7 @@ TEST_F(CacheTest, TokensAreTheTokenizersWithinTheStorageRounding) {
 }
 
 TEST_F(CacheTest, TrainingLossFromTheCacheIsTheLossFromPixels) {
-  const auto id = worker::FeatureIdentityOf(model_, cfg_);
+  const auto id = worker::FeatureIdentityOf(*model_, cfg_);
   for (bool float32 : {false, true}) {
     SCOPED_TRACE(float32 ? "float32" : "float16");
     auto cache = data::FeatureCache::Open(Precompute(float32 ? "f32" : "f16", float32), *store_, id);
@@ -142,7 +143,7 @@ TEST_F(CacheTest, TrainingLossFromTheCacheIsTheLossFromPixels) {
 }
 
 TEST_F(CacheTest, ForeignStaleOrIncompleteCachesAreRefused) {
-  const auto id = worker::FeatureIdentityOf(model_, cfg_);
+  const auto id = worker::FeatureIdentityOf(*model_, cfg_);
   const std::string dir = Precompute("f16", false);
   auto refused = [&](const data::FeatureIdentity& other, const std::string& says) {
     try {
@@ -156,7 +157,7 @@ TEST_F(CacheTest, ForeignStaleOrIncompleteCachesAreRefused) {
   auto other_cfg = cfg_;
   other_cfg.mutable_train()->set_seed(cfg_.train().seed() + 1);
   auto other_model = Model(other_cfg);
-  refused(worker::FeatureIdentityOf(other_model, other_cfg), "tokenizer_hash");
+  refused(worker::FeatureIdentityOf(*other_model, other_cfg), "tokenizer_hash");
   auto id2 = id;
   id2.image_size = 32;
   refused(id2, "image_size");
@@ -181,7 +182,7 @@ TEST_F(CacheTest, ForeignStaleOrIncompleteCachesAreRefused) {
       EXPECT_TRUE(m.find("source_bytes") != std::string::npos || m.find("frame counts") != std::string::npos) << m;
     }
     // precompute never overwrites a shard made for other frames
-    EXPECT_THROW(worker::Precompute(model_, c2, *store2, {dir, false, 3, 0, 1}), UserError);
+    EXPECT_THROW(worker::Precompute(*model_, c2, *store2, {dir, false, 3, 0, 1}), UserError);
   }
   // A missing shard.
   fs::remove(data::FeatureShardPath(dir, data::StoreFiles(*store_)[1].path));
@@ -201,7 +202,7 @@ TEST_F(CacheTest, InterruptedPrecomputeResumesToTheSameBytes) {
     return std::string(std::istreambuf_iterator<char>(f), {});
   };
   const std::string whole = bytes(shard);
-  const auto id = worker::FeatureIdentityOf(model_, cfg_);
+  const auto id = worker::FeatureIdentityOf(*model_, cfg_);
   const auto before = AllTokens(*data::FeatureCache::Open(dir, *store_, id));
   // An interruption: the last shard never committed, a temporary left behind.
   fs::remove(shard);
@@ -218,7 +219,7 @@ TEST_F(CacheTest, InterruptedPrecomputeResumesToTheSameBytes) {
   EXPECT_EQ(s.skipped, 3);
   // Two ranks split the shards: rank 1 of 2 takes files 1 (and not 0, 2).
   const std::string split = (root_ / "split").string();
-  auto r1 = worker::Precompute(model_, cfg_, *store_, {split, false, 3, 1, 2});
+  auto r1 = worker::Precompute(*model_, cfg_, *store_, {split, false, 3, 1, 2});
   EXPECT_EQ(r1.shards, 1);
   EXPECT_TRUE(fs::exists(data::FeatureShardPath(split, files[1].path)));
   EXPECT_FALSE(fs::exists(data::FeatureShardPath(split, files[0].path)));

@@ -22,6 +22,28 @@ equivalence)  # W=2 x b = W=1 x 2b = W=1 x (2 micro-batches of b), after 5 steps
   "$check" compare w2/step-000000005 w1/step-000000005 1e-5
   "$check" compare acc/step-000000005 w1/step-000000005 1e-5
   ;;
+family)  # a baseline family (UniVLA: VQ, code restart every 2 steps): W=2 = W=1; a resumed run byte-identical
+  u=(--set model.family=UNIVLA --set model.univla.width=32 --set model.univla.encoder_depth=1
+     --set model.univla.decoder_depth=1 --set model.univla.num_heads=2 --set model.univla.vq.restart_every=2)
+  s=(--set train.steps=6 --set train.batch_size=4 --set train.checkpoint_every=3)
+  mpi 3 "${cfgargs[@]}" "${u[@]}" "${s[@]}" --run-dir w2 --log-level info > w2.log 2>&1 || fail "UniVLA training: $(cat w2.log)"
+  grep -q "codes unused in the batch restarted" w2.log || fail "no code was restarted in 6 steps: $(cat w2.log)"
+  grep -q '"loss/feature_mse"' w2/metrics.jsonl || fail "metrics.jsonl lacks UniVLA's loss terms: $(head -2 w2/metrics.jsonl)"
+  mpi 2 "${cfgargs[@]}" "${u[@]}" "${s[@]}" --run-dir w1 --log-level info > w1.log 2>&1 || fail "UniVLA on 1 worker: $(cat w1.log)"
+  # Every worker restarts the same codes, and 2 workers the ones 1 worker does: usage is summed.
+  restarts() { grep -o "step [0-9]*: [0-9]* of [0-9]* codes unused in the batch restarted" "$1" | sort -u; }
+  [ "$(restarts w2.log | wc -l)" -eq 3 ] || fail "expected restarts at steps 2, 4, 6 (one line each, all workers alike): $(restarts w2.log)"
+  diff <(restarts w2.log) <(restarts w1.log) || fail "1 and 2 workers restarted different codes"
+  # Parameters within 1e-4, not GDLAM's 1e-5: the temporal attention's key weights get gradients
+  # near float rounding at the start (softmax over two near-equal keys), which AdamW turns into
+  # steps of up to lr = 3e-3 whatever their size; measured 3.1e-5 after 6 steps.
+  "$check" compare w2/step-000000006 w1/step-000000006 1e-4
+  mpi 3 "${base[@]}" "${u[@]}" "${s[@]}" --run-dir split --stop-at-step 3
+  mpi 3 "${base[@]}" "${u[@]}" "${s[@]}" --run-dir split --resume auto
+  for f in model.h5 optimizer.h5; do
+    cmp w2/step-000000006/$f split/step-000000006/$f || fail "$f of the resumed UniVLA run differs byte for byte"
+  done
+  ;;
 smoke)  # 1 + 2 ranks, 40 steps: the loss falls; metrics.jsonl and TensorBoard events parse
   mpi 3 "${base[@]}" --run-dir run
   "$check" metrics run 40

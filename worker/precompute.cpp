@@ -11,18 +11,18 @@
 
 namespace gdlam::worker {
 
-data::FeatureIdentity FeatureIdentityOf(model::GdlamModel& m, const pb::Config& cfg) {
+data::FeatureIdentity FeatureIdentityOf(model::LatentActionModel& m, const pb::Config& cfg) {
   data::FeatureIdentity id;
-  id.tokenizer_hash = m->TokenizerHash();
+  id.tokenizer_hash = m.TokenizerHash();
   id.tokenizer_kind = pb::TokenizerConfig::Kind_Name(cfg.model().tokenizer().kind());
   id.image_size = cfg.data().image_size();
   id.normalize = pb::DataConfig::Normalize_Name(cfg.data().normalize());
-  id.tokens = m->grid() * m->grid();
-  id.dim = m->arch().hidden;
+  id.tokens = m.grid() * m.grid();
+  id.dim = m.token_width();
   return id;
 }
 
-PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const data::EpisodeStore& store,
+PrecomputeSummary Precompute(model::LatentActionModel& m, const pb::Config& cfg, const data::EpisodeStore& store,
                              const PrecomputeOptions& o) {
   namespace fs = std::filesystem;
   const auto t0 = std::chrono::steady_clock::now();
@@ -46,9 +46,9 @@ PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const 
     mine.push_back(f);
     for (int e : files[f].episodes) pending_frames += store.episodes()[size_t(e)].num_frames;
   }
-  m->eval();
+  m.eval();
   torch::NoGradGuard no_grad;
-  const torch::Device device = m->parameters().front().device();  // gdlam precompute --device moved it
+  const torch::Device device = m.parameters().front().device();  // gdlam precompute --device moved it
   const int S = cfg.data().image_size();
   const size_t plane = size_t(S) * size_t(S);
   Progress progress("precompute: tokenizer", double(pending_frames), "frames");
@@ -67,7 +67,7 @@ PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const 
           store.ReadFrame(e, t0b + i, rgb.data());
           data::NormalizeFrame(rgb.data(), S, S, cfg.data().normalize(), px + size_t(i) * 3 * plane);
         }
-        parts.push_back(m->Tokenize(x.to(device)).cpu());
+        parts.push_back(m.Tokenize(x.to(device)).cpu());
         sum.frames += n;
         progress.Update(double(sum.frames));
       }

@@ -7,13 +7,13 @@
 
 #include "data/episode_store.h"   // EpisodeStore
 #include "data/feature_cache.h"   // FeatureIdentity
-#include "model/gdlam_model.h"    // GdlamModel
+#include "model/latent_action_model.h" // LatentActionModel
 #include "proto/config.pb.h"      // pb::Config
 
 namespace gdlam::worker {
 
 /// What the model's tokenizer makes of cfg's frames: the identity a cache must carry.
-data::FeatureIdentity FeatureIdentityOf(model::GdlamModel& m, const pb::Config& cfg);
+data::FeatureIdentity FeatureIdentityOf(model::LatentActionModel& m, const pb::Config& cfg);
 
 struct PrecomputeOptions {
   std::string out;       // cache directory (created)
@@ -31,7 +31,7 @@ struct PrecomputeSummary {
 /// Tokenises this rank's shards of `store` that are not done yet, on the device `m` is on; each
 /// shard is committed atomically, so an interrupted run resumes where it stopped and writes the
 /// same tokens.
-PrecomputeSummary Precompute(model::GdlamModel& m, const pb::Config& cfg, const data::EpisodeStore& store,
+PrecomputeSummary Precompute(model::LatentActionModel& m, const pb::Config& cfg, const data::EpisodeStore& store,
                              const PrecomputeOptions& o);
 
 }  // namespace gdlam::worker

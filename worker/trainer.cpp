@@ -11,6 +11,7 @@
 #include "checkpoints/checkpoint.h"  // WriteTensors, ReadTensors, LoadInto
 #include "common/error.h"            // GDLAM_CHECK
 #include "data/rng.h"                // SplitMix64
+#include "model/family.h"            // BuildModel
 #include "model/weight_decay.h"      // DecayedParameters
 #include "worker/precompute.h"       // FeatureIdentityOf
 
@@ -42,7 +43,7 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
               "train.optimizer_sharding on a GPU ({}) is not built yet: train replicated (the default) or on the CPU",
               device_.str());
   torch::manual_seed(int64_t(cfg.train().seed()));  // identical initial model on every worker
-  model_ = model::GdlamModel(cfg, weights);  // built on the CPU: the same bits whatever the device
+  model_ = model::BuildModel(cfg, weights);  // built on the CPU: the same bits whatever the device
   model_->to(device_);
   timer_ = std::make_unique<model::StepTimer>(device_);
   model_->train();
@@ -76,7 +77,7 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
   lo.state = start;
   if (!cfg.data().feature_cache().empty()) {  // tokens from gdlam precompute: the tokenizer is skipped
     // One dataset only: config.cpp refuses a cache with data.sources.
-    cache_ = data::FeatureCache::Open(cfg.data().feature_cache(), *sources.source(0).store, FeatureIdentityOf(model_, cfg));
+    cache_ = data::FeatureCache::Open(cfg.data().feature_cache(), *sources.source(0).store, FeatureIdentityOf(*model_, cfg));
     lo.cache = cache_.get();
   }
   loader_ = std::make_unique<data::PairLoader>(sources, cfg.data(), lo);
@@ -111,16 +112,15 @@ void Trainer::SyncParameters() {
 model::StepNoise Trainer::Noise(const data::Batch& b) const {
   // Each sample's noise is keyed by (seed, its global stream position): it does not depend on
   // which worker or micro-batch it lands in, so W workers x b equal one worker x W b.
-  const auto& m = cfg_.model();
-  const int64_t N = m.num_groups(), T = m.tokens_per_group(), d = m.latent_dim();
+  const auto shape = model_->NoiseShape();  // empty: the family draws no eps
   std::vector<torch::Tensor> eps, u;
   for (int i = 0; i < b.size; ++i) {
     auto gen = at::make_generator<at::CPUGeneratorImpl>(data::SplitMix64(cfg_.train().seed() ^ data::SplitMix64(b.position[size_t(i)])));
-    eps.push_back(at::randn({N, T, d}, gen, torch::TensorOptions().dtype(torch::kFloat)));
+    if (!shape.empty()) eps.push_back(at::randn(shape, gen, torch::TensorOptions().dtype(torch::kFloat)));
     u.push_back(at::rand({1}, gen, torch::TensorOptions().dtype(torch::kFloat)));
   }
   // Drawn on the CPU and copied: a CPU run and a GPU run see the same noise.
-  model::StepNoise noise{torch::stack(eps).to(device_), torch::cat(u).to(device_), {}};
+  model::StepNoise noise{eps.empty() ? torch::Tensor() : torch::stack(eps).to(device_), torch::cat(u).to(device_), {}};
   // train.oracle_code: the pair's true action or factors (a diagnostic, config.proto).
   const auto oracle = cfg_.train().oracle_code();
   if (oracle != pb::TrainConfig::OFF) {
@@ -171,35 +171,37 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   }
   // The logged scalars stay on the device until one copy after backward: a GPU step then reads
   // the host once. Each is summed in double over the micro-batches, as the host sums were.
-  static const char* const kTerms[] = {"total", "rec", "pixel_mse", "pixel_lpips", "anchor", "latent_mse",
-                                       "latent_cos", "kl", "mx", "gs", "ge", "orth"};
   constexpr int kForward = 0, kBackward = 1;
   timer_->Reset();
   torch::Tensor scalars;  // [terms | kl per group | diagnostics], double
-  std::vector<std::string> diag_names;
+  torch::Tensor usage;    // [K] codebook choices over the micro-batches (discrete families)
+  std::vector<std::string> term_names, diag_names;
+  int64_t kl_groups_n = 0;
   for (int64_t k = 0; k < accum; ++k) {
     timer_->Begin(kForward);
-    const auto sl = [&](const torch::Tensor& x) { return x.narrow(0, k * micro, micro); };
-    auto out = model_->Forward(sl(x_t), sl(x_t1), w, plan.anti_leak_p(),
-                               {sl(noise.eps), sl(noise.anti_leak), noise.oracle.defined() ? sl(noise.oracle) : torch::Tensor()},
-                               cache_ ? sl(u_t) : torch::Tensor(), cache_ ? sl(u_t1) : torch::Tensor());
-    const auto& L = out.loss;
+    const auto sl = [&](const torch::Tensor& x) { return x.defined() ? x.narrow(0, k * micro, micro) : x; };
+    model::TrainInputs in{sl(x_t), sl(x_t1), sl(u_t), sl(u_t1), w, plan.anti_leak_p(),
+                          {sl(noise.eps), sl(noise.anti_leak), sl(noise.oracle)}};
+    auto out = model_->TrainForward(in);
     std::vector<torch::Tensor> parts;
-    for (const auto& v : {L.total, L.rec, L.pixel_mse, L.pixel_lpips, L.anchor, L.latent_mse, L.latent_cos, L.kl, L.mx,
-                          L.gs, L.ge, L.orth})
+    term_names.clear(), diag_names.clear();
+    for (const auto& [name, v] : out.terms) {
+      term_names.push_back(name);
       parts.push_back(v.detach().reshape({1}));
-    parts.push_back(L.kl_per_group.detach().reshape({-1}));
-    diag_names.clear();
-    for (const auto& [name, v] : model::CodeDiagnosticTensors(out.latents)) {
+    }
+    kl_groups_n = out.kl_per_group.defined() ? out.kl_per_group.numel() : 0;
+    if (kl_groups_n) parts.push_back(out.kl_per_group.detach().reshape({-1}));
+    for (const auto& [name, v] : out.diagnostics) {
       diag_names.push_back(name);
-      parts.push_back(v.reshape({1}));
+      parts.push_back(v.detach().reshape({1}));
     }
     auto these = torch::cat(parts).to(torch::kDouble) / double(accum);
     scalars = k == 0 ? these : scalars + these;
+    if (out.code_usage.defined()) usage = k == 0 ? out.code_usage.detach() : usage + out.code_usage.detach();
     timer_->End(kForward);
     timer_->Begin(kBackward);
     buckets_->BeginBackward(k == accum - 1);  // gradient accumulation: communicate on the last
-    auto objective = L.total / double(accum);
+    auto objective = out.total / double(accum);
     if (InjectNonFinite(comm_->rank(), plan.step())) objective = objective * std::numeric_limits<float>::quiet_NaN();
     objective.backward();
     timer_->End(kBackward);
@@ -221,8 +223,8 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   const auto host = torch::cat(host_parts).cpu();  // the step's one host read
   const double* hv = host.data_ptr<double>();
   std::map<std::string, double> sums;
-  const size_t n_terms = sizeof(kTerms) / sizeof(kTerms[0]), G = size_t(cfg_.model().num_groups());
-  for (size_t i = 0; i < n_terms; ++i) sums[kTerms[i]] = hv[i];
+  const size_t n_terms = term_names.size(), G = size_t(kl_groups_n);
+  for (size_t i = 0; i < n_terms; ++i) sums[term_names[i]] = hv[i];
   if (InjectNonFinite(comm_->rank(), plan.step())) sums["total"] = std::numeric_limits<double>::quiet_NaN();
   std::vector<double> kl_groups(hv + n_terms, hv + n_terms + G);
   std::map<std::string, double> diag;
@@ -258,11 +260,13 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
     }
   }
   r.set_optimizer_s(Since(t0) - gather);
+  if (usage.defined()) {  // every worker's choices summed (small, every step), so all restart alike
+    auto host_usage = usage.to(torch::kCPU, torch::kFloat).contiguous();
+    comm_->AllreduceSum(host_usage.data_ptr<float>(), size_t(host_usage.numel()));
+    if (!skip) model_->AfterStep(plan.step(), cfg_.train().seed(), host_usage);
+  }
   r.set_pairs(B);
-  r.set_total(sums["total"]), r.set_rec(sums["rec"]), r.set_pixel_mse(sums["pixel_mse"]),
-      r.set_pixel_lpips(sums["pixel_lpips"]), r.set_anchor(sums["anchor"]), r.set_latent_mse(sums["latent_mse"]),
-      r.set_latent_cos(sums["latent_cos"]), r.set_kl(sums["kl"]), r.set_mx(sums["mx"]), r.set_gs(sums["gs"]),
-      r.set_ge(sums["ge"]), r.set_orth(sums["orth"]);
+  for (const auto& [name, v] : sums) (*r.mutable_losses())[name] = v;
   for (double v : kl_groups) r.add_kl_per_group(v);
   for (const auto& [name, v] : diag) (*r.mutable_diagnostics())[name] = v;
   return r;

@@ -10,7 +10,7 @@
 #include "data/mixture.h"         // Mixture
 #include "data/pair_loader.h"     // PairLoader, LoaderState
 #include "model/device.h"         // StepTimer
-#include "model/gdlam_model.h"    // GdlamModel
+#include "model/latent_action_model.h" // LatentActionModel
 #include "proto/config.pb.h"      // pb::Config
 #include "proto/messages.pb.h"    // pb::StepPlan, pb::StepReport
 #include "worker/adamw.h"         // AdamW
@@ -22,7 +22,7 @@ namespace gdlam::worker {
 
 class Trainer {
  public:
-  /// Builds the model on the CPU (same seed on every worker, so the same bits), moves it to the
+  /// Builds the model of model.family on the CPU (same seed on every worker, so the same bits), moves it to the
   /// worker's device (train.device), then the loader at `start`, the optimizer and the gradient
   /// buckets.
   Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::Mixture& sources,
@@ -37,7 +37,7 @@ class Trainer {
   void Load(const std::string& dir);
   /// CRC-32C of the frozen tokenizer's weights (checkpoints do not store them; they check them).
   uint32_t tokenizer_crc() const { return tokenizer_crc_; }
-  model::GdlamModel& model() { return model_; }
+  model::LatentActionModel& model() { return *model_; }
   torch::Device device() const { return device_; }
   const std::vector<std::pair<std::string, torch::Tensor>>& trainable() const { return trainable_; }
   /// Bytes of AdamW moments this worker holds (8 per parameter, or its shard's).
@@ -48,7 +48,7 @@ class Trainer {
   pb::Config cfg_;
   Communicator* comm_;
   torch::Device device_{torch::kCPU};
-  model::GdlamModel model_{nullptr};
+  model::LatentActionModelPtr model_;  // the family of model.family
   std::vector<std::pair<std::string, torch::Tensor>> trainable_;  // [param]
   std::unique_ptr<AdamW> adamw_;           // replicated (the reference), or
   std::unique_ptr<ShardedAdamW> sharded_;  // train.optimizer_sharding

@@ -1,0 +1,100 @@
+#include "model/univla_lam.h"
+
+#include <spdlog/spdlog.h>
+
+#include "common/error.h"  // GDLAM_CHECK
+#include "data/rng.h"      // SplitMix64
+
+namespace gdlam::model {
+
+UnivlaLamImpl::UnivlaLamImpl(const pb::Config& cfg, const std::string& weights) : cfg_(cfg) {
+  tokenizer = register_module("tokenizer", BuildFrozenTokenizer(cfg, weights, &arch_));
+  const auto& u = cfg.model().univla();
+  const int64_t D = arch_.hidden, W = u.width(), Q = u.num_queries(), C = u.vq().code_dim(), P = arch_.grid() * arch_.grid();
+  GDLAM_CHECK(W % u.num_heads() == 0, "model.univla.num_heads = {} does not divide model.univla.width = {}", u.num_heads(), W);
+  queries = register_parameter("queries", torch::empty({Q, D}).uniform_(-1, 1));
+  enc_in = register_module("enc_in", InProjection(D, W));
+  dec_in = register_module("dec_in", InProjection(W, W));
+  pos = register_buffer("pos", Sinusoidal1d(Q + P, W));
+  enc_blocks = register_module("enc_blocks", torch::nn::ModuleList());
+  for (int i = 0; i < u.encoder_depth(); ++i) enc_blocks->push_back(SpaceTimeBlock(W, u.num_heads(), true));
+  dec_blocks = register_module("dec_blocks", torch::nn::ModuleList());
+  for (int i = 0; i < u.decoder_depth(); ++i) dec_blocks->push_back(SpaceTimeBlock(W, u.num_heads(), false));
+  to_codebook = register_module("to_codebook", torch::nn::Linear(W, C));
+  vq = register_module("vq", VectorQuantizer(u.vq().codebook_size(), C));
+  patch_up = register_module("patch_up", torch::nn::Linear(D, W));
+  action_up = register_module("action_up", torch::nn::Linear(C, W));
+  dec_out = register_module("dec_out", torch::nn::Linear(W, D));
+  SetAttentionKind(*this, cfg.model().attention() == pb::ModelConfig::MATH ? AttentionKind::kMath : AttentionKind::kFused);
+}
+
+CodeShape UnivlaLamImpl::code_shape() const {
+  const auto& u = cfg_.model().univla();
+  return {1, u.num_queries(), u.vq().code_dim()};
+}
+
+torch::Tensor UnivlaLamImpl::EncodeContinuous(const torch::Tensor& u_t, const torch::Tensor& u_t1) {
+  const int64_t B = u_t.size(0), Q = queries.size(0);
+  const auto q = queries.unsqueeze(0).expand({B, Q, queries.size(1)});
+  auto x = torch::stack({torch::cat({q, u_t}, 1), torch::cat({q, u_t1}, 1)}, 1);  // [B, 2, Q + P, D]
+  x = enc_in->forward(x) + pos;
+  for (const auto& b : *enc_blocks) x = b->as<SpaceTimeBlock>()->forward(x);
+  return to_codebook(x.select(1, 1).narrow(1, 0, Q));  // the second frame's queries: the change
+}
+
+torch::Tensor UnivlaLamImpl::Decode(const torch::Tensor& u_t, const torch::Tensor& z_q) {
+  const int64_t Q = z_q.size(1), P = u_t.size(1);
+  auto x = torch::cat({action_up(z_q), patch_up(u_t)}, 1).unsqueeze(1);  // [B, 1, Q + P, W]
+  x = dec_in->forward(x) + pos;
+  for (const auto& b : *dec_blocks) x = b->as<SpaceTimeBlock>()->forward(x);
+  return dec_out(x.squeeze(1).narrow(1, Q, P));
+}
+
+PairEncoding UnivlaLamImpl::EncodePair(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+  const int64_t B = x_t.size(0);
+  const auto u = tokenizer(torch::cat({x_t, x_t1}, 0));
+  PairEncoding e{u.narrow(0, 0, B), u.narrow(0, B, B), {}};
+  e.code = Reencode(e.frame, e.future);
+  return e;
+}
+
+torch::Tensor UnivlaLamImpl::PredictNext(const torch::Tensor& u_t, const torch::Tensor& code) {
+  return Decode(u_t, code.reshape({code.size(0), code.size(1) * code.size(2), code.size(3)}));
+}
+
+torch::Tensor UnivlaLamImpl::Reencode(const torch::Tensor& u_t, const torch::Tensor& future) {
+  return vq->Project(EncodeContinuous(u_t, future)).unsqueeze(1);  // [B, 1, Q, C]
+}
+
+torch::Tensor UnivlaLamImpl::ProjectCode(const torch::Tensor& code) { return vq->Project(code); }
+
+TrainOutputs UnivlaLamImpl::TrainForward(const TrainInputs& in) {
+  GDLAM_ASSERT(in.u_t.defined() == in.u_t1.defined(), "cached tokens for one frame of the pair only");
+  const int64_t B = in.x_t.size(0);
+  torch::Tensor u_t = in.u_t, u_t1 = in.u_t1;
+  if (!u_t.defined()) {
+    const auto u = tokenizer(torch::cat({in.x_t, in.x_t1}, 0));
+    u_t = u.narrow(0, 0, B), u_t1 = u.narrow(0, B, B);
+  }
+  const auto q = vq(EncodeContinuous(u_t, u_t1));
+  const auto pred = Decode(u_t, q.z_q);
+  const auto& vc = cfg_.model().univla().vq();
+  TrainOutputs r;
+  const auto mse = (pred - u_t1).pow(2).mean();  // UniVLA genie/model.py: mse_loss
+  r.total = mse + q.codebook_loss + vc.commitment() * q.commitment_loss;
+  r.terms = {{"total", r.total}, {"feature_mse", mse}, {"codebook", q.codebook_loss}, {"commitment", q.commitment_loss}};
+  const auto p = q.usage / q.usage.sum();
+  r.diagnostics = {{"codes_used", (q.usage > 0).sum().to(torch::kFloat)},
+                   {"code_perplexity", torch::exp(-(p * torch::log(p.clamp_min(1e-12))).sum())}};
+  r.code_usage = q.usage;
+  return r;
+}
+
+void UnivlaLamImpl::AfterStep(int64_t step, uint64_t seed, const torch::Tensor& usage) {
+  const int64_t every = cfg_.model().univla().vq().restart_every();
+  if (every <= 0 || (step + 1) % every != 0) return;
+  const int64_t n = vq->Restart(usage, data::SplitMix64(seed ^ data::SplitMix64(uint64_t(step) + 0x5EC0DEull)));
+  if (n > 0) spdlog::info("step {}: {} of {} codes unused in the batch restarted", step + 1, n, vq->codes());
+}
+
+}  // namespace gdlam::model

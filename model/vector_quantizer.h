@@ -1,0 +1,39 @@
+// Vector quantisation of the discrete baseline families (VQ-VAE, van den Oord et al. 2017, as
+// UniVLA's latent_action_model/genie/modules/blocks.py VectorQuantizer uses it): each token z
+// takes its nearest codebook vector e (squared Euclidean distance, ties to the lower index);
+// the forward value is e, the gradient reaches z unchanged (straight through); the objective
+// adds ||sg[z] - e||^2 (moves the codebook) + beta ||z - sg[e]||^2 (commits the encoder).
+#pragma once
+
+#include <torch/torch.h>
+
+namespace gdlam::model {
+
+struct Quantized {
+  torch::Tensor z_q;         // [..., C] value e, gradient to z: z + sg[e - z]
+  torch::Tensor indices;     // [...] long: the chosen codes
+  torch::Tensor codebook_loss;    // mean over elements of (sg[z] - e)^2
+  torch::Tensor commitment_loss;  // mean over elements of (z - sg[e])^2
+  torch::Tensor usage;       // [K] float: how many tokens chose each code (no gradient)
+};
+
+class VectorQuantizerImpl : public torch::nn::Module {
+ public:
+  /// K codes of width C, initialised U(-1/K, 1/K) (UniVLA's VectorQuantizer).
+  VectorQuantizerImpl(int64_t codes, int64_t dim);
+  Quantized forward(const torch::Tensor& z);
+  /// Indices [...] of the nearest codes of z [..., C].
+  torch::Tensor Nearest(const torch::Tensor& z);
+  /// The nearest codebook vectors of z, without gradient: a code mapped back onto the codebook.
+  torch::Tensor Project(const torch::Tensor& z);
+  /// Codes whose `usage` [K] is 0 take the value of a used code drawn with `seed`, plus noise of
+  /// 1% of the codebook's standard deviation (so that the copy and its source part). The same on
+  /// every worker given the same codebook, usage and seed. Returns how many were restarted.
+  int64_t Restart(const torch::Tensor& usage, uint64_t seed);
+
+  int64_t codes() const { return codebook.size(0); }
+  torch::Tensor codebook;  // [K, C]
+};
+TORCH_MODULE(VectorQuantizer);
+
+}  // namespace gdlam::model

@@ -1,0 +1,295 @@
+// The model-family interface and the baseline families: the vector quantiser on hand-computed
+// values (assignment with ties, straight-through gradient, codebook and commitment terms and
+// their gradients, code restart), UniVLA's parts (1-D positions, causal temporal attention, the
+// objective, gradient flow), DreamDojo's (patches, temporal attention, pixel MSE + beta KL on
+// hand-computed moments, the eval code) and GDLAM behind the interface giving what its own parts
+// give.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "config/config.h"          // config::Load
+#include "model/family.h"           // BuildModel
+#include "model/dreamdojo_lam.h"    // DreamdojoLamImpl
+#include "model/gdlam_model.h"      // GdlamModelImpl
+#include "model/space_time.h"       // SpaceTimeBlock, Sinusoidal1d, Patchify
+#include "model/univla_lam.h"       // UnivlaLamImpl
+#include "model/vector_quantizer.h" // VectorQuantizer
+
+namespace gdlam::model {
+namespace {
+
+const std::string kSrc = GDLAM_SOURCE_DIR;
+
+pb::Config Smoke(std::vector<std::string> overrides = {}) { return config::Load(kSrc + "/configs/smoke.pbtxt", overrides); }
+
+pb::Config UnivlaSmoke(std::vector<std::string> overrides = {}) {
+  std::vector<std::string> o = {"model.family=UNIVLA", "model.univla.width=32", "model.univla.encoder_depth=1",
+                                "model.univla.decoder_depth=1", "model.univla.num_heads=2",
+                                "model.univla.vq.code_dim=8", "model.univla.vq.codebook_size=4"};
+  o.insert(o.end(), overrides.begin(), overrides.end());
+  return Smoke(o);
+}
+
+// Codebook e0 = (0, 0), e1 = (1, 0), e2 = (0, 2) and four tokens:
+//   z0 = (0.9, 0.1): d^2 = 0.82, 0.02, 4.42 -> e1;   z1 = (0.2, 1.2): 1.48, 2.08, 0.68 -> e2;
+//   z2 = (0.5, 0.0): 0.25, 0.25, 4.25 -> e0 (tie, the lower index);   z3 = (0.1, 1.9): -> e2.
+// z - e: (-0.1, 0.1), (0.2, -0.8), (0.5, 0), (0.1, -0.1); squares sum to 0.97 over 8 elements.
+struct HandCase {
+  VectorQuantizer vq{3, 2};
+  torch::Tensor z;
+  HandCase() {
+    torch::NoGradGuard g;
+    vq->codebook.copy_(torch::tensor({0.f, 0.f, 1.f, 0.f, 0.f, 2.f}).view({3, 2}));
+    z = torch::tensor({0.9f, 0.1f, 0.2f, 1.2f, 0.5f, 0.0f, 0.1f, 1.9f}).view({1, 4, 2});
+  }
+};
+
+TEST(VectorQuantizer, NearestCodeWithTiesToTheLowerIndexAndUsage) {
+  HandCase h;
+  const auto q = h.vq(h.z);
+  EXPECT_TRUE(torch::equal(q.indices, torch::tensor({1, 2, 0, 2}, torch::kLong).view({1, 4})));
+  EXPECT_TRUE(torch::equal(q.usage, torch::tensor({1.f, 1.f, 2.f})));
+  EXPECT_TRUE(torch::allclose(q.z_q, torch::tensor({1.f, 0.f, 0.f, 2.f, 0.f, 0.f, 0.f, 2.f}).view({1, 4, 2})));
+  EXPECT_NEAR(q.codebook_loss.item<double>(), 0.97 / 8, 1e-6);
+  EXPECT_NEAR(q.commitment_loss.item<double>(), 0.97 / 8, 1e-6);
+  EXPECT_TRUE(torch::allclose(h.vq->Project(h.z), q.z_q));
+}
+
+TEST(VectorQuantizer, StraightThroughCodebookAndCommitmentGradients) {
+  HandCase h;
+  // Straight through: d(sum w * z_q)/dz = w, and the codebook gets nothing from that path.
+  auto z = h.z.clone().requires_grad_(true);
+  auto w = torch::arange(8, torch::kFloat).view({1, 4, 2});
+  (h.vq(z).z_q * w).sum().backward();
+  EXPECT_TRUE(torch::allclose(z.grad(), w));
+  EXPECT_FALSE(h.vq->codebook.grad().defined() && h.vq->codebook.grad().abs().sum().item<float>() > 0);
+  // Codebook term: d/de_k = -2/8 sum over its tokens of (z - e); the encoder gets none of it.
+  z.mutable_grad() = torch::Tensor();
+  h.vq(z).codebook_loss.backward();
+  const auto expect_e = torch::tensor({-0.125f, 0.f, 0.025f, -0.025f, -0.075f, 0.225f}).view({3, 2});
+  EXPECT_TRUE(torch::allclose(h.vq->codebook.grad(), expect_e, 1e-5, 1e-6)) << h.vq->codebook.grad();
+  EXPECT_FALSE(z.grad().defined() && z.grad().abs().sum().item<float>() > 0);
+  // Commitment: d/dz = 2/8 (z - e); the codebook gets none of it.
+  h.vq->codebook.mutable_grad().zero_();
+  h.vq(z).commitment_loss.backward();
+  const auto expect_z = torch::tensor({-0.1f, 0.1f, 0.2f, -0.8f, 0.5f, 0.f, 0.1f, -0.1f}).view({1, 4, 2}) * 0.25f;
+  EXPECT_TRUE(torch::allclose(z.grad(), expect_z, 1e-5, 1e-6)) << z.grad();
+  EXPECT_EQ(h.vq->codebook.grad().abs().sum().item<float>(), 0.f);
+}
+
+TEST(VectorQuantizer, RestartMovesOnlyUnusedCodesNearUsedOnesTheSameForTheSameSeed) {
+  torch::manual_seed(3);
+  VectorQuantizer a(4, 8), b(4, 8);
+  {
+    torch::NoGradGuard g;
+    b->codebook.copy_(a->codebook);
+  }
+  const auto before = a->codebook.detach().clone();
+  const auto usage = torch::tensor({3.f, 0.f, 1.f, 0.f});
+  EXPECT_EQ(a->Restart(usage, 42), 2);
+  EXPECT_EQ(b->Restart(usage, 42), 2);
+  EXPECT_TRUE(torch::equal(a->codebook, b->codebook));  // what every worker computes
+  const auto after = a->codebook.detach();
+  EXPECT_TRUE(torch::equal(after[0], before[0]));
+  EXPECT_TRUE(torch::equal(after[2], before[2]));
+  const double sd = before.std().item<double>();
+  for (int k : {1, 3}) {
+    const double to0 = (after[k] - before[0]).abs().max().item<double>(), to2 = (after[k] - before[2]).abs().max().item<double>();
+    EXPECT_LT(std::min(to0, to2), 0.06 * sd) << "code " << k << " is not a copy of a used code";
+    EXPECT_GT(std::min(to0, to2), 0.0) << "code " << k << " is an exact copy: it would never part from its source";
+  }
+  EXPECT_EQ(a->Restart(torch::ones({4}), 1), 0);  // every code used: nothing moves
+}
+
+TEST(Univla, Sinusoidal1dOnHandValues) {
+  const auto pe = Sinusoidal1d(3, 4);  // channel 2i: sin(p / 10000^(2i/4)), 2i+1: cos
+  EXPECT_FLOAT_EQ(pe[0][0].item<float>(), 0.f);
+  EXPECT_FLOAT_EQ(pe[0][1].item<float>(), 1.f);
+  EXPECT_NEAR(pe[1][0].item<float>(), std::sin(1.0), 1e-6);
+  EXPECT_NEAR(pe[1][1].item<float>(), std::cos(1.0), 1e-6);
+  EXPECT_NEAR(pe[2][2].item<float>(), std::sin(2.0 / 100.0), 1e-6);
+  EXPECT_NEAR(pe[2][3].item<float>(), std::cos(2.0 / 100.0), 1e-6);
+}
+
+TEST(Univla, TemporalAttentionIsCausalOverThePair) {
+  torch::manual_seed(0);
+  SpaceTimeBlock block(16, 2, true);
+  auto x = torch::randn({2, 2, 5, 16});
+  auto y = x.clone();
+  y.select(1, 1).add_(torch::randn({2, 5, 16}));  // the second frame changes
+  torch::NoGradGuard g;
+  const auto ox = block(x), oy = block(y);
+  EXPECT_TRUE(torch::allclose(ox.select(1, 0), oy.select(1, 0)));  // the first frame cannot see it
+  EXPECT_FALSE(torch::allclose(ox.select(1, 1), oy.select(1, 1)));
+}
+
+TEST(Univla, ObjectiveIsFeatureMsePlusCodebookPlusBetaCommitmentAndEveryPartLearns) {
+  torch::manual_seed(1);
+  const auto cfg = UnivlaSmoke({"model.univla.vq.commitment=0.5"});
+  auto m = BuildModel(cfg);
+  ASSERT_EQ(m->family(), "UNIVLA");
+  auto& u = dynamic_cast<UnivlaLamImpl&>(*m);
+  m->train();
+  TrainInputs in;
+  in.x_t = torch::randn({3, 3, 64, 64}), in.x_t1 = torch::randn({3, 3, 64, 64});
+  const auto out = m->TrainForward(in);
+  std::map<std::string, double> t;
+  for (const auto& [k, v] : out.terms) t[k] = v.item<double>();
+  EXPECT_NEAR(t["total"], t["feature_mse"] + t["codebook"] + 0.5 * t["commitment"], 1e-5 * std::abs(t["total"]));
+  EXPECT_NEAR(t["codebook"], t["commitment"], 1e-6);  // the same value, different gradients
+  EXPECT_EQ(out.code_usage.sum().item<float>(), 3.f * 4.f);  // B x Q tokens
+  out.total.backward();
+  for (const auto& p : u.tokenizer->parameters()) EXPECT_FALSE(p.grad().defined());
+  for (auto* part : {&u.enc_in, &u.dec_in}) {
+    double g = 0;
+    for (const auto& p : (*part)->parameters()) g += p.grad().abs().sum().item<double>();
+    EXPECT_GT(g, 0);
+  }
+  EXPECT_GT(u.queries.grad().abs().sum().item<double>(), 0);
+  EXPECT_GT(u.vq->codebook.grad().abs().sum().item<double>(), 0);
+}
+
+TEST(Univla, TheDecoderGradientReachesTheEncoderStraightThrough) {
+  torch::manual_seed(2);
+  auto m = BuildModel(UnivlaSmoke({"model.univla.vq.commitment=0"}));
+  auto& u = dynamic_cast<UnivlaLamImpl&>(*m);
+  m->train();
+  TrainInputs in;
+  in.x_t = torch::randn({2, 3, 64, 64}), in.x_t1 = torch::randn({2, 3, 64, 64});
+  // Feature MSE alone: without the straight-through path the encoder would get no gradient.
+  const auto out = m->TrainForward(in);
+  out.terms[1].second.backward();
+  ASSERT_EQ(out.terms[1].first, "feature_mse");
+  EXPECT_GT(u.to_codebook->weight.grad().abs().sum().item<double>(), 0);
+  EXPECT_FALSE(u.vq->codebook.grad().defined() && u.vq->codebook.grad().abs().sum().item<double>() > 0);
+}
+
+TEST(Univla, TheEvalCodeIsQuantisedAndProjectionKeepsIt) {
+  torch::manual_seed(3);
+  auto m = BuildModel(UnivlaSmoke());
+  m->eval();
+  torch::NoGradGuard g;
+  const auto x = torch::randn({2, 3, 64, 64}), x1 = torch::randn({2, 3, 64, 64});
+  const auto p = m->EncodePair(x, x1);
+  EXPECT_EQ(p.code.sizes(), (std::vector<int64_t>{2, 1, 4, 8}));
+  EXPECT_EQ(p.frame.sizes(), (std::vector<int64_t>{2, 64, 64}));  // the tokenizer's tokens
+  EXPECT_TRUE(torch::equal(m->ProjectCode(p.code), p.code));
+  const auto& book = dynamic_cast<UnivlaLamImpl&>(*m).vq->codebook;
+  const auto rows = p.code.reshape({-1, 1, 8});
+  EXPECT_EQ((rows - book.unsqueeze(0)).abs().sum(-1).eq(0).any(1).all().item<bool>(), true);  // each token a code
+  EXPECT_EQ(m->PredictNext(p.frame, p.code).sizes(), p.future.sizes());
+  EXPECT_FALSE(m->Gates(p.frame, p.code).defined());
+  EXPECT_FALSE(m->variational());
+}
+
+TEST(Families, GdlamBehindTheInterfaceGivesWhatItsOwnPartsGive) {
+  torch::manual_seed(4);
+  auto m = BuildModel(Smoke());
+  ASSERT_EQ(m->family(), "GDLAM");
+  auto& g = dynamic_cast<GdlamModelImpl&>(*m);
+  m->eval();
+  torch::NoGradGuard ng;
+  const auto x = torch::randn({2, 3, 64, 64}), x1 = torch::randn({2, 3, 64, 64});
+  const auto p = m->EncodePair(x, x1);
+  const auto lat = g.Encode(x, x1);
+  EXPECT_TRUE(torch::equal(p.code, lat.a));
+  EXPECT_TRUE(torch::equal(m->PredictNext(p.frame, p.code), g.Predict(p.frame, lat.a).z));
+  EXPECT_TRUE(torch::equal(m->Gates(p.frame, p.code), g.Gates(p.frame, lat.a)));
+  EXPECT_TRUE(torch::equal(m->Reencode(p.frame, p.future), lat.a));
+  EXPECT_EQ(m->code_shape().units(), 4 * 32);
+  EXPECT_EQ(m->NoiseShape(), (std::vector<int64_t>{4, 1, 32}));
+}
+
+}  // namespace
+}  // namespace gdlam::model
+
+namespace gdlam::model {
+namespace {
+
+pb::Config DreamdojoSmoke(std::vector<std::string> overrides = {}) {
+  std::vector<std::string> o = {"model.family=DREAMDOJO", "model.dreamdojo.width=32", "model.dreamdojo.encoder_depth=1",
+                                "model.dreamdojo.decoder_depth=1", "model.dreamdojo.num_heads=2",
+                                "model.dreamdojo.patch_size=16", "model.dreamdojo.latent_dim=8"};
+  o.insert(o.end(), overrides.begin(), overrides.end());
+  return config::Load(std::string(GDLAM_SOURCE_DIR) + "/configs/smoke.pbtxt", o);
+}
+
+TEST(Dreamdojo, PatchesInRowColumnChannelOrderAndBack) {
+  const auto x = torch::arange(2 * 3 * 4 * 4, torch::kFloat).view({2, 3, 4, 4});
+  const auto p = Patchify(x, 2);  // [2, 4 patches, 2 * 2 * 3]
+  ASSERT_EQ(p.sizes(), (std::vector<int64_t>{2, 4, 12}));
+  // Patch 1 of image 0 is rows 0-1, columns 2-3; its first values: (row 0, col 2) of channels 0, 1, 2.
+  EXPECT_EQ(p[0][1][0].item<float>(), x[0][0][0][2].item<float>());
+  EXPECT_EQ(p[0][1][1].item<float>(), x[0][1][0][2].item<float>());
+  EXPECT_EQ(p[0][1][3].item<float>(), x[0][0][0][3].item<float>());
+  EXPECT_EQ(p[0][1][6].item<float>(), x[0][0][1][2].item<float>());
+  EXPECT_TRUE(torch::equal(Unpatchify(p, 2, 4, 4), x));
+}
+
+TEST(Dreamdojo, TemporalAttentionSeesBothFrames) {
+  torch::manual_seed(0);
+  SpaceTimeBlock block(16, 2, true, /*causal=*/false);
+  auto x = torch::randn({1, 2, 3, 16});
+  auto y = x.clone();
+  y.select(1, 1).add_(1.0);
+  torch::NoGradGuard g;
+  EXPECT_FALSE(torch::allclose(block(x).select(1, 0), block(y).select(1, 0)));
+}
+
+TEST(Dreamdojo, ObjectiveIsPixelMsePlusBetaKlOnHandValues) {
+  torch::manual_seed(5);
+  auto m = BuildModel(DreamdojoSmoke({"model.dreamdojo.beta=0.5"}));
+  ASSERT_EQ(m->family(), "DREAMDOJO");
+  auto& d = dynamic_cast<DreamdojoLamImpl&>(*m);
+  m->train();
+  TrainInputs in;
+  in.x_t = torch::randn({2, 3, 64, 64}), in.x_t1 = torch::randn({2, 3, 64, 64});
+  in.noise.eps = torch::zeros({2, 1, 1, 8});  // z = mu: the reconstruction is the eval decode's
+  const auto out = m->TrainForward(in);
+  std::map<std::string, double> t;
+  for (const auto& [k, v] : out.terms) t[k] = v.item<double>();
+  // KL of N(mu, e^logvar) to N(0, 1), summed over the code, batch mean, from the encoder's moments.
+  torch::NoGradGuard g;
+  const auto frame = Patchify(d.ToUnit(in.x_t), 16), future = Patchify(d.ToUnit(in.x_t1), 16);
+  const auto [mu, logvar] = d.Moments(frame, future);
+  const double kl = (0.5 * (mu.pow(2) + logvar.exp() - 1 - logvar).sum(1)).mean().item<double>();
+  EXPECT_NEAR(t["kl"], kl, 1e-5 * std::max(1.0, kl));
+  const double mse = (d.Decode(frame, mu) - future).pow(2).mean().item<double>();
+  EXPECT_NEAR(t["pixel_mse"], mse, 1e-6);
+  EXPECT_NEAR(t["total"], mse + 0.5 * kl, 1e-5 * std::max(1.0, t["total"]));
+  // The decoder's output is a frame in [0, 1] (a sigmoid); ToUnit undoes the ImageNet normalisation.
+  const auto pred = d.Decode(frame, mu);
+  EXPECT_GE(pred.min().item<float>(), 0.f);
+  EXPECT_LE(pred.max().item<float>(), 1.f);
+  EXPECT_TRUE(torch::allclose(d.FromUnit(d.ToUnit(in.x_t)), in.x_t, 1e-5, 1e-5));
+}
+
+TEST(Dreamdojo, EveryPartLearnsAndTheEvalCodeIsTheMean) {
+  torch::manual_seed(6);
+  auto m = BuildModel(DreamdojoSmoke());
+  auto& d = dynamic_cast<DreamdojoLamImpl&>(*m);
+  m->train();
+  TrainInputs in;
+  in.x_t = torch::randn({2, 3, 64, 64}), in.x_t1 = torch::randn({2, 3, 64, 64});
+  m->TrainForward(in).total.backward();
+  for (const auto& p : d.tokenizer->parameters()) EXPECT_FALSE(p.grad().defined());
+  EXPECT_GT(d.prompt.grad().abs().sum().item<double>(), 0);
+  EXPECT_GT(d.fc->weight.grad().abs().sum().item<double>(), 0);
+  EXPECT_GT(d.action_up->weight.grad().abs().sum().item<double>(), 0);
+  m->eval();
+  torch::NoGradGuard g;
+  const auto p = m->EncodePair(in.x_t, in.x_t1);
+  EXPECT_EQ(p.code.sizes(), (std::vector<int64_t>{2, 1, 1, 8}));
+  EXPECT_EQ(m->grid(), 4);  // 64 px in patches of 16
+  const auto c = m->EncodeCode(in.x_t, in.x_t1);
+  EXPECT_TRUE(torch::equal(c.code, p.code));
+  EXPECT_TRUE(torch::equal(c.mu, p.code));
+  ASSERT_TRUE(c.logvar.defined());
+  const auto eps = torch::ones_like(c.mu);
+  EXPECT_TRUE(torch::allclose(m->PosteriorSample(c.mu, c.logvar, eps), c.mu + torch::exp(0.5 * c.logvar)));  // no renorm
+  EXPECT_EQ(m->TokenizerSpace(m->PredictNext(p.frame, p.code)).sizes(), m->Tokenize(in.x_t1).sizes());
+}
+
+}  // namespace
+}  // namespace gdlam::model
