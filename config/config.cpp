@@ -222,6 +222,12 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
   CheckDivides(o, "model.predictor.width", m.predictor().width(), "model.predictor.num_heads", m.predictor().num_heads());
   CheckDivides(o, "model.univla.width", m.univla().width(), "model.univla.num_heads", m.univla().num_heads());
   CheckDivides(o, "model.dreamdojo.width", m.dreamdojo().width(), "model.dreamdojo.num_heads", m.dreamdojo().num_heads());
+  CheckDivides(o, "model.moto.width", m.moto().width(), "model.moto.num_heads", m.moto().num_heads());
+  CheckDivides(o, "model.moto.decoder_width", m.moto().decoder_width(), "model.moto.num_heads", m.moto().num_heads());
+  if (m.family() == pb::ModelConfig::MOTO)
+    GDLAM_CHECK(c.data().image_size() % m.moto().patch_size() == 0,
+                "{}: model.moto.patch_size = {} does not divide data.image_size = {}", Origin(o, "model.moto.patch_size"),
+                m.moto().patch_size(), c.data().image_size());
   if (m.family() == pb::ModelConfig::DREAMDOJO) {
     GDLAM_CHECK(c.data().image_size() % m.dreamdojo().patch_size() == 0,
                 "{}: model.dreamdojo.patch_size = {} does not divide data.image_size = {}",

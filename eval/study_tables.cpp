@@ -51,6 +51,7 @@ const std::vector<Variant>& Variants() {
       // The baselines: other model families (configs/study/baselines/), the paper's rows of Tables 1 and 2.
       {"univla", "UniVLA (VQ 16 x 128, 4 tokens)", 0.51, 0.33, kNone},
       {"dreamdojo", "DreamDojo (continuous, 32-d)", 0.58, 0.26, kNone},
+      {"moto", "Moto (VQ 128 x 32, 8 tokens)", 0.49, 0.35, kNone},
   };
   return v;
 }
@@ -222,11 +223,11 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
       "Each cell: mean ± sample std over training seeds (one seed: the value). Paper: the paper's number for the "
       "same cell where it gives one. Regenerate with `scripts/study.sh --tables-only`.\n\n",
       dir, r.count());
-  const std::vector<std::string> main = {"n4", "n1", "n1-wide", "univla", "dreamdojo"};
+  const std::vector<std::string> main = {"n4", "n1", "n1-wide", "univla", "dreamdojo", "moto"};
   // The paper's ordering against each baseline that has run: GDLAM above on `metric` (or below).
   const auto against_baselines = [&](const std::string& path, bool higher, const char* metric) {
     std::string s;
-    for (const char* b : {"univla", "dreamdojo"})
+    for (const char* b : {"univla", "dreamdojo", "moto"})
       if (r.seeds(b) > 0) s += fmt::format("; against {}: {}", b, Ordering(r.Get("n4", path), r.Get(b, path), higher, metric));
     return s;
   };
@@ -236,7 +237,7 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
           main, {{"Modularity", t + "modularity_group"}, {"MIG", t + "mig"}, {"DCI", t + "dci_d_group"},
                  {"DCI (units)", t + "dci_d_unit"}},
           {{"n4", {0.86, 0.68, 0.88, kNone}}, {"n1", {kNone, kNone, 0.48, kNone}}, {"univla", {0.47, 0.31, 0.51, kNone}},
-           {"dreamdojo", {0.55, 0.35, 0.58, kNone}}});
+           {"dreamdojo", {0.55, 0.35, 0.58, kNone}}, {"moto", {0.45, 0.28, 0.49, kNone}}});
     md += "Paper's ordering (N = 4 above N = 1): " +
           Ordering(r.Get("n4", t + "modularity_group"), r.Get("n1", t + "modularity_group"), true, "Modularity") + "; " +
           Ordering(r.Get("n4", t + "mig"), r.Get("n1", t + "mig"), true, "MIG") + "; " +
@@ -247,7 +248,8 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   }
   Table(&md, r, "Table 2 analogue: causal separation (noise interventions)", main,
         {{"Diag", "causal.noise.diag"}, {"Leakage", "causal.noise.leakage"}, {"Cross-R^2", "causal.cross_r2"}},
-        {{"n4", {0.91, 0.05, 0.14}}, {"univla", {0.58, 0.33, 0.56}}, {"dreamdojo", {0.66, 0.26, 0.49}}});
+        {{"n4", {0.91, 0.05, 0.14}}, {"univla", {0.58, 0.33, 0.56}}, {"dreamdojo", {0.66, 0.26, 0.49}},
+         {"moto", {0.56, 0.35, 0.58}}});
   md += "Paper's ordering (Leakage of N = 4 below N = 1): " +
         Ordering(r.Get("n4", "causal.noise.leakage"), r.Get("n1", "causal.noise.leakage"), false, "Leakage") +
         against_baselines("causal.noise.leakage", false, "Leakage") + "; Diag / Leakage of n4: " +
@@ -284,9 +286,10 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
         }() + ".\n\n";
   Table(&md, r, "Next-frame prediction error in the frozen tokenizer's space (the paper's \"Next-frame prediction error\")",
         main, {{"MSE", "fidelity.tokenizer_mse"}, {"cosine", "fidelity.tokenizer_cos"}},
-        {{"n4", {0.126, 0.905}}, {"univla", {0.148, 0.881}}, {"dreamdojo", {0.133, 0.898}}});
-  md += "GDLAM's and DreamDojo's predictions are decoded (or are) pixels, re-embedded; UniVLA predicts the tokens "
-        "themselves. The paper's numbers are on real DINOv2 features, ours on the study's small random tokenizer: "
+        {{"n4", {0.126, 0.905}}, {"univla", {0.148, 0.881}}, {"dreamdojo", {0.133, 0.898}},
+         {"moto", {0.171, 0.851}}});
+  md += "GDLAM's prediction is decoded to pixels, DreamDojo's and Moto's are pixels: all are re-embedded; UniVLA "
+        "predicts the tokens themselves. The paper's numbers are on real DINOv2 features, ours on the study's small random tokenizer: "
         "compare the rows, not the scales.\n\n";
   md += "supervised-ceiling: a CNN trained on the frame pairs with the true actions (`gdlam inverse-dynamics`), its "
         "test NMSE in the probe ID column: how much of the action the frames show at all (not a paper row).\n\n";

@@ -3,6 +3,7 @@
 #include "common/error.h"        // GDLAM_CHECK
 #include "model/dreamdojo_lam.h" // DreamdojoLam
 #include "model/gdlam_model.h"   // GdlamModel
+#include "model/moto_lam.h"      // MotoLam
 #include "model/univla_lam.h"    // UnivlaLam
 
 namespace gdlam::model {
@@ -12,6 +13,7 @@ LatentActionModelPtr BuildModel(const pb::Config& cfg, const std::string& weight
     case pb::ModelConfig::GDLAM: return GdlamModel(cfg, weights).ptr();
     case pb::ModelConfig::UNIVLA: return UnivlaLam(cfg, weights).ptr();
     case pb::ModelConfig::DREAMDOJO: return DreamdojoLam(cfg, weights).ptr();
+    case pb::ModelConfig::MOTO: return MotoLam(cfg, weights).ptr();
     default: break;
   }
   GDLAM_CHECK(false, "model.family = {}: no such model family", int(cfg.model().family()));

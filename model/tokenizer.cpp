@@ -208,6 +208,15 @@ Tokenizer BuildFrozenTokenizer(const pb::Config& cfg, const std::string& weights
   return tok;
 }
 
+std::pair<torch::Tensor, torch::Tensor> PairTokens(TokenizerImpl& t, const torch::Tensor& x_t, const torch::Tensor& x_t1,
+                                                   const torch::Tensor& u_t, const torch::Tensor& u_t1) {
+  GDLAM_ASSERT(u_t.defined() == u_t1.defined(), "cached tokens for one frame of the pair only");
+  if (u_t.defined()) return {u_t, u_t1};
+  const int64_t B = x_t.size(0);
+  const auto u = t.forward(torch::cat({x_t, x_t1}, 0));
+  return {u.narrow(0, 0, B), u.narrow(0, B, B)};
+}
+
 std::string TokenizerHashOf(TokenizerImpl& t) {
   uint32_t crc = 0;
   auto add = [&](const std::string& name, const torch::Tensor& v) {

@@ -8,6 +8,7 @@
 #include <torch/torch.h>
 
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "model/layers.h"      // AttentionUser
@@ -78,6 +79,10 @@ TORCH_MODULE(Tokenizer);
 /// The frozen tokenizer every family reads (model.tokenizer; weights: `weights`, else
 /// model.tokenizer.weights; none: random DINOv2-shaped weights, logged). `arch` gets what was built.
 Tokenizer BuildFrozenTokenizer(const pb::Config& cfg, const std::string& weights, TokenizerArch* arch);
+/// The frozen tokens [B, P, D] of a pair: u_t, u_t1 as given (the feature cache), else both
+/// frames through the tokenizer in one batch.
+std::pair<torch::Tensor, torch::Tensor> PairTokens(TokenizerImpl& t, const torch::Tensor& x_t, const torch::Tensor& x_t1,
+                                                   const torch::Tensor& u_t = {}, const torch::Tensor& u_t1 = {});
 /// "crc32c:XXXXXXXX" over the tokenizer's tensors (names, shapes and values): the identity a
 /// feature cache is checked against.
 std::string TokenizerHashOf(TokenizerImpl& t);

@@ -1,9 +1,6 @@
 #include "model/univla_lam.h"
 
-#include <spdlog/spdlog.h>
-
 #include "common/error.h"  // GDLAM_CHECK
-#include "data/rng.h"      // SplitMix64
 
 namespace gdlam::model {
 
@@ -51,9 +48,8 @@ torch::Tensor UnivlaLamImpl::Decode(const torch::Tensor& u_t, const torch::Tenso
 }
 
 PairEncoding UnivlaLamImpl::EncodePair(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
-  const int64_t B = x_t.size(0);
-  const auto u = tokenizer(torch::cat({x_t, x_t1}, 0));
-  PairEncoding e{u.narrow(0, 0, B), u.narrow(0, B, B), {}};
+  const auto [u_t, u_t1] = PairTokens(*tokenizer, x_t, x_t1);
+  PairEncoding e{u_t, u_t1, {}};
   e.code = Reencode(e.frame, e.future);
   return e;
 }
@@ -69,32 +65,21 @@ torch::Tensor UnivlaLamImpl::Reencode(const torch::Tensor& u_t, const torch::Ten
 torch::Tensor UnivlaLamImpl::ProjectCode(const torch::Tensor& code) { return vq->Project(code); }
 
 TrainOutputs UnivlaLamImpl::TrainForward(const TrainInputs& in) {
-  GDLAM_ASSERT(in.u_t.defined() == in.u_t1.defined(), "cached tokens for one frame of the pair only");
-  const int64_t B = in.x_t.size(0);
-  torch::Tensor u_t = in.u_t, u_t1 = in.u_t1;
-  if (!u_t.defined()) {
-    const auto u = tokenizer(torch::cat({in.x_t, in.x_t1}, 0));
-    u_t = u.narrow(0, 0, B), u_t1 = u.narrow(0, B, B);
-  }
+  const auto [u_t, u_t1] = PairTokens(*tokenizer, in.x_t, in.x_t1, in.u_t, in.u_t1);
   const auto q = vq(EncodeContinuous(u_t, u_t1));
   const auto pred = Decode(u_t, q.z_q);
   const auto& vc = cfg_.model().univla().vq();
   TrainOutputs r;
   const auto mse = (pred - u_t1).pow(2).mean();  // UniVLA genie/model.py: mse_loss
-  r.total = mse + q.codebook_loss + vc.commitment() * q.commitment_loss;
+  r.total = mse + vc.codebook_weight() * q.codebook_loss + vc.commitment() * q.commitment_loss;
   r.terms = {{"total", r.total}, {"feature_mse", mse}, {"codebook", q.codebook_loss}, {"commitment", q.commitment_loss}};
-  const auto p = q.usage / q.usage.sum();
-  r.diagnostics = {{"codes_used", (q.usage > 0).sum().to(torch::kFloat)},
-                   {"code_perplexity", torch::exp(-(p * torch::log(p.clamp_min(1e-12))).sum())}};
+  r.diagnostics = UsageDiagnostics(q.usage);
   r.code_usage = q.usage;
   return r;
 }
 
 void UnivlaLamImpl::AfterStep(int64_t step, uint64_t seed, const torch::Tensor& usage) {
-  const int64_t every = cfg_.model().univla().vq().restart_every();
-  if (every <= 0 || (step + 1) % every != 0) return;
-  const int64_t n = vq->Restart(usage, data::SplitMix64(seed ^ data::SplitMix64(uint64_t(step) + 0x5EC0DEull)));
-  if (n > 0) spdlog::info("step {}: {} of {} codes unused in the batch restarted", step + 1, n, vq->codes());
+  RestartOnSchedule(*vq, cfg_.model().univla().vq().restart_every(), step, seed, usage);
 }
 
 }  // namespace gdlam::model

@@ -2,7 +2,10 @@
 
 #include <ATen/CPUGeneratorImpl.h>  // at::make_generator<at::CPUGeneratorImpl>
 
+#include <spdlog/spdlog.h>
+
 #include "common/error.h"  // GDLAM_CHECK
+#include "data/rng.h"      // SplitMix64
 
 namespace gdlam::model {
 
@@ -51,6 +54,19 @@ int64_t VectorQuantizerImpl::Restart(const torch::Tensor& usage, uint64_t seed) 
   const auto fresh = book.index_select(0, pick) + 0.01 * sd * at::normal(0.0, 1.0, {dead.numel(), book.size(1)}, gen);
   codebook.index_copy_(0, dead.to(codebook.device()), fresh.to(codebook.device()));
   return dead.numel();
+}
+
+std::vector<std::pair<std::string, torch::Tensor>> UsageDiagnostics(const torch::Tensor& usage) {
+  torch::NoGradGuard g;
+  const auto p = usage / usage.sum();
+  return {{"codes_used", (usage > 0).sum().to(torch::kFloat)},
+          {"code_perplexity", torch::exp(-(p * torch::log(p.clamp_min(1e-12))).sum())}};
+}
+
+void RestartOnSchedule(VectorQuantizerImpl& vq, int64_t every, int64_t step, uint64_t seed, const torch::Tensor& usage) {
+  if (every <= 0 || (step + 1) % every != 0) return;
+  const int64_t n = vq.Restart(usage, data::SplitMix64(seed ^ data::SplitMix64(uint64_t(step) + 0x5EC0DEull)));
+  if (n > 0) spdlog::info("step {}: {} of {} codes unused in the batch restarted", step + 1, n, vq.codes());
 }
 
 }  // namespace gdlam::model

@@ -7,6 +7,10 @@
 
 #include <torch/torch.h>
 
+#include <string>
+#include <utility>
+#include <vector>
+
 namespace gdlam::model {
 
 struct Quantized {
@@ -35,5 +39,11 @@ class VectorQuantizerImpl : public torch::nn::Module {
   torch::Tensor codebook;  // [K, C]
 };
 TORCH_MODULE(VectorQuantizer);
+
+/// For the training log: codes the batch used, and the perplexity exp(H) of their distribution.
+std::vector<std::pair<std::string, torch::Tensor>> UsageDiagnostics(const torch::Tensor& usage);
+/// After step `step` (0-based): every `every` steps (0 = never) Restart with a seed derived from
+/// (seed, step), logged when a code moved.
+void RestartOnSchedule(VectorQuantizerImpl& vq, int64_t every, int64_t step, uint64_t seed, const torch::Tensor& usage);
 
 }  // namespace gdlam::model

@@ -30,7 +30,7 @@ read -r -a CEILING_EXTRA <<< "${STUDY_CEILING_SET:-}"
 # supervised-ceiling is no variant: `gdlam inverse-dynamics` on the same data, a row of the
 # information tables (how much of the action the frames show).
 # The baselines (other model families, Table 1) have their configs in configs/study/baselines/.
-VARIANTS=(n4 n1 n1-wide univla dreamdojo n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
+VARIANTS=(n4 n1 n1-wide univla dreamdojo moto n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
           no-antileak weights-x0.5 weights-x2 supervised-ceiling)
 tables_only=0 over=0
 while [ $# -gt 0 ]; do
@@ -52,7 +52,7 @@ done
 [ -x $G ] || { echo "study.sh: $G not built (./scripts/build.sh)" >&2; exit 2; }
 seeds() {
   if [ -n "${STUDY_SEEDS:-}" ]; then seq 1 "$STUDY_SEEDS"; return; fi
-  case $1 in n4 | n1 | n1-wide | univla | dreamdojo) echo 1 2 3 ;; *) echo 1 ;; esac
+  case $1 in n4 | n1 | n1-wide | univla | dreamdojo | moto) echo 1 2 3 ;; *) echo 1 ;; esac
 }
 export OMP_WAIT_POLICY=PASSIVE
 F=(--oversubscribe --bind-to none)

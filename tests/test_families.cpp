@@ -2,7 +2,8 @@
 // values (assignment with ties, straight-through gradient, codebook and commitment terms and
 // their gradients, code restart), UniVLA's parts (1-D positions, causal temporal attention, the
 // objective, gradient flow), DreamDojo's (patches, temporal attention, pixel MSE + beta KL on
-// hand-computed moments, the eval code) and GDLAM behind the interface giving what its own parts
+// hand-computed moments, the eval code), Moto's (the legacy VQ weighting, gradient flow, the
+// code re-read from predicted pixels) and GDLAM behind the interface giving what its own parts
 // give.
 #include <gtest/gtest.h>
 
@@ -12,6 +13,7 @@
 #include "model/family.h"           // BuildModel
 #include "model/dreamdojo_lam.h"    // DreamdojoLamImpl
 #include "model/gdlam_model.h"      // GdlamModelImpl
+#include "model/moto_lam.h"         // MotoLamImpl
 #include "model/space_time.h"       // SpaceTimeBlock, Sinusoidal1d, Patchify
 #include "model/univla_lam.h"       // UnivlaLamImpl
 #include "model/vector_quantizer.h" // VectorQuantizer
@@ -289,6 +291,58 @@ TEST(Dreamdojo, EveryPartLearnsAndTheEvalCodeIsTheMean) {
   const auto eps = torch::ones_like(c.mu);
   EXPECT_TRUE(torch::allclose(m->PosteriorSample(c.mu, c.logvar, eps), c.mu + torch::exp(0.5 * c.logvar)));  // no renorm
   EXPECT_EQ(m->TokenizerSpace(m->PredictNext(p.frame, p.code)).sizes(), m->Tokenize(in.x_t1).sizes());
+}
+
+}  // namespace
+}  // namespace gdlam::model
+
+namespace gdlam::model {
+namespace {
+
+pb::Config MotoSmoke(std::vector<std::string> overrides = {}) {
+  std::vector<std::string> o = {"model.family=MOTO", "model.moto.width=32", "model.moto.encoder_depth=1",
+                                "model.moto.decoder_width=32", "model.moto.decoder_depth=1", "model.moto.num_heads=2",
+                                "model.moto.patch_size=16", "model.moto.vq.codebook_size=8", "model.moto.vq.code_dim=4"};
+  o.insert(o.end(), overrides.begin(), overrides.end());
+  return config::Load(std::string(GDLAM_SOURCE_DIR) + "/configs/smoke.pbtxt", o);
+}
+
+TEST(Moto, ObjectiveWeighsCommitmentAndCodebookAsConfiguredAndEveryPartLearns) {
+  torch::manual_seed(7);
+  auto m = BuildModel(MotoSmoke({"model.moto.vq.commitment=1", "model.moto.vq.codebook_weight=0.25"}));
+  ASSERT_EQ(m->family(), "MOTO");
+  auto& mo = dynamic_cast<MotoLamImpl&>(*m);
+  m->train();
+  TrainInputs in;
+  in.x_t = torch::randn({2, 3, 64, 64}), in.x_t1 = torch::randn({2, 3, 64, 64});
+  const auto out = m->TrainForward(in);
+  std::map<std::string, double> t;
+  for (const auto& [k, v] : out.terms) t[k] = v.item<double>();
+  EXPECT_NEAR(t["total"], t["pixel_mse"] + t["commitment"] + 0.25 * t["codebook"], 1e-5 * std::abs(t["total"]));
+  EXPECT_EQ(out.code_usage.sum().item<float>(), 2.f * 8.f);  // B x 8 queries
+  out.total.backward();
+  for (const auto& p : mo.tokenizer->parameters()) EXPECT_FALSE(p.grad().defined());
+  EXPECT_GT(mo.projection->weight.grad().abs().sum().item<double>(), 0);
+  EXPECT_GT(mo.pool->weight.grad().abs().sum().item<double>(), 0);
+  EXPECT_GT(mo.vq->codebook.grad().abs().sum().item<double>(), 0);
+  EXPECT_GT(mo.queries.grad().abs().sum().item<double>(), 0);
+}
+
+TEST(Moto, TheCodeIsQuantisedAndReencodingReadsThePredictedPixels) {
+  torch::manual_seed(8);
+  auto m = BuildModel(MotoSmoke());
+  m->eval();
+  torch::NoGradGuard g;
+  const auto x = torch::randn({2, 3, 64, 64}), x1 = torch::randn({2, 3, 64, 64});
+  const auto p = m->EncodePair(x, x1);
+  EXPECT_EQ(p.code.sizes(), (std::vector<int64_t>{2, 1, 8, 4}));
+  EXPECT_EQ(p.frame.sizes(), (std::vector<int64_t>{2, 16, 16 * 16 * 3}));  // 64 px in patches of 16
+  EXPECT_TRUE(torch::equal(m->ProjectCode(p.code), p.code));
+  EXPECT_TRUE(torch::equal(m->Reencode(p.frame, p.future), p.code));  // the true future gives the pair's code
+  const auto pred = m->PredictNext(p.frame, p.code);
+  EXPECT_EQ(pred.sizes(), p.future.sizes());
+  EXPECT_EQ(m->TokenizerSpace(pred).sizes(), m->Tokenize(x1).sizes());
+  EXPECT_FALSE(m->variational());
 }
 
 }  // namespace
