@@ -279,10 +279,10 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
                                    a.mean >= 0.9 * b.mean ? "holds" : "does not hold")
                      : std::string("not run yet.\n\n");
   }
-  md += "Paper's claim against the baselines (MI at least as high)" +
+  md += "Paper's claim against the baselines (MI at least as high): " +
         [&] {
           const std::string s = against_baselines("information.ksg", true, "KSG");
-          return s.empty() ? std::string(": not run yet") : s.substr(1);
+          return s.empty() ? std::string("not run yet") : s.substr(2);  // without the leading "; "
         }() + ".\n\n";
   Table(&md, r, "Next-frame prediction error in the frozen tokenizer's space (the paper's \"Next-frame prediction error\")",
         main, {{"MSE", "fidelity.tokenizer_mse"}, {"cosine", "fidelity.tokenizer_cos"}},
