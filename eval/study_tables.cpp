@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -59,6 +60,8 @@ const std::vector<Variant>& Variants() {
 // `gdlam inverse-dynamics` (eval/inverse_dynamics.h): not a variant but a row of the
 // information tables, read from <dir>/supervised-ceiling/seed<k>/report.json.
 constexpr const char* kCeiling = "supervised-ceiling";
+// The other model families (configs/study/baselines/), compared with n4 in every main table.
+constexpr const char* kBaselines[] = {"univla", "dreamdojo", "moto"};
 
 struct Stat {
   double mean = kNone, std = kNone;
@@ -223,11 +226,12 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
       "Each cell: mean ± sample std over training seeds (one seed: the value). Paper: the paper's number for the "
       "same cell where it gives one. Regenerate with `scripts/study.sh --tables-only`.\n\n",
       dir, r.count());
-  const std::vector<std::string> main = {"n4", "n1", "n1-wide", "univla", "dreamdojo", "moto"};
+  std::vector<std::string> main = {"n4", "n1", "n1-wide"};
+  main.insert(main.end(), std::begin(kBaselines), std::end(kBaselines));
   // The paper's ordering against each baseline that has run: GDLAM above on `metric` (or below).
   const auto against_baselines = [&](const std::string& path, bool higher, const char* metric) {
     std::string s;
-    for (const char* b : {"univla", "dreamdojo", "moto"})
+    for (const char* b : kBaselines)
       if (r.seeds(b) > 0) s += fmt::format("; against {}: {}", b, Ordering(r.Get("n4", path), r.Get(b, path), higher, metric));
     return s;
   };

@@ -220,6 +220,7 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
     for (auto& [n, p] : trainable_) sq_each.push_back(p.grad().pow(2).sum().reshape({1}));
     host_parts.push_back(torch::cat(sq_each).to(torch::kDouble));
   }
+  if (usage.defined()) host_parts.push_back(usage.to(torch::kDouble));  // counts: exact in double
   const auto host = torch::cat(host_parts).cpu();  // the step's one host read
   const double* hv = host.data_ptr<double>();
   std::map<std::string, double> sums;
@@ -261,7 +262,7 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   }
   r.set_optimizer_s(Since(t0) - gather);
   if (usage.defined()) {  // every worker's choices summed (small, every step), so all restart alike
-    auto host_usage = usage.to(torch::kCPU, torch::kFloat).contiguous();
+    auto host_usage = host.narrow(0, host.numel() - usage.numel(), usage.numel()).to(torch::kFloat).contiguous();
     comm_->AllreduceSum(host_usage.data_ptr<float>(), size_t(host_usage.numel()));
     if (!skip) model_->AfterStep(plan.step(), cfg_.train().seed(), host_usage);
   }
