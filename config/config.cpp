@@ -228,6 +228,18 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
     GDLAM_CHECK(c.data().image_size() % m.moto().patch_size() == 0,
                 "{}: model.moto.patch_size = {} does not divide data.image_size = {}", Origin(o, "model.moto.patch_size"),
                 m.moto().patch_size(), c.data().image_size());
+  CheckDivides(o, "model.lapa.width", m.lapa().width(), "model.lapa.num_heads", m.lapa().num_heads());
+  if (m.family() == pb::ModelConfig::LAPA) {
+    GDLAM_CHECK(c.data().image_size() % m.lapa().patch_size() == 0,
+                "{}: model.lapa.patch_size = {} does not divide data.image_size = {}", Origin(o, "model.lapa.patch_size"),
+                m.lapa().patch_size(), c.data().image_size());
+    GDLAM_CHECK(c.data().image_size() / m.lapa().patch_size() >= 5,
+                "{}: model.lapa.patch_size = {} leaves a {} x {} patch grid; pooling it to code tokens needs 5 x 5",
+                Origin(o, "model.lapa.patch_size"), m.lapa().patch_size(), c.data().image_size() / m.lapa().patch_size(),
+                c.data().image_size() / m.lapa().patch_size());
+    GDLAM_CHECK(c.data().feature_cache().empty(), "{}: model.family = LAPA reads pixels; the feature cache serves "
+                "the families that read the tokenizer's features", Origin(o, "data.feature_cache"));
+  }
   if (m.family() == pb::ModelConfig::DREAMDOJO) {
     GDLAM_CHECK(c.data().image_size() % m.dreamdojo().patch_size() == 0,
                 "{}: model.dreamdojo.patch_size = {} does not divide data.image_size = {}",

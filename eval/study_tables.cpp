@@ -53,6 +53,7 @@ const std::vector<Variant>& Variants() {
       {"univla", "UniVLA (VQ 16 x 128, 4 tokens)", 0.51, 0.33, kNone},
       {"dreamdojo", "DreamDojo (continuous, 32-d)", 0.58, 0.26, kNone},
       {"moto", "Moto (VQ 128 x 32, 8 tokens)", 0.49, 0.35, kNone},
+      {"lapa", "LAPA (NSVQ 8 x 32, 4 tokens)", 0.55, 0.29, kNone},
   };
   return v;
 }
@@ -61,7 +62,7 @@ const std::vector<Variant>& Variants() {
 // information tables, read from <dir>/supervised-ceiling/seed<k>/report.json.
 constexpr const char* kCeiling = "supervised-ceiling";
 // The other model families (configs/study/baselines/), compared with n4 in every main table.
-constexpr const char* kBaselines[] = {"univla", "dreamdojo", "moto"};
+constexpr const char* kBaselines[] = {"univla", "dreamdojo", "moto", "lapa"};
 
 struct Stat {
   double mean = kNone, std = kNone;
@@ -241,7 +242,8 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
           main, {{"Modularity", t + "modularity_group"}, {"MIG", t + "mig"}, {"DCI", t + "dci_d_group"},
                  {"DCI (units)", t + "dci_d_unit"}},
           {{"n4", {0.86, 0.68, 0.88, kNone}}, {"n1", {kNone, kNone, 0.48, kNone}}, {"univla", {0.47, 0.31, 0.51, kNone}},
-           {"dreamdojo", {0.55, 0.35, 0.58, kNone}}, {"moto", {0.45, 0.28, 0.49, kNone}}});
+           {"dreamdojo", {0.55, 0.35, 0.58, kNone}}, {"moto", {0.45, 0.28, 0.49, kNone}},
+           {"lapa", {0.51, 0.33, 0.55, kNone}}});
     md += "Paper's ordering (N = 4 above N = 1): " +
           Ordering(r.Get("n4", t + "modularity_group"), r.Get("n1", t + "modularity_group"), true, "Modularity") + "; " +
           Ordering(r.Get("n4", t + "mig"), r.Get("n1", t + "mig"), true, "MIG") + "; " +
@@ -253,7 +255,7 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   Table(&md, r, "Table 2 analogue: causal separation (noise interventions)", main,
         {{"Diag", "causal.noise.diag"}, {"Leakage", "causal.noise.leakage"}, {"Cross-R^2", "causal.cross_r2"}},
         {{"n4", {0.91, 0.05, 0.14}}, {"univla", {0.58, 0.33, 0.56}}, {"dreamdojo", {0.66, 0.26, 0.49}},
-         {"moto", {0.56, 0.35, 0.58}}});
+         {"moto", {0.56, 0.35, 0.58}}, {"lapa", {0.63, 0.29, 0.52}}});
   md += "Paper's ordering (Leakage of N = 4 below N = 1): " +
         Ordering(r.Get("n4", "causal.noise.leakage"), r.Get("n1", "causal.noise.leakage"), false, "Leakage") +
         against_baselines("causal.noise.leakage", false, "Leakage") + "; Diag / Leakage of n4: " +
@@ -291,8 +293,8 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
   Table(&md, r, "Next-frame prediction error in the frozen tokenizer's space (the paper's \"Next-frame prediction error\")",
         main, {{"MSE", "fidelity.tokenizer_mse"}, {"cosine", "fidelity.tokenizer_cos"}},
         {{"n4", {0.126, 0.905}}, {"univla", {0.148, 0.881}}, {"dreamdojo", {0.133, 0.898}},
-         {"moto", {0.171, 0.851}}});
-  md += "GDLAM's prediction is decoded to pixels, DreamDojo's and Moto's are pixels: all are re-embedded; UniVLA "
+         {"moto", {0.171, 0.851}}, {"lapa", {0.162, 0.865}}});
+  md += "GDLAM's prediction is decoded to pixels, DreamDojo's, Moto's and LAPA's are pixels: all are re-embedded; UniVLA "
         "predicts the tokens themselves. The paper's numbers are on real DINOv2 features, ours on the study's small random tokenizer: "
         "compare the rows, not the scales.\n\n";
   md += "supervised-ceiling: a CNN trained on the frame pairs with the true actions (`gdlam inverse-dynamics`), its "

@@ -29,17 +29,11 @@ DreamdojoLamImpl::DreamdojoLamImpl(const pb::Config& cfg, const std::string& wei
 }
 
 torch::Tensor DreamdojoLamImpl::ToUnit(const torch::Tensor& x) const {
-  if (cfg_.data().normalize() != pb::DataConfig::IMAGENET) return x;
-  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}, x.options()).view({1, 3, 1, 1});
-  const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}, x.options()).view({1, 3, 1, 1});
-  return x * sd + mean;
+  return ToUnitPixels(x, cfg_.data().normalize() == pb::DataConfig::IMAGENET);
 }
 
 torch::Tensor DreamdojoLamImpl::FromUnit(const torch::Tensor& x) const {
-  if (cfg_.data().normalize() != pb::DataConfig::IMAGENET) return x;
-  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}, x.options()).view({1, 3, 1, 1});
-  const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}, x.options()).view({1, 3, 1, 1});
-  return (x - mean) / sd;
+  return FromUnitPixels(x, cfg_.data().normalize() == pb::DataConfig::IMAGENET);
 }
 
 std::pair<torch::Tensor, torch::Tensor> DreamdojoLamImpl::Moments(const torch::Tensor& frame, const torch::Tensor& future) {

@@ -3,6 +3,7 @@
 #include "common/error.h"        // GDLAM_CHECK
 #include "model/dreamdojo_lam.h" // DreamdojoLam
 #include "model/gdlam_model.h"   // GdlamModel
+#include "model/lapa_lam.h"      // LapaLam
 #include "model/moto_lam.h"      // MotoLam
 #include "model/univla_lam.h"    // UnivlaLam
 
@@ -14,6 +15,7 @@ LatentActionModelPtr BuildModel(const pb::Config& cfg, const std::string& weight
     case pb::ModelConfig::UNIVLA: return UnivlaLam(cfg, weights).ptr();
     case pb::ModelConfig::DREAMDOJO: return DreamdojoLam(cfg, weights).ptr();
     case pb::ModelConfig::MOTO: return MotoLam(cfg, weights).ptr();
+    case pb::ModelConfig::LAPA: return LapaLam(cfg, weights).ptr();
     default: break;
   }
   GDLAM_CHECK(false, "model.family = {}: no such model family", int(cfg.model().family()));

@@ -16,6 +16,7 @@
 namespace gdlam::model {
 
 using NamedScalars = std::vector<std::pair<std::string, torch::Tensor>>;
+using NamedTensors = std::vector<std::pair<std::string, torch::Tensor>>;
 
 /// The code's layout: N groups of tau tokens of width d. A monolithic code has N = 1.
 struct CodeShape {
@@ -112,6 +113,10 @@ class LatentActionModel : public torch::nn::Module {
   /// After an applied step, with code_usage summed over the batch of every worker: what the
   /// family does between steps (VQ code restart). Identical on every worker.
   virtual void AfterStep(int64_t /*step*/, uint64_t /*seed*/, const torch::Tensor& /*usage*/) {}
+  /// Tensors besides the parameters that AfterStep carries from step to step (LAPA's code-use
+  /// counts): saved in model.h5 as "state:<name>" and restored on resume, so a resumed run goes
+  /// on as the uninterrupted one. Not trained; evaluation does not need them.
+  virtual NamedTensors StepState() { return {}; }
 };
 
 using LatentActionModelPtr = std::shared_ptr<LatentActionModel>;

@@ -1,6 +1,7 @@
 #include "model/space_time.h"
 
 #include <cmath>
+#include <utility>
 
 #include "common/error.h"  // GDLAM_ASSERT
 
@@ -19,6 +20,25 @@ torch::Tensor Patchify(const torch::Tensor& x, int64_t p) {
 torch::Tensor Unpatchify(const torch::Tensor& patches, int64_t p, int64_t height, int64_t width) {
   const int64_t B = patches.size(0), hn = height / p, wn = width / p, C = patches.size(2) / (p * p);
   return patches.reshape({B, hn, wn, p, p, C}).permute({0, 5, 1, 3, 2, 4}).reshape({B, C, height, width});
+}
+
+namespace {
+std::pair<torch::Tensor, torch::Tensor> ImagenetMoments(const torch::Tensor& like) {
+  return {torch::tensor({0.485f, 0.456f, 0.406f}, like.options()).view({1, 3, 1, 1}),
+          torch::tensor({0.229f, 0.224f, 0.225f}, like.options()).view({1, 3, 1, 1})};
+}
+}  // namespace
+
+torch::Tensor ToUnitPixels(const torch::Tensor& x, bool imagenet) {
+  if (!imagenet) return x;
+  const auto [mean, sd] = ImagenetMoments(x);
+  return x * sd + mean;
+}
+
+torch::Tensor FromUnitPixels(const torch::Tensor& x, bool imagenet) {
+  if (!imagenet) return x;
+  const auto [mean, sd] = ImagenetMoments(x);
+  return (x - mean) / sd;
 }
 
 torch::Tensor Sinusoidal1d(int64_t len, int64_t dim) {

@@ -36,4 +36,9 @@ torch::nn::Sequential InProjection(int64_t in, int64_t width);
 torch::Tensor Patchify(const torch::Tensor& x, int64_t p);
 torch::Tensor Unpatchify(const torch::Tensor& patches, int64_t p, int64_t height, int64_t width);
 
+/// Frames in the loader's normalisation <-> [0, 1] (the pixel families' space: DreamDojo, LAPA);
+/// `imagenet`: data.normalize is IMAGENET, else the frames are in [0, 1] already.
+torch::Tensor ToUnitPixels(const torch::Tensor& x, bool imagenet);
+torch::Tensor FromUnitPixels(const torch::Tensor& x, bool imagenet);
+
 }  // namespace gdlam::model

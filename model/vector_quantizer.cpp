@@ -13,16 +13,17 @@ VectorQuantizerImpl::VectorQuantizerImpl(int64_t K, int64_t C) {
   codebook = register_parameter("codebook", torch::empty({K, C}).uniform_(-1.0 / double(K), 1.0 / double(K)));
 }
 
-torch::Tensor VectorQuantizerImpl::Nearest(const torch::Tensor& z) {
+torch::Tensor NearestCode(const torch::Tensor& z, const torch::Tensor& codebook) {
   GDLAM_ASSERT(z.size(-1) == codebook.size(1), "quantiser input width {} vs codebook width {}", z.size(-1), codebook.size(1));
   torch::NoGradGuard g;
-  // Exact squared distances [M, K] (not |z|^2 - 2 z.e + |e|^2, whose rounding can reorder near ties).
   const auto flat = z.reshape({-1, 1, z.size(-1)});
-  const auto d2 = (flat - codebook.unsqueeze(0)).pow(2).sum(-1);
+  const auto d2 = (flat - codebook.unsqueeze(0)).pow(2).sum(-1);  // [M, K]
   auto sizes = z.sizes().vec();
   sizes.pop_back();
   return d2.argmin(1).reshape(sizes);  // the first minimum: ties go to the lower index
 }
+
+torch::Tensor VectorQuantizerImpl::Nearest(const torch::Tensor& z) { return NearestCode(z, codebook); }
 
 torch::Tensor VectorQuantizerImpl::Project(const torch::Tensor& z) {
   torch::NoGradGuard g;

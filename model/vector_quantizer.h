@@ -21,6 +21,10 @@ struct Quantized {
   torch::Tensor usage;       // [K] float: how many tokens chose each code (no gradient)
 };
 
+/// Indices [...] of the nearest rows of codebook [K, C] to z [..., C]: exact squared distances
+/// (not |z|^2 - 2 z.e + |e|^2, whose rounding can reorder near ties), ties to the lower index.
+torch::Tensor NearestCode(const torch::Tensor& z, const torch::Tensor& codebook);
+
 class VectorQuantizerImpl : public torch::nn::Module {
  public:
   /// K codes of width C, initialised U(-1/K, 1/K) (UniVLA's VectorQuantizer).

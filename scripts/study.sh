@@ -16,7 +16,9 @@
 # report.md, pictures) go to $STUDY_OUT/<variant>/seed<k>/ (default docs/study), runs and data to
 # $STUDY_RUNS (default runs/study). For the CI miniature: STUDY_SET="--set train.steps=6 ..." applies
 # to every training run, STUDY_EVAL_SET to every eval, STUDY_CEILING_SET to the supervised
-# ceiling (`gdlam inverse-dynamics`), STUDY_SEEDS=1 gives every variant one
+# ceiling (`gdlam inverse-dynamics`), STUDY_SYNTH_SET to the three data sets' `gdlam synth`
+# (e.g. "--set synth.fixed_regions=true": a world variant, with its own STUDY_RUNS and
+# STUDY_OUT), STUDY_SEEDS=1 gives every variant one
 # seed; STUDY_JOBS runs at a time (default 2), GDLAM the binary (default build/bin/gdlam).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,10 +29,11 @@ JOBS=${STUDY_JOBS:-2}
 read -r -a EXTRA <<< "${STUDY_SET:-}"
 read -r -a EVAL_EXTRA <<< "${STUDY_EVAL_SET:-}"
 read -r -a CEILING_EXTRA <<< "${STUDY_CEILING_SET:-}"
+read -r -a SYNTH_EXTRA <<< "${STUDY_SYNTH_SET:-}"
 # supervised-ceiling is no variant: `gdlam inverse-dynamics` on the same data, a row of the
 # information tables (how much of the action the frames show).
 # The baselines (other model families, Table 1) have their configs in configs/study/baselines/.
-VARIANTS=(n4 n1 n1-wide univla dreamdojo moto n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
+VARIANTS=(n4 n1 n1-wide univla dreamdojo moto lapa n2 n8 shared-bottleneck uniform-gate nonzero-gate-init no-mx no-gs no-ge no-orth no-static
           no-antileak weights-x0.5 weights-x2 supervised-ceiling)
 tables_only=0 over=0
 while [ $# -gt 0 ]; do
@@ -52,7 +55,7 @@ done
 [ -x $G ] || { echo "study.sh: $G not built (./scripts/build.sh)" >&2; exit 2; }
 seeds() {
   if [ -n "${STUDY_SEEDS:-}" ]; then seq 1 "$STUDY_SEEDS"; return; fi
-  case $1 in n4 | n1 | n1-wide | univla | dreamdojo | moto) echo 1 2 3 ;; *) echo 1 ;; esac
+  case $1 in n4 | n1 | n1-wide | univla | dreamdojo | moto | lapa) echo 1 2 3 ;; *) echo 1 ;; esac
 }
 export OMP_WAIT_POLICY=PASSIVE
 F=(--oversubscribe --bind-to none)
@@ -119,7 +122,7 @@ if [ $over -eq 1 ]; then
 fi
 if [ $tables_only -eq 0 ]; then
   mkdir -p "$RUNS/data"
-  base=(--config configs/study/base.pbtxt --log-level warn)
+  base=(--config configs/study/base.pbtxt --log-level warn "${SYNTH_EXTRA[@]}")
   [ -d "$RUNS/data/train" ] || $G synth "${base[@]}" --out "$RUNS/data/train" >/dev/null
   [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2 >/dev/null
   [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null

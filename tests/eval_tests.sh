@@ -294,7 +294,7 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
   reject "missing data" "no-such-data" none "${e[@]}" --checkpoint run --data no-such-data
   reject "unknown device" "--device 'tpu'" none "${e[@]}" --checkpoint run --data data --device tpu
   ;;
-study)  # the CI miniature of scripts/study.sh: two model families, a few steps, tables from the reports
+study)  # the CI miniature of scripts/study.sh: every model family, a few steps, tables from the reports
   export GDLAM=$gdlam STUDY_OUT=$work/study STUDY_RUNS=$work/runs STUDY_SEEDS=1 STUDY_EVAL_SET="${small[*]}"
   export STUDY_SET="--set train.steps=6 --set train.checkpoint_every=3"
   for d in train held ood; do  # small data in place of the study's (study.sh keeps what exists)
@@ -302,9 +302,9 @@ study)  # the CI miniature of scripts/study.sh: two model families, a few steps,
   done
   id=eval.inverse_dynamics  # the supervised ceiling, small: one line (study.sh reads the first only)
   export STUDY_CEILING_SET="--set $id.steps=20 --set $id.train_pairs=64 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 --set eval.threads=1"
-  bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto,supervised-ceiling > study.log 2>&1 || fail "study.sh: $(cat study.log)"
+  bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto,lapa,supervised-ceiling > study.log 2>&1 || fail "study.sh: $(cat study.log)"
   grep -q '^| supervised-ceiling | 1 |.*[0-9]' "$STUDY_OUT/tables.md" || fail "no supervised-ceiling row in the tables: $(grep -n ceiling "$STUDY_OUT/tables.md")"
-  for v in n4 univla dreamdojo moto; do
+  for v in n4 univla dreamdojo moto lapa; do
     "$check" stat "$STUDY_OUT/$v/seed1/report.json" information.ksg causal.noise.leakage disentanglement.net_action.dci_d_group
     "$check" has "$STUDY_OUT/$v/seed1/report.json" fidelity.tokenizer_mse
     [ -s "$STUDY_OUT/$v/seed1/config.pbtxt" ] || fail "no config beside $v's report"
@@ -314,8 +314,8 @@ study)  # the CI miniature of scripts/study.sh: two model families, a few steps,
   grep -q "against univla: Modularity" "$STUDY_OUT/tables.md" || fail "no ordering against the baseline: $(cat "$STUDY_OUT/tables.md")"
   grep -q "Not run yet: n1, n1-wide" "$STUDY_OUT/tables.md" || fail "tables.md does not list the variants not run"
   # Resumable: a second call skips the finished runs; the tables come from the reports alone.
-  bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto > study2.log 2>&1 || fail "study.sh again: $(cat study2.log)"
-  [ "$(grep -c 'done, skipped' study2.log)" = 4 ] || fail "finished runs were not skipped: $(cat study2.log)"
+  bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto,lapa > study2.log 2>&1 || fail "study.sh again: $(cat study2.log)"
+  [ "$(grep -c 'done, skipped' study2.log)" = 5 ] || fail "finished runs were not skipped: $(cat study2.log)"
   # One run's learning over its kept checkpoints (steps 3 and 6): a report each, a table, a picture.
   bash "$src/scripts/study.sh" --over-training n4 > study-over.log 2>&1 || fail "study.sh --over-training: $(cat study-over.log)"
   for c in 3 6; do

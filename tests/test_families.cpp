@@ -4,7 +4,8 @@
 // objective, gradient flow), DreamDojo's (patches, temporal attention, pixel MSE + beta KL on
 // hand-computed moments, the eval code), Moto's (the legacy VQ weighting, gradient flow, the
 // code re-read from predicted pixels) and GDLAM behind the interface giving what its own parts
-// give.
+// give; NSVQ on hand values (the substitution, its gradients, LAPA's replacement of dead codes)
+// and LAPA's parts (the difference latent, the stop-gradient decoder queries, the schedule).
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -13,6 +14,8 @@
 #include "model/family.h"           // BuildModel
 #include "model/dreamdojo_lam.h"    // DreamdojoLamImpl
 #include "model/gdlam_model.h"      // GdlamModelImpl
+#include "model/lapa_lam.h"         // LapaLamImpl
+#include "model/nsvq.h"             // NoiseSubstitutionVq
 #include "model/moto_lam.h"         // MotoLamImpl
 #include "model/space_time.h"       // SpaceTimeBlock, Sinusoidal1d, Patchify
 #include "model/univla_lam.h"       // UnivlaLamImpl
@@ -343,6 +346,160 @@ TEST(Moto, TheCodeIsQuantisedAndReencodingReadsThePredictedPixels) {
   EXPECT_EQ(pred.sizes(), p.future.sizes());
   EXPECT_EQ(m->TokenizerSpace(pred).sizes(), m->Tokenize(x1).sizes());
   EXPECT_FALSE(m->variational());
+}
+
+}  // namespace
+}  // namespace gdlam::model
+
+namespace gdlam::model {
+namespace {
+
+// NSVQ on hand values. Codebook e0 = (0, 0), e1 = (1, 0); z0 = (0.9, 0.1) -> e1, z1 = (0.1, -0.1)
+// -> e0, both at distance r = sqrt(0.02). Noise v0 = (3, 4) (|v0| = 5), v1 = (0, -2) (|v1| = 2):
+//   q0 = z0 + (r / 5) (3, 4),   q1 = z1 + (r / 2) (0, -2) = (0.1, -0.1 - r).
+// Gradients of sum(q0 + q1): d/de1 = (7 / 5) (e1 - z0) / r = 1.4 (0.7071, -0.7071);
+// d/de0 = (-2 / 2) (e0 - z1) / r = (0.7071, -0.7071); d/dz0 = (1, 1) + 1.4 (z0 - e1) / r.
+TEST(Nsvq, SubstitutionOnHandValuesAndItsGradients) {
+  NoiseSubstitutionVq vq(2, 2);
+  {
+    torch::NoGradGuard g;
+    vq->codebook.copy_(torch::tensor({0.f, 0.f, 1.f, 0.f}).view({2, 2}));
+  }
+  auto z = torch::tensor({0.9f, 0.1f, 0.1f, -0.1f}).view({2, 2}).requires_grad_(true);
+  const auto v = torch::tensor({3.f, 4.f, 0.f, -2.f}).view({2, 2});
+  const auto s = vq(z, v);
+  const double r = std::sqrt(0.02), h = std::sqrt(0.5);
+  EXPECT_TRUE(torch::equal(s.indices, torch::tensor({1, 0}, torch::kLong)));
+  EXPECT_TRUE(torch::equal(s.usage, torch::tensor({1.f, 1.f})));
+  const auto want = torch::tensor({float(0.9 + 3 * r / 5), float(0.1 + 4 * r / 5), 0.1f, float(-0.1 - r)}).view({2, 2});
+  EXPECT_TRUE(torch::allclose(s.q, want, 1e-6, 1e-6));
+  // The substitute lies exactly as far from z as the chosen code.
+  EXPECT_TRUE(torch::allclose((s.q - z).norm(2, 1), torch::full({2}, float(r)), 1e-6, 1e-6));
+  s.q.sum().backward();
+  const auto gc = vq->codebook.grad();
+  EXPECT_TRUE(torch::allclose(gc, torch::tensor({float(h), float(-h), float(1.4 * h), float(-1.4 * h)}).view({2, 2}), 1e-5, 1e-5));
+  EXPECT_NEAR(z.grad()[0][0].item<double>(), 1 - 1.4 * h, 1e-5);
+  EXPECT_NEAR(z.grad()[0][1].item<double>(), 1 + 1.4 * h, 1e-5);
+  // Evaluation: the chosen code itself.
+  EXPECT_TRUE(torch::equal(vq->Project(z.detach()), torch::tensor({1.f, 0.f, 0.f, 0.f}).view({2, 2})));
+}
+
+TEST(Nsvq, LapaReplacesOnItsScheduleOnly) {
+  for (int64_t s : {10, 20, 90, 100, 500, 900, 1000, 1500, 4500}) EXPECT_TRUE(LapaReplacementStep(s)) << s;
+  for (int64_t s : {0, 1, 9, 95, 150, 950, 1100, 4999, 5000, 5500}) EXPECT_FALSE(LapaReplacementStep(s)) << s;
+}
+
+TEST(Nsvq, DeadCodesCopyUsedOnesAndTheCountsRestart) {
+  const auto book = torch::tensor({0.5f, 0.1f, -0.3f, 0.7f, 0.2f, -0.9f, 0.4f, 0.6f}).view({4, 2});
+  const auto run = [&](uint64_t seed, torch::Tensor uses, int64_t* replaced) {
+    NoiseSubstitutionVq vq(4, 2);
+    torch::NoGradGuard g;
+    vq->codebook.copy_(book);
+    vq->uses.copy_(uses);
+    *replaced = vq->ReplaceDead(6.4, seed);
+    EXPECT_TRUE(torch::equal(vq->uses, torch::zeros({4})));
+    return vq->codebook.detach().clone();
+  };
+  int64_t n = 0;
+  const auto after = run(3, torch::tensor({10.f, 0.f, 3.f, 7.f}), &n);  // codes 1 and 2 are dead
+  EXPECT_EQ(n, 2);
+  EXPECT_TRUE(torch::equal(after[0], book[0]));
+  EXPECT_TRUE(torch::equal(after[3], book[3]));
+  for (int k : {1, 2})  // a copy of an alive code (the 1e-12 noise is below float resolution here)
+    EXPECT_TRUE(torch::equal(after[k], book[0]) || torch::equal(after[k], book[3])) << k;
+  EXPECT_TRUE(torch::equal(run(3, torch::tensor({10.f, 0.f, 3.f, 7.f}), &n), after));  // the seed decides
+  EXPECT_TRUE(torch::equal(run(4, torch::tensor({1.f, 2.f, 3.f, 6.f}), &n), book));   // none alive: no copy
+  EXPECT_EQ(n, 0);
+  NoiseSubstitutionVq vq(4, 2);
+  vq->CountUse(torch::tensor({0.f, 3.f, 1.f, 0.f}));
+  vq->CountUse(torch::tensor({2.f, 5.f, 0.f, 0.f}));
+  EXPECT_TRUE(torch::equal(vq->uses, torch::tensor({1.f, 2.f, 1.f, 0.f})));  // steps chosen, not tokens
+}
+
+pb::Config LapaSmoke(std::vector<std::string> overrides = {}) {
+  std::vector<std::string> o = {"model.family=LAPA", "model.lapa.width=32", "model.lapa.spatial_depth=1",
+                                "model.lapa.temporal_depth=1", "model.lapa.decoder_depth=1", "model.lapa.num_heads=2",
+                                "model.lapa.patch_size=8", "model.lapa.codebook_size=4", "model.lapa.code_dim=8"};
+  o.insert(o.end(), overrides.begin(), overrides.end());
+  return config::Load(std::string(GDLAM_SOURCE_DIR) + "/configs/smoke.pbtxt", o);
+}
+
+TEST(Lapa, ObjectiveIsPixelMseOfTheNoiseSubstitutedDecodeAndEveryPartLearns) {
+  torch::manual_seed(9);
+  auto m = BuildModel(LapaSmoke());
+  ASSERT_EQ(m->family(), "LAPA");
+  auto& l = dynamic_cast<LapaLamImpl&>(*m);
+  m->train();
+  TrainInputs in;
+  in.x_t = torch::randn({2, 3, 64, 64}), in.x_t1 = torch::randn({2, 3, 64, 64});
+  ASSERT_EQ(m->NoiseShape(), (std::vector<int64_t>{4, 8}));  // an 8 x 8 patch grid pooled to 2 x 2 tokens
+  in.noise.eps = torch::randn({2, 4, 8});
+  const auto out = m->TrainForward(in);
+  {
+    torch::NoGradGuard g;
+    const bool imagenet = l.cfg_.data().normalize() == pb::DataConfig::IMAGENET;
+    const auto frame = Patchify(ToUnitPixels(in.x_t, imagenet), 8), future = Patchify(ToUnitPixels(in.x_t1, imagenet), 8);
+    const auto q = l.vq(l.Encode(frame, future), in.noise.eps).q;
+    const double mse = (l.Decode(frame, q) - future).pow(2).mean().item<double>();
+    EXPECT_NEAR(out.total.item<double>(), mse, 1e-6 * mse);
+  }
+  ASSERT_EQ(out.terms.size(), 2u);  // total and pixel_mse: no codebook or commitment term
+  EXPECT_EQ(out.code_usage.sum().item<float>(), 2.f * 4.f);
+  out.total.backward();
+  for (const auto& p : l.tokenizer->parameters()) EXPECT_FALSE(p.grad().defined());
+  for (const auto& item : l.named_parameters()) {
+    const auto& name = item.key();
+    // The tokenizer is frozen; the last pooling convolution's bias cancels in the difference.
+    if (name.rfind("tokenizer.", 0) == 0 || name == "down2.bias") continue;
+    ASSERT_TRUE(item.value().grad().defined()) << name;
+    EXPECT_GT(item.value().grad().abs().sum().item<double>(), 0) << name;
+  }
+}
+
+TEST(Lapa, TheLatentIsADifferenceTheDecoderQueriesAreStopGradientAndTheCodeIsQuantised) {
+  torch::manual_seed(10);
+  auto m = BuildModel(LapaSmoke());
+  auto& l = dynamic_cast<LapaLamImpl&>(*m);
+  const auto x = torch::rand({2, 3, 64, 64}), x1 = torch::rand({2, 3, 64, 64});
+  const auto f = Patchify(x, 8), f1 = Patchify(x1, 8);
+  // The latent is a difference of two poolings: the last convolution's bias cancels.
+  const auto z = l.Encode(f, f1).detach();
+  {
+    torch::NoGradGuard g;
+    l.down2->bias.add_(1.5);
+  }
+  EXPECT_TRUE(torch::allclose(l.Encode(f, f1).detach(), z, 1e-5, 1e-5));
+  EXPECT_FALSE(torch::allclose(l.Pool(torch::zeros({2, 64, 32})), torch::zeros({2, 4, 8})));
+  // The decoder reads the patch embeddings without a gradient back into them.
+  l.Decode(f, torch::randn({2, 4, 8})).sum().backward();
+  for (const auto& p : l.patch_embed->parameters()) EXPECT_FALSE(p.grad().defined() && p.grad().abs().sum().item<double>() > 0);
+  m->eval();
+  torch::NoGradGuard g;
+  const auto p = m->EncodePair(x, x1);
+  EXPECT_EQ(p.code.sizes(), (std::vector<int64_t>{2, 1, 4, 8}));
+  EXPECT_TRUE(torch::equal(m->ProjectCode(p.code), p.code));
+  EXPECT_TRUE(torch::equal(m->Reencode(p.frame, p.future), p.code));
+  const auto pred = m->PredictNext(p.frame, p.code);
+  EXPECT_EQ(pred.sizes(), p.future.sizes());
+  EXPECT_EQ(m->TokenizerSpace(pred).sizes(), m->Tokenize(x1).sizes());
+  EXPECT_FALSE(m->variational());
+  ASSERT_EQ(m->StepState().size(), 1u);
+  EXPECT_EQ(m->StepState()[0].first, "vq.uses");
+}
+
+TEST(Lapa, AfterStepCountsUsesAndReplacesDeadCodesAtStep10) {
+  torch::manual_seed(11);
+  auto m = BuildModel(LapaSmoke());
+  auto& l = dynamic_cast<LapaLamImpl&>(*m);
+  const auto before = l.vq->codebook.detach().clone();
+  for (int64_t s = 0; s < 10; ++s) m->AfterStep(s, 1, torch::tensor({5.f, 0.f, 3.f, 0.f}));
+  EXPECT_TRUE(torch::equal(l.vq->uses, torch::tensor({10.f, 0.f, 10.f, 0.f})));
+  EXPECT_TRUE(torch::equal(l.vq->codebook.detach(), before));
+  m->AfterStep(10, 1, torch::tensor({5.f, 0.f, 3.f, 0.f}));  // LAPA's first replacement
+  EXPECT_TRUE(torch::equal(l.vq->uses, torch::zeros({4})));
+  const auto after = l.vq->codebook.detach();
+  EXPECT_TRUE(torch::equal(after[0], before[0]) && torch::equal(after[2], before[2]));
+  for (int k : {1, 3}) EXPECT_TRUE(torch::equal(after[k], before[0]) || torch::equal(after[k], before[2])) << k;
 }
 
 }  // namespace

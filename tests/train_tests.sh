@@ -44,6 +44,26 @@ family)  # a baseline family (UniVLA: VQ, code restart every 2 steps): W=2 = W=1
     cmp w2/step-000000006/$f split/step-000000006/$f || fail "$f of the resumed UniVLA run differs byte for byte"
   done
   ;;
+lapa)  # LAPA (NSVQ, dead codes replaced after step 10 from the uses counted since step 0):
+        # W=2 = W=1, the same replacements; resumed at 8, the counts come back from model.h5
+  u=(--set model.family=LAPA --set model.lapa.width=32 --set model.lapa.spatial_depth=1 --set model.lapa.temporal_depth=1
+     --set model.lapa.decoder_depth=1 --set model.lapa.num_heads=2 --set model.lapa.patch_size=8)
+  s=(--set train.steps=12 --set train.batch_size=4 --set train.checkpoint_every=4)
+  mpi 3 "${cfgargs[@]}" "${u[@]}" "${s[@]}" --run-dir w2 --log-level info > w2.log 2>&1 || fail "LAPA training: $(cat w2.log)"
+  replaced() { grep -o "step [0-9]*: [0-9]* of [0-9]* codes chosen in fewer than [0-9.]* steps replaced" "$1" | sort -u; }
+  [ "$(replaced w2.log | wc -l)" -eq 1 ] || fail "expected one replacement, after step 11: $(replaced w2.log) $(cat w2.log)"
+  grep -q '"loss/pixel_mse"' w2/metrics.jsonl || fail "metrics.jsonl lacks LAPA's loss: $(head -2 w2/metrics.jsonl)"
+  mpi 2 "${cfgargs[@]}" "${u[@]}" "${s[@]}" --run-dir w1 --log-level info > w1.log 2>&1 || fail "LAPA on 1 worker: $(cat w1.log)"
+  diff <(replaced w2.log) <(replaced w1.log) || fail "1 and 2 workers replaced different codes"
+  "$check" compare w2/step-000000012 w1/step-000000012 1e-4
+  mpi 3 "${cfgargs[@]}" "${u[@]}" "${s[@]}" --run-dir split --stop-at-step 8 --log-level warn
+  mpi 3 "${cfgargs[@]}" "${u[@]}" "${s[@]}" --run-dir split --resume auto --log-level info > split.log 2>&1 ||
+    fail "resumed LAPA run: $(cat split.log)"
+  diff <(replaced w2.log) <(replaced split.log) || fail "the resumed run replaced other codes (lost counts?)"
+  for f in model.h5 optimizer.h5; do
+    cmp w2/step-000000012/$f split/step-000000012/$f || fail "$f of the resumed LAPA run differs byte for byte"
+  done
+  ;;
 smoke)  # 1 + 2 ranks, 40 steps: the loss falls; metrics.jsonl and TensorBoard events parse
   mpi 3 "${base[@]}" --run-dir run
   "$check" metrics run 40

@@ -298,7 +298,7 @@ void Trainer::Save(const std::string& dir, bool write) {
   }
   GDLAM_ASSERT(!sharded_ || comm_->rank() == 0, "the sharded moments are gathered on worker 0, not {}", comm_->rank());
   try {
-    checkpoints::WriteTensors(dir + "/model.h5", trainable_);
+    checkpoints::WriteTensors(dir + "/model.h5", WithStepState());
     checkpoints::WriteTensorsFrom(dir + "/optimizer.h5", n, [&](size_t k) {
       ++done;
       return std::pair{std::string(k % 2 ? "exp_avg_sq:" : "exp_avg:") + trainable_[k / 2].first, moment(k)};
@@ -310,10 +310,16 @@ void Trainer::Save(const std::string& dir, bool write) {
   }
 }
 
+std::vector<std::pair<std::string, torch::Tensor>> Trainer::WithStepState() const {
+  auto all = trainable_;
+  for (auto& [name, t] : model_->StepState()) all.emplace_back("state:" + name, t);
+  return all;
+}
+
 void Trainer::Load(const std::string& dir) {
   // One layout for both modes (DESIGN 7): whole moments per parameter; the sharded optimizer
   // keeps its segments of them, for whatever W wrote them.
-  checkpoints::LoadInto(checkpoints::ReadTensors(dir + "/model.h5"), trainable_, dir + "/model.h5");
+  checkpoints::LoadInto(checkpoints::ReadTensors(dir + "/model.h5"), WithStepState(), dir + "/model.h5");
   std::map<std::string, int64_t> attrs = {{"adamw_step", 0}};
   const auto opt = checkpoints::ReadTensors(dir + "/optimizer.h5", &attrs);
   std::vector<torch::Tensor> whole_m, whole_v;

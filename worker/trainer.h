@@ -30,7 +30,7 @@ class Trainer {
   /// Worker 0's parameters to everyone, then a checksum check that all workers hold the same.
   void SyncParameters();
   pb::StepReport Step(const pb::StepPlan& plan);
-  /// model.h5 (trainable parameters) and optimizer.h5 (moments and step count) into `dir`, by
+  /// model.h5 (trainable parameters and the family's StepState) and optimizer.h5 (moments and step count) into `dir`, by
   /// the worker with `write`. Called on every worker: with optimizer sharding the moments are
   /// gathered first (collective); replicated, the others return at once.
   void Save(const std::string& dir, bool write);
@@ -45,6 +45,8 @@ class Trainer {
 
  private:
   model::StepNoise Noise(const data::Batch& b) const;
+  /// What model.h5 holds: the trainable parameters, then the family's StepState as "state:<name>".
+  std::vector<std::pair<std::string, torch::Tensor>> WithStepState() const;
   pb::Config cfg_;
   Communicator* comm_;
   torch::Device device_{torch::kCPU};
