@@ -10,17 +10,21 @@ std::pair<torch::Tensor, torch::Tensor> TokenMseCos(const torch::Tensor& pred, c
   return {mse, cos};
 }
 
-void AccumulateFidelity(model::LatentActionModel& m, const torch::Tensor& x_t1, const model::PairEncoding& pair,
-                        FidelitySums* out) {
+void AccumulateFidelity(model::LatentActionModel& m, const torch::Tensor& x_t, const torch::Tensor& x_t1,
+                        const model::PairEncoding& pair, FidelitySums* out) {
   torch::NoGradGuard no_grad;
   const auto pred = m.PredictNext(pair.frame, pair.code);  // [B, P, F]
   auto [lm, lc] = TokenMseCos(pred, pair.future);
   // Appendix C: the predicted frame in the frozen tokenizer's space vs the true next frame's tokens.
-  auto [tm, tc] = TokenMseCos(m.TokenizerSpace(pred), m.Tokenize(x_t1));
+  const auto target = m.Tokenize(x_t1);
+  auto [tm, tc] = TokenMseCos(m.TokenizerSpace(pred), target);
+  auto [cm, cc] = TokenMseCos(m.Tokenize(x_t), target);
   out->latent_mse += lm.sum().item<double>();
   out->latent_cos += lc.sum().item<double>();
   out->tokenizer_mse += tm.sum().item<double>();
   out->tokenizer_cos += tc.sum().item<double>();
+  out->copy_mse += cm.sum().item<double>();
+  out->copy_cos += cc.sum().item<double>();
   out->count += double(pair.code.size(0));
 }
 

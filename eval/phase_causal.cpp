@@ -114,7 +114,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
         one(sums.floor_count);
       }
     for (double* v : {&r.fidelity.tokenizer_mse, &r.fidelity.tokenizer_cos, &r.fidelity.latent_mse,
-                      &r.fidelity.latent_cos, &r.fidelity.count, &r.leak_sum, &r.leak_count, &r.gate_distance,
+                      &r.fidelity.latent_cos, &r.fidelity.copy_mse, &r.fidelity.copy_cos, &r.fidelity.count, &r.leak_sum, &r.leak_count, &r.gate_distance,
                       &r.gate_count})
       one(*v);
     for (auto* set : {&r.gate_mean, &r.gate_coverage})
@@ -146,7 +146,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
     const auto subject = ModelSubject(*m.model, pair.frame);
     const auto A = SubjectCode(pair.code);  // [B, N', U']
     const int64_t U = A.size(2);
-    AccumulateFidelity(*m.model, x_t1, pair, &acc.fidelity);
+    AccumulateFidelity(*m.model, x_t, x_t1, pair, &acc.fidelity);
     const auto gates = m.model->Gates(pair.frame, pair.code);  // [B, N, P], undefined without gates
     if (with_masks && bg_bit >= 0 && gates.defined()) {
       auto masks = torch::empty({B, H, W}, torch::kUInt8);
@@ -242,6 +242,7 @@ void ReportCausal(const CausalResult& causal, bool half_split, const pb::EvalCon
   const auto& f = causal.fidelity;
   (*report)["fidelity"] = {{"tokenizer_mse", f.tokenizer_mse / f.count}, {"tokenizer_cos", f.tokenizer_cos / f.count},
                            {"latent_mse", f.latent_mse / f.count}, {"latent_cos", f.latent_cos / f.count},
+                           {"copy_tokenizer_mse", f.copy_mse / f.count}, {"copy_tokenizer_cos", f.copy_cos / f.count},
                            {"pairs", f.count}};
   if (causal.gate_count > 0) {
     json mean = json::array(), cover = json::array();

@@ -146,6 +146,9 @@ std::string RenderMarkdown(const json& r) {
     Header(o, {"Model", "Tokenizer MSE↓", "Cosine sim.↑", "Latent MSE↓", "Latent cosine↑"});
     Row(o, {name, FormatStat(At(f, {"tokenizer_mse"}), 4), FormatStat(At(f, {"tokenizer_cos"}), 3), FormatStat(At(f, {"latent_mse"}), 4),
             FormatStat(At(f, {"latent_cos"}), 3)});
+    if (!At(f, {"copy_tokenizer_mse"}).is_null())
+      Row(o, {"copy the current frame (no model)", FormatStat(At(f, {"copy_tokenizer_mse"}), 4),
+              FormatStat(At(f, {"copy_tokenizer_cos"}), 3), "-", "-"});
   }
   if (const auto& g = At(r, {"gate_maps"}); g.is_object()) {
     o << "\n**Gate maps** (eval/gate_maps.h; not a paper metric): shape distance between the groups' maps "

@@ -294,6 +294,17 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
         main, {{"MSE", "fidelity.tokenizer_mse"}, {"cosine", "fidelity.tokenizer_cos"}},
         {{"n4", {0.126, 0.905}}, {"univla", {0.148, 0.881}}, {"dreamdojo", {0.133, 0.898}},
          {"moto", {0.171, 0.851}}, {"lapa", {0.162, 0.865}}});
+  // Copying the current frame: the same held-out pairs and, per seed, the same tokenizer for every
+  // family (each builds it first from train.seed), so any variant's reports give it.
+  std::vector<std::string> givers = {"n4"};
+  givers.insert(givers.end(), std::begin(kBaselines), std::end(kBaselines));
+  for (const auto& v : givers) {
+    const Stat cm = r.Get(v, "fidelity.copy_tokenizer_mse"), cc = r.Get(v, "fidelity.copy_tokenizer_cos");
+    if (!cm.n) continue;
+    md += fmt::format("Copying the current frame (no model; from the {} reports): MSE {}, cosine {}: the error of "
+                      "predicting no change, against which to read the rows above.\n\n", v, Cell(cm), Cell(cc));
+    break;
+  }
   md += "GDLAM's prediction is decoded to pixels, DreamDojo's, Moto's and LAPA's are pixels: all are re-embedded; UniVLA "
         "predicts the tokens themselves. The paper's numbers are on real DINOv2 features, ours on the study's small random tokenizer: "
         "compare the rows, not the scales.\n\n";

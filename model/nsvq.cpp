@@ -51,10 +51,14 @@ int64_t NoiseSubstitutionVqImpl::ReplaceDead(double below, uint64_t seed) {
   if (alive.numel() == 0) {
     codebook.add_((1e-12 * at::normal(0.0, 1.0, book.sizes(), gen)).to(codebook.device()));
   } else if (dead.numel() > 0) {
-    // The alive codes repeated floor(dead / alive) + 1 times, shuffled, the first `dead` taken.
-    const auto pool = alive.repeat({dead.numel() / alive.numel() + 1});
-    const auto order = at::randperm(pool.numel(), gen, torch::TensorOptions().dtype(torch::kLong));
-    const auto source = pool.index_select(0, order.narrow(0, 0, dead.numel()));
+    // Fewer alive than dead: the alive ones repeated floor(dead / alive) + 1 times and shuffled;
+    // else the alive ones in index order (nsvq.py). The first `dead` of them are copied.
+    auto source = alive;
+    if (alive.numel() < dead.numel()) {
+      const auto pool = alive.repeat({dead.numel() / alive.numel() + 1});
+      source = pool.index_select(0, at::randperm(pool.numel(), gen, torch::TensorOptions().dtype(torch::kLong)));
+    }
+    source = source.narrow(0, 0, dead.numel());
     const auto fresh = book.index_select(0, source) + 1e-12 * at::normal(0.0, 1.0, {dead.numel(), book.size(1)}, gen);
     codebook.index_copy_(0, dead.to(codebook.device()), fresh.to(codebook.device()));
     replaced = dead.numel();

@@ -35,8 +35,8 @@ class NoiseSubstitutionVqImpl : public torch::nn::Module {
   /// some token of the step's global batch; nsvq.py counts batches the same way).
   void CountUse(const torch::Tensor& usage);
   /// nsvq.py replace_unused_codebooks: codes chosen in fewer than `below` counted steps take the
-  /// values of the chosen ones (repeated when too few, in an order drawn with `seed`) plus
-  /// 1e-12 N(0, 1); then the counts restart. When no code was chosen enough, nothing is copied
+  /// values of the chosen ones (in index order; when fewer than the dead, repeated and shuffled
+  /// with `seed`) plus 1e-12 N(0, 1); then the counts restart. When no code was chosen enough, nothing is copied
   /// and the noise is added to every code. Returns how many codes were replaced.
   int64_t ReplaceDead(double below, uint64_t seed);
 

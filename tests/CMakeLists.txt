@@ -40,6 +40,7 @@ foreach(t test_eval_metrics test_eval_neural test_eval_causal test_inverse_dynam
   gdlam_test(${t} SOURCES ${t}.cpp DEPS gdlam_eval gdlam_config)
   gdlam_use_torch(${t})
 endforeach()
+target_compile_definitions(test_eval_causal PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # MPI integration tests of gdlam train (tests/train_tests.sh), run one at a time: several share
 # the two cores and some measure how fast a signal or the watchdog acts.

@@ -1,7 +1,7 @@
 // Known answers for the model-facing evaluation (Appendix H, Appendix C, Table "Sensitivity"):
 // the response-matrix protocol on hand-built models whose groups are disjoint or mixed by
 // construction, Diag / Leakage on a hand matrix, the monolithic half split, gate leakage and the
-// token fidelity measures on hand-computed values.
+// token fidelity measures on hand-computed values, and the copy-the-current-frame row.
 #include <gtest/gtest.h>
 
 #include <torch/torch.h>
@@ -12,6 +12,8 @@
 #include "eval/gate_leakage.h"
 #include "eval/gate_maps.h"
 #include "eval/report.h"
+#include "config/config.h"  // config::Load
+#include "model/family.h"   // BuildModel
 
 namespace gdlam::eval {
 namespace {
@@ -189,6 +191,25 @@ TEST(Fidelity, TokenMseAndCosineByHand) {
   auto [mse, cos] = TokenMseCos(pred, target);
   EXPECT_NEAR(mse.item<float>(), 0.5, 1e-6);  // (0 + 0 + 1 + 1) / 4
   EXPECT_NEAR(cos.item<float>(), 0.5, 1e-6);  // tokens: cos 1 and cos 0
+}
+
+// The copy row: the current frame's tokens as the prediction. Equal frames: error 0, cosine 1.
+TEST(Fidelity, CopyingTheCurrentFrameIsScoredAgainstTheNextFramesTokens) {
+  torch::manual_seed(4);
+  auto m = model::BuildModel(config::Load(std::string(GDLAM_SOURCE_DIR) + "/configs/smoke.pbtxt"));
+  m->eval();
+  const auto x = torch::randn({2, 3, 64, 64}), x1 = torch::randn({2, 3, 64, 64});
+  FidelitySums same, other;
+  AccumulateFidelity(*m, x, x, m->EncodePair(x, x), &same);
+  EXPECT_NEAR(same.copy_mse, 0.0, 1e-12);
+  EXPECT_NEAR(same.copy_cos, 2.0, 1e-5);  // a sum over the 2 samples
+  AccumulateFidelity(*m, x, x1, m->EncodePair(x, x1), &other);
+  torch::NoGradGuard g;
+  const auto [mse, cos] = TokenMseCos(m->Tokenize(x), m->Tokenize(x1));
+  EXPECT_NEAR(other.copy_mse, mse.sum().item<double>(), 1e-9);
+  EXPECT_NEAR(other.copy_cos, cos.sum().item<double>(), 1e-9);
+  EXPECT_GT(other.copy_mse, 0);
+  EXPECT_EQ(other.count, 2);
 }
 
 TEST(Report, SeedStatAndFormatting) {

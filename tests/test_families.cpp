@@ -405,9 +405,14 @@ TEST(Nsvq, DeadCodesCopyUsedOnesAndTheCountsRestart) {
   EXPECT_EQ(n, 2);
   EXPECT_TRUE(torch::equal(after[0], book[0]));
   EXPECT_TRUE(torch::equal(after[3], book[3]));
-  for (int k : {1, 2})  // a copy of an alive code (the 1e-12 noise is below float resolution here)
-    EXPECT_TRUE(torch::equal(after[k], book[0]) || torch::equal(after[k], book[3])) << k;
-  EXPECT_TRUE(torch::equal(run(3, torch::tensor({10.f, 0.f, 3.f, 7.f}), &n), after));  // the seed decides
+  // As many alive as dead: the alive ones in index order (the 1e-12 noise is below float
+  // resolution at these values).
+  EXPECT_TRUE(torch::equal(after[1], book[0]));
+  EXPECT_TRUE(torch::equal(after[2], book[3]));
+  // Fewer alive than dead: each dead code copies the one alive code.
+  const auto one = run(5, torch::tensor({0.f, 0.f, 9.f, 1.f}), &n);
+  EXPECT_EQ(n, 3);
+  for (int k = 0; k < 4; ++k) EXPECT_TRUE(torch::equal(one[k], book[2])) << k;
   EXPECT_TRUE(torch::equal(run(4, torch::tensor({1.f, 2.f, 3.f, 6.f}), &n), book));   // none alive: no copy
   EXPECT_EQ(n, 0);
   NoiseSubstitutionVq vq(4, 2);
@@ -499,7 +504,7 @@ TEST(Lapa, AfterStepCountsUsesAndReplacesDeadCodesAtStep10) {
   EXPECT_TRUE(torch::equal(l.vq->uses, torch::zeros({4})));
   const auto after = l.vq->codebook.detach();
   EXPECT_TRUE(torch::equal(after[0], before[0]) && torch::equal(after[2], before[2]));
-  for (int k : {1, 3}) EXPECT_TRUE(torch::equal(after[k], before[0]) || torch::equal(after[k], before[2])) << k;
+  EXPECT_TRUE(torch::equal(after[1], before[0]) && torch::equal(after[3], before[2]));  // in index order
 }
 
 }  // namespace
