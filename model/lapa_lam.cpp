@@ -112,10 +112,14 @@ torch::Tensor LapaLamImpl::Decode(const torch::Tensor& frame, const torch::Tenso
   return dec_out(Stack(decoder, decoder_norm, q, actions).squeeze(1));
 }
 
+bool LapaLamImpl::imagenet() const { return cfg_.data().normalize() == pb::DataConfig::IMAGENET; }
+
+torch::Tensor LapaLamImpl::UnitPatches(const torch::Tensor& x) const {
+  return Patchify(ToUnitPixels(x, imagenet()), cfg_.model().lapa().patch_size());
+}
+
 PairEncoding LapaLamImpl::EncodePair(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
-  const int64_t p = cfg_.model().lapa().patch_size();
-  const bool imagenet = cfg_.data().normalize() == pb::DataConfig::IMAGENET;
-  PairEncoding e{Patchify(ToUnitPixels(x_t, imagenet), p), Patchify(ToUnitPixels(x_t1, imagenet), p), {}};
+  PairEncoding e{UnitPatches(x_t), UnitPatches(x_t1), {}};
   e.code = Reencode(e.frame, e.future);
   return e;
 }
@@ -130,13 +134,11 @@ torch::Tensor LapaLamImpl::Reencode(const torch::Tensor& frame, const torch::Ten
 
 torch::Tensor LapaLamImpl::TokenizerSpace(const torch::Tensor& predicted) {
   const int64_t S = cfg_.data().image_size(), p = cfg_.model().lapa().patch_size();
-  return Tokenize(FromUnitPixels(Unpatchify(predicted, p, S, S), cfg_.data().normalize() == pb::DataConfig::IMAGENET));
+  return Tokenize(FromUnitPixels(Unpatchify(predicted, p, S, S), imagenet()));
 }
 
 TrainOutputs LapaLamImpl::TrainForward(const TrainInputs& in) {
-  const int64_t p = cfg_.model().lapa().patch_size();
-  const bool imagenet = cfg_.data().normalize() == pb::DataConfig::IMAGENET;
-  const auto frame = Patchify(ToUnitPixels(in.x_t, imagenet), p), future = Patchify(ToUnitPixels(in.x_t1, imagenet), p);
+  const auto frame = UnitPatches(in.x_t), future = UnitPatches(in.x_t1);
   const auto z = Encode(frame, future);
   const auto v = in.noise.eps.defined() ? in.noise.eps.reshape(z.sizes()) : torch::randn_like(z);
   const auto s = vq(z, v);

@@ -65,6 +65,9 @@ class LapaLamImpl : public LatentActionModel {
   /// The use counts since the last replacement: a resumed run replaces the same codes.
   NamedTensors StepState() override { return {{"vq.uses", vq->uses}}; }
 
+  /// Frames in the loader's normalisation -> patches in [0, 1] [B, P, p * p * 3] (LAPA's space).
+  torch::Tensor UnitPatches(const torch::Tensor& x) const;
+  bool imagenet() const;  // data.normalize is IMAGENET
   /// The continuous latent [B, 4, C]: pooled encoding of `future` minus that of `frame` (patches).
   torch::Tensor Encode(const torch::Tensor& frame, const torch::Tensor& future);
   /// Encoder tokens [B, P, W] -> code tokens [B, 4, C] (nsvq.py encode: Linear, two convolutions).
