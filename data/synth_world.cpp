@@ -64,6 +64,7 @@ double Bounded(double* x, Ou* ou, double lo, double hi) {
 struct Style {
   cv::Scalar table_a, table_b, object, arm, gripper, distractor;
   cv::Scalar marker;     // version 2: the marked finger tip and the mast's tip
+  cv::Scalar pointer;    // version 2: the mast, in a colour nothing else has
   bool stripes;          // table pattern: stripes (OOD) or checker (ID)
   bool round_object;     // object shape
   double object_lo, object_hi;  // object start region
@@ -83,6 +84,7 @@ Style MakeStyle(SynthSplit split, Rng& rng) {
     s.gripper = jitter(230, 230, 235);
     s.distractor = jitter(40, 160, 220);
     s.marker = cv::Scalar(250, 200, 0);
+    s.pointer = cv::Scalar(20, 200, 90);
     s.stripes = false;
     s.round_object = false;
     s.object_lo = 0.3;
@@ -95,6 +97,7 @@ Style MakeStyle(SynthSplit split, Rng& rng) {
     s.gripper = jitter(30, 30, 30);
     s.distractor = jitter(230, 120, 200);
     s.marker = cv::Scalar(0, 220, 255);
+    s.pointer = cv::Scalar(255, 110, 0);
     s.stripes = true;
     s.round_object = true;
     s.object_lo = 0.2;
@@ -278,18 +281,19 @@ void DrawGripperV1(const World& w, const Style& st, double ex, double ey, double
 }
 
 // Version 2: the gripper as 3-D boxes in its own frame (u across the palm, v along the fingers,
-// w towards the camera, units of 0.1 frame at scale 1), turned by roll (about v), pitch (about
-// u) and yaw (about the camera axis), projected orthographically. A flat drawing shows roll and
-// pitch only through cos (even), so a mast stands out of the palm along w: its tip moves
-// sideways under roll and along the fingers under pitch, to first order and with the sign.
-// A tail along -v reaches 21 px from the centre (scale 1, 64 px), so a 0.06 rad yaw step moves
-// it by a pixel; the mast is as long, for roll and pitch. The marked finger tip breaks the
+// w towards the camera, units of 0.1 frame at scale 1), turned by yaw about its own axis w and
+// then by roll and pitch about the camera's vertical and horizontal axes, projected
+// orthographically. A flat drawing shows roll and pitch only through cos (even), so a mast in
+// its own colour stands out of the palm along w: yaw leaves w where it is, so the mast's tip
+// moves sideways under roll and up or down under pitch, to first order, with the sign, whatever
+// the yaw. A tail along -v reaches 21 px from the centre (scale 1, 64 px), so a 0.06 rad yaw step
+// moves it by a pixel; the mast is as long, for roll and pitch. The marked finger tip breaks the
 // left-right mirror symmetry.
 void DrawGripperV2(const World& w, const Style& st, double ex, double ey, double scale, int size, Canvas* cv) {
   const double cr = std::cos(w.roll), sr = std::sin(w.roll), cp = std::cos(w.pitch), sp = std::sin(w.pitch);
   const cv::Matx33d roll(cr, 0, sr, 0, 1, 0, -sr, 0, cr), pitch(1, 0, 0, 0, cp, -sp, 0, sp, cp);
   const cv::Matx33d yaw(std::cos(w.yaw), -std::sin(w.yaw), 0, std::sin(w.yaw), std::cos(w.yaw), 0, 0, 0, 1);
-  const cv::Matx33d rot = yaw * pitch * roll;
+  const cv::Matx33d rot = pitch * roll * yaw;
   const double unit = 0.1 * scale;
   auto project = [&](const cv::Vec3d& p) {
     const cv::Vec3d q = rot * p;
@@ -310,7 +314,7 @@ void DrawGripperV2(const World& w, const Style& st, double ex, double ey, double
   box({-open - 0.25, 0.15, -0.15}, {-open, 1.0, 0.15}, st.gripper);      // finger 1
   box({open, 0.15, -0.15}, {open + 0.25, 1.0, 0.15}, st.gripper);        // finger 2
   box({open - 0.02, 0.7, -0.17}, {open + 0.27, 1.02, 0.17}, st.marker);  // its marked tip
-  box({-0.15, -0.15, 0.2}, {0.15, 0.15, 0.2 + reach}, st.arm);           // mast
+  box({-0.15, -0.15, 0.2}, {0.15, 0.15, 0.2 + reach}, st.pointer);       // mast
   const cv::Point tip = project({0, 0, 0.2 + reach});
   const int radius = int(0.35 * unit * size * (1 << kShift));
   cv::circle(cv->rgb, tip, radius, st.marker, cv::FILLED, cv::LINE_AA, kShift);

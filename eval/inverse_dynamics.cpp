@@ -27,42 +27,55 @@ namespace {
 
 namespace F = torch::nn::functional;
 
-// conv(9 -> w, 3x3) then three stride-2 4x4 stages (w -> 2w -> 4w -> 4w), GELU after each; the
-// flattened map -> hidden -> A. Initialised as LibTorch's Conv2d / Linear are (U(+-1/sqrt(fan_in)))
-// but from the fit's own generator.
+// CoordConv (Liu et al. 2018): the pixel's x and y in [-1, 1] join the channels before each
+// stage, so a convolution can weigh a colour by where it is and the pooled features hold
+// positions (a centroid is a mean of x times a colour's mask; an extreme, a max). Five 3x3
+// convolutions, GELU after each: (9 + 2 -> w) and (w -> w) at full resolution, (w + 2 -> 2w)
+// stride 2, (2w -> 2w), (2w + 2 -> 4w) stride 2; then the mean and the max over the map
+// [B, 8w] -> hidden -> hidden -> A. It replaced a plain CNN flattened into a linear layer, which
+// read less of the translation and none of the rotations (docs/results.md, the supervised
+// ceiling). Initialised as LibTorch's Conv2d / Linear are (U(+-1/sqrt(fan_in))) but from the
+// fit's own generator.
 class InverseDynamicsNetImpl : public torch::nn::Module {
  public:
   InverseDynamicsNetImpl(const pb::InverseDynamicsConfig& c, int64_t height, int64_t width, int64_t actions,
                          torch::Generator& gen) {
+    GDLAM_CHECK(height >= 4 && width >= 4, "inverse dynamics: {}x{} frames are too small for two stride-2 stages",
+                height, width);
     const int64_t w = c.width();
-    const int64_t chans[5] = {9, w, 2 * w, 4 * w, 4 * w};
-    for (int i = 0; i < 4; ++i) {
-      const int64_t k = i == 0 ? 3 : 4;
-      conv_w.push_back(Param("conv" + std::to_string(i) + ".weight", {chans[i + 1], chans[i], k, k}, chans[i] * k * k, gen));
-      conv_b.push_back(Param("conv" + std::to_string(i) + ".bias", {chans[i + 1]}, chans[i] * k * k, gen));
+    const int64_t in[5] = {9 + 2, w, w + 2, 2 * w, 2 * w + 2}, out[5] = {w, w, 2 * w, 2 * w, 4 * w};
+    for (int i = 0; i < 5; ++i) {
+      conv_w.push_back(Param("conv" + std::to_string(i) + ".weight", {out[i], in[i], 3, 3}, in[i] * 9, gen));
+      conv_b.push_back(Param("conv" + std::to_string(i) + ".bias", {out[i]}, in[i] * 9, gen));
     }
-    int64_t h = height, wd = width;
-    for (int i = 0; i < 3; ++i) h = h / 2, wd = wd / 2;  // (n + 2 - 4) / 2 + 1 = n / 2 for even n
-    GDLAM_CHECK(h >= 1 && wd >= 1, "inverse dynamics: {}x{} frames are too small for three stride-2 stages", height, width);
-    const int64_t flat = chans[4] * h * wd;
-    fc_w = Param("fc.weight", {c.hidden(), flat}, flat, gen);
-    fc_b = Param("fc.bias", {c.hidden()}, flat, gen);
-    head_w = Param("head.weight", {actions, c.hidden()}, c.hidden(), gen);
-    head_b = Param("head.bias", {actions}, c.hidden(), gen);
+    const int64_t feat = 2 * 4 * w, h = c.hidden();
+    fc_w = {Param("fc0.weight", {h, feat}, feat, gen), Param("fc1.weight", {h, h}, h, gen),
+            Param("head.weight", {actions, h}, h, gen)};
+    fc_b = {Param("fc0.bias", {h}, feat, gen), Param("fc1.bias", {h}, h, gen), Param("head.bias", {actions}, h, gen)};
   }
 
   torch::Tensor forward(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
     auto x = torch::cat({x_t, x_t1, x_t1 - x_t}, 1);  // [B, 9, H, W]
-    for (size_t i = 0; i < conv_w.size(); ++i)
-      x = F::gelu(F::conv2d(x, conv_w[i], F::Conv2dFuncOptions().bias(conv_b[i]).stride(i == 0 ? 1 : 2).padding(1)));
-    x = F::gelu(F::linear(x.flatten(1), fc_w, fc_b));
-    return F::linear(x, head_w, head_b);  // [B, A]
+    for (size_t i = 0; i < conv_w.size(); ++i) {
+      if (i % 2 == 0) x = WithCoordinates(x);  // before every stage that changes the channels
+      const int64_t stride = i == 2 || i == 4 ? 2 : 1;
+      x = F::gelu(F::conv2d(x, conv_w[i], F::Conv2dFuncOptions().bias(conv_b[i]).stride(stride).padding(1)));
+    }
+    x = torch::cat({x.mean({2, 3}), x.amax({2, 3})}, 1);  // [B, 8w]
+    for (size_t i = 0; i + 1 < fc_w.size(); ++i) x = F::gelu(F::linear(x, fc_w[i], fc_b[i]));
+    return F::linear(x, fc_w.back(), fc_b.back());  // [B, A]
   }
 
-  std::vector<torch::Tensor> conv_w, conv_b;
-  torch::Tensor fc_w, fc_b, head_w, head_b;
+  std::vector<torch::Tensor> conv_w, conv_b, fc_w, fc_b;
 
  private:
+  static torch::Tensor WithCoordinates(const torch::Tensor& x) {
+    const int64_t B = x.size(0), H = x.size(2), W = x.size(3);
+    const auto o = x.options();
+    const auto gx = torch::linspace(-1, 1, W, o).view({1, 1, 1, W}).expand({B, 1, H, W});
+    const auto gy = torch::linspace(-1, 1, H, o).view({1, 1, H, 1}).expand({B, 1, H, W});
+    return torch::cat({x, gx, gy}, 1);
+  }
   torch::Tensor Param(const std::string& name, std::vector<int64_t> shape, int64_t fan_in, torch::Generator& gen) {
     const double bound = 1.0 / std::sqrt(double(fan_in));
     std::string key = name;
@@ -84,11 +97,13 @@ torch::Tensor PredictAll(InverseDynamicsNet& net, const torch::Tensor& x_t, cons
 
 // The pairs `ids` of a store as tensors, read in chunks.
 struct Pairs {
-  torch::Tensor x_t, x_t1, a;
+  torch::Tensor x_t, x_t1, a, episode;  // episode: [n] long, the store's episode of each pair
 };
 Pairs ReadPairs(const data::EpisodeStore& store, const data::PairIndex& index, const pb::DataConfig& data,
                 const std::vector<uint64_t>& ids, const std::string& what) {
   std::vector<torch::Tensor> xt, xt1, a;
+  std::vector<int64_t> episode;
+  for (const uint64_t id : ids) episode.push_back(index.At(id).episode);
   data::Batch b;
   Progress progress("inverse dynamics: reading " + what, double(ids.size()), "pairs");
   for (size_t s = 0; s < ids.size(); s += 256) {
@@ -100,7 +115,7 @@ Pairs ReadPairs(const data::EpisodeStore& store, const data::PairIndex& index, c
     a.push_back(torch::from_blob(b.net_action.data(), {B, int64_t(b.net_action.size()) / B}, torch::kFloat).clone());
     progress.Update(double(s + part.size()));
   }
-  return {torch::cat(xt), torch::cat(xt1), torch::cat(a)};
+  return {torch::cat(xt), torch::cat(xt1), torch::cat(a), torch::tensor(episode, torch::kLong)};
 }
 
 // The first `count` pairs of a seeded shuffle of every pair of the store.
@@ -118,16 +133,29 @@ std::vector<uint64_t> ShuffledPairs(uint64_t n, int count, uint64_t seed) {
 InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
                                       const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
                                       const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
-                                      const ProgressFn& progress) {
+                                      const ProgressFn& progress, const torch::Tensor& groups) {
   const int64_t n = x_t.size(0), A = a.size(1);
   GDLAM_CHECK(n >= 10, "inverse dynamics: {} training pairs are too few (need at least 10)", n);
   GDLAM_CHECK(test_x_t.size(0) >= 2, "inverse dynamics: {} test pairs are too few (need at least 2)", test_x_t.size(0));
   GDLAM_CHECK(test_a.size(1) == A, "inverse dynamics: trained on {} action dimensions, tested on {}", A, test_a.size(1));
   torch::Generator gen = MakeGenerator(seed);
-  // A tenth of the training pairs (at least one) for early stopping; the rest train.
-  const auto perm = torch::randperm(n, gen, torch::kLong);
-  const int64_t n_val = std::max<int64_t>(1, n / 10), n_train = n - n_val;
-  const auto train_idx = perm.narrow(0, 0, n_train), val_idx = perm.narrow(0, n_train, n_val);
+  // A tenth of the training pairs (at least one) for early stopping, the rest train; with
+  // `groups`, a tenth of the groups, whole: neighbouring pairs of one episode are near copies,
+  // and validating on them stops where the fit has learnt the episodes, not the motion.
+  torch::Tensor train_idx, val_idx;
+  if (groups.defined()) {
+    GDLAM_CHECK(groups.numel() == n, "inverse dynamics: {} group labels for {} pairs", groups.numel(), n);
+    const auto ids = std::get<0>(torch::_unique(groups.to(torch::kLong), /*sorted=*/true));
+    GDLAM_CHECK(ids.numel() >= 2, "inverse dynamics: the training pairs come from one episode; validation needs two");
+    const auto order = ids.index_select(0, torch::randperm(ids.numel(), gen, torch::kLong));
+    const auto held = torch::isin(groups.to(torch::kLong), order.narrow(0, 0, std::max<int64_t>(1, ids.numel() / 10)));
+    val_idx = torch::nonzero(held).reshape({-1}), train_idx = torch::nonzero(~held).reshape({-1});
+  } else {
+    const auto perm = torch::randperm(n, gen, torch::kLong);
+    const int64_t n_val = std::max<int64_t>(1, n / 10);
+    train_idx = perm.narrow(0, 0, n - n_val), val_idx = perm.narrow(0, n - n_val, n_val);
+  }
+  const int64_t n_train = train_idx.numel();
   const auto mean = a.index_select(0, train_idx).mean(0);
   auto scale = a.index_select(0, train_idx).std(0, /*unbiased=*/false);
   scale = torch::where(scale > 1e-12, scale, torch::ones_like(scale));  // a constant dimension stays constant
@@ -187,7 +215,8 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, seed,
                                       [progress](int step, double val) {
                                         progress->Update(step, std::isnan(val) ? "" : fmt::format("validation MSE {:.4f}", -val));
-                                      });
+                                      },
+                                      train.episode);
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const int A = train_store->action_dim();
   std::vector<std::string> dims = {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"};

@@ -1,4 +1,4 @@
-// The supervised ceiling of the information tables (`gdlam inverse-dynamics`): a small CNN
+// The supervised ceiling of the information tables (`gdlam inverse-dynamics`): a small CoordConv CNN
 // trained on pairs (x_t, x_{t+k}) with their true net relative actions (Appendix B's target),
 // scored on the pairs of held-out episodes. Its NMSE per action dimension says how much of the
 // action the frames show at all: what no latent action model's probe can beat, and what a world
@@ -20,16 +20,17 @@ namespace gdlam::eval {
 struct InverseDynamicsFit {
   std::vector<double> nmse_per_dim;  // [A] test MSE of dimension k over the test split's variance of k
   double nmse = 0;                   // total squared error over total variance (the linear probe's NMSE)
-  TrainStats stats;                  // early stopping on a tenth of the training pairs
+  TrainStats stats;                  // early stopping on a tenth of the training pairs (or episodes)
 };
 
 /// Trains on (x_t, x_t1) [n, 3, H, W] (the loader's normalisation) with actions a [n, A], and
-/// scores the test pairs. Weights, the validation slice and the minibatch order come from
+/// scores the test pairs. `groups` [n] (optional): each pair's episode; validation then holds
+/// out a tenth of the episodes, whole, instead of a tenth of the pairs. Weights, the validation slice and the minibatch order come from
 /// `seed`; the global torch generator is not used.
 InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
                                       const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
                                       const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
-                                      const ProgressFn& progress = {});
+                                      const ProgressFn& progress = {}, const torch::Tensor& groups = {});
 
 struct InverseDynamicsArgs {
   std::string data, held_out;  // training and held-out episode stores (with actions)

@@ -51,11 +51,12 @@ int64_t NoiseSubstitutionVqImpl::ReplaceDead(double below, uint64_t seed) {
   if (alive.numel() == 0) {
     codebook.add_((1e-12 * at::normal(0.0, 1.0, book.sizes(), gen)).to(codebook.device()));
   } else if (dead.numel() > 0) {
-    // Fewer alive than dead: the alive ones repeated floor(dead / alive) + 1 times and shuffled;
-    // else the alive ones in index order (nsvq.py). The first `dead` of them are copied.
+    // Fewer alive than dead: the alive ones repeated ceil(dead / alive) times and shuffled (nsvq.py's
+    // int(dead / (alive + eps)) + 1 is the ceiling: the eps keeps an exact quotient below its
+    // integer); else the alive ones in index order. The first `dead` of them are copied.
     auto source = alive;
     if (alive.numel() < dead.numel()) {
-      const auto pool = alive.repeat({dead.numel() / alive.numel() + 1});
+      const auto pool = alive.repeat({(dead.numel() + alive.numel() - 1) / alive.numel()});
       source = pool.index_select(0, at::randperm(pool.numel(), gen, torch::TensorOptions().dtype(torch::kLong)));
     }
     source = source.narrow(0, 0, dead.numel());

@@ -16,7 +16,8 @@
 # report.md, pictures) go to $STUDY_OUT/<variant>/seed<k>/ (default docs/study), runs and data to
 # $STUDY_RUNS (default runs/study). For the CI miniature: STUDY_SET="--set train.steps=6 ..." applies
 # to every training run, STUDY_EVAL_SET to every eval, STUDY_CEILING_SET to the supervised
-# ceiling (`gdlam inverse-dynamics`), STUDY_SYNTH_SET to the three data sets' `gdlam synth`
+# ceiling (`gdlam inverse-dynamics`), STUDY_CEILING_SYNTH_SET to its data set's `gdlam synth`
+# (after STUDY_SYNTH_SET), STUDY_SYNTH_SET to the four data sets' `gdlam synth`
 # (e.g. "--set synth.fixed_regions=true": a world variant, with its own STUDY_RUNS and
 # STUDY_OUT), STUDY_SEEDS=1 gives every variant one
 # seed; STUDY_JOBS runs at a time (default 2), GDLAM the binary (default build/bin/gdlam).
@@ -30,6 +31,7 @@ read -r -a EXTRA <<< "${STUDY_SET:-}"
 read -r -a EVAL_EXTRA <<< "${STUDY_EVAL_SET:-}"
 read -r -a CEILING_EXTRA <<< "${STUDY_CEILING_SET:-}"
 read -r -a SYNTH_EXTRA <<< "${STUDY_SYNTH_SET:-}"
+read -r -a CEILING_SYNTH_EXTRA <<< "${STUDY_CEILING_SYNTH_SET:-}"
 # supervised-ceiling is no variant: `gdlam inverse-dynamics` on the same data, a row of the
 # information tables (how much of the action the frames show).
 # The baselines (other model families, Table 1) have their configs in configs/study/baselines/.
@@ -77,13 +79,18 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
   echo "study: $v seed $k: $((SECONDS - t0)) s"
 }
 
-ceiling() {  # SEED: the supervised ceiling on the training data, scored on the held-out data
+# The supervised ceiling trains on a world of its own: the same causes and look as the training
+# data (seed 4), 2,048 short episodes, so 28,672 pairs of many scenes (on the study's 192
+# episodes it learns the episodes, docs/results.md); it is scored on the same held-out data.
+CEILING=(--set eval.inverse_dynamics.train_pairs=28672 --set eval.inverse_dynamics.steps=6000
+         --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=6)
+ceiling() {  # SEED: the supervised ceiling on the ceiling data, scored on the held-out data
   local k=$1 out=$OUT/supervised-ceiling/seed$1
   [ -f "$out/report.json" ] && { echo "study: supervised-ceiling seed $k: done, skipped"; return 0; }
   mkdir -p "$out"
   local t0=$SECONDS
-  $G inverse-dynamics --config configs/study/base.pbtxt --data "$RUNS/data/train" --held-out "$RUNS/data/held" \
-    --set eval.seed="$k" "${CEILING_EXTRA[@]}" --out "$out/report.json" --log-level warn > "$out/ceiling.log" 2>&1 ||
+  $G inverse-dynamics --config configs/study/base.pbtxt --data "$RUNS/data/ceiling" --held-out "$RUNS/data/held" \
+    --set eval.seed="$k" "${CEILING[@]}" "${CEILING_EXTRA[@]}" --out "$out/report.json" --log-level warn > "$out/ceiling.log" 2>&1 ||
     { echo "study: supervised-ceiling seed $k: failed, see $out/ceiling.log" >&2; return 1; }
   echo "study: supervised-ceiling seed $k: $((SECONDS - t0)) s"
 }
@@ -126,6 +133,8 @@ if [ $tables_only -eq 0 ]; then
   [ -d "$RUNS/data/train" ] || $G synth "${base[@]}" --out "$RUNS/data/train" >/dev/null
   [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2 >/dev/null
   [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null
+  [ -d "$RUNS/data/ceiling" ] || $G synth "${base[@]}" --out "$RUNS/data/ceiling" --set synth.num_episodes=2048 \
+    --set synth.episode_length=16 --set synth.seed=4 "${CEILING_SYNTH_EXTRA[@]}" >/dev/null
   for v in "${VARIANTS[@]}"; do
     for k in $(seeds "$v"); do
       if [ "$v" = supervised-ceiling ]; then spawn ceiling "$k"; else spawn one "$v" "$k"; fi

@@ -297,11 +297,11 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
 study)  # the CI miniature of scripts/study.sh: every model family, a few steps, tables from the reports
   export GDLAM=$gdlam STUDY_OUT=$work/study STUDY_RUNS=$work/runs STUDY_SEEDS=1 STUDY_EVAL_SET="${small[*]}"
   export STUDY_SET="--set train.steps=6 --set train.checkpoint_every=3"
-  for d in train held ood; do  # small data in place of the study's (study.sh keeps what exists)
+  for d in train held ood ceiling; do  # small data in place of the study's (study.sh keeps what exists)
     synth "$STUDY_RUNS/data/$d" $([ $d = ood ] && echo --split ood) --set synth.seed=$([ $d = held ] && echo 2 || echo 1)
   done
   id=eval.inverse_dynamics  # the supervised ceiling, small: one line (study.sh reads the first only)
-  export STUDY_CEILING_SET="--set $id.steps=20 --set $id.train_pairs=64 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 --set eval.threads=1"
+  export STUDY_CEILING_SET="--set $id.steps=20 --set $id.train_pairs=64 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 --set $id.eval_every=10 --set $id.patience=2 --set eval.threads=1"
   bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto,lapa,supervised-ceiling > study.log 2>&1 || fail "study.sh: $(cat study.log)"
   grep -q '^| supervised-ceiling | 1 |.*[0-9]' "$STUDY_OUT/tables.md" || fail "no supervised-ceiling row in the tables: $(grep -n ceiling "$STUDY_OUT/tables.md")"
   for v in n4 univla dreamdojo moto lapa; do

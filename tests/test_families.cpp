@@ -421,6 +421,27 @@ TEST(Nsvq, DeadCodesCopyUsedOnesAndTheCountsRestart) {
   EXPECT_TRUE(torch::equal(vq->uses, torch::tensor({1.f, 2.f, 1.f, 0.f})));  // steps chosen, not tokens
 }
 
+// nsvq.py's pool of copies holds ceil(dead / alive) of each alive code: with 2 alive and 4 dead
+// each alive code is copied exactly twice whatever the shuffle (a pool of floor(4 / 2) + 1 = 3
+// each would copy one of them three times for some seeds).
+TEST(Nsvq, ThePoolOfCopiesHoldsEachAliveCodeCeilDeadOverAliveTimes) {
+  const auto book = torch::arange(12, torch::kFloat).view({6, 2});
+  for (uint64_t seed = 0; seed < 16; ++seed) {
+    NoiseSubstitutionVq vq(6, 2);
+    torch::NoGradGuard g;
+    vq->codebook.copy_(book);
+    vq->uses.copy_(torch::tensor({0.f, 5.f, 0.f, 0.f, 3.f, 0.f}));  // codes 1 and 4 alive at 1.6
+    EXPECT_EQ(vq->ReplaceDead(1.6, seed), 4);
+    int from1 = 0, from4 = 0;
+    for (int k : {0, 2, 3, 5}) {
+      from1 += torch::equal(vq->codebook[k], book[1]);
+      from4 += torch::equal(vq->codebook[k], book[4]);
+    }
+    EXPECT_EQ(from1, 2) << "seed " << seed;
+    EXPECT_EQ(from4, 2) << "seed " << seed;
+  }
+}
+
 pb::Config LapaSmoke(std::vector<std::string> overrides = {}) {
   std::vector<std::string> o = {"model.family=LAPA", "model.lapa.width=32", "model.lapa.spatial_depth=1",
                                 "model.lapa.temporal_depth=1", "model.lapa.decoder_depth=1", "model.lapa.num_heads=2",

@@ -55,6 +55,28 @@ TEST(InverseDynamics, ReadsTheVisibleMotionAndNotTheHiddenNoise) {
   EXPECT_NEAR(fit.nmse, num / den, 1e-12);
 }
 
+// Validation by whole episodes (what `gdlam inverse-dynamics` passes): the fit still reads the
+// motion, and pairs of a single episode leave nothing to validate on.
+TEST(InverseDynamics, ValidatesOnWholeEpisodesWhenGiven) {
+  torch::set_num_threads(1);
+  const Toy train = MakeToy(600, 1), test = MakeToy(200, 2);
+  const auto episodes = torch::arange(600, torch::kLong).div(10, "floor");  // 60 episodes of 10 pairs
+  const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, Small(), 7, {},
+                                      episodes);
+  std::printf("by episode: NMSE dx %.3f dy %.3f noise %.3f\n", fit.nmse_per_dim[0], fit.nmse_per_dim[1],
+              fit.nmse_per_dim[2]);
+  EXPECT_LT(fit.nmse_per_dim[0], 0.25);
+  EXPECT_LT(fit.nmse_per_dim[1], 0.25);
+  EXPECT_GT(fit.nmse_per_dim[2], 0.8);
+  try {
+    FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, Small(), 7, {},
+                       torch::zeros({600}, torch::kLong));
+    FAIL() << "one episode accepted";
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find("one episode"), std::string::npos) << e.what();
+  }
+}
+
 TEST(InverseDynamics, TheSeedFixesTheFit) {
   torch::set_num_threads(1);
   const Toy train = MakeToy(100, 3), test = MakeToy(40, 4);
