@@ -11,6 +11,11 @@ torch::Tensor SubjectCode(const torch::Tensor& a) {
   return a.reshape({B, 2, U / 2});
 }
 
+std::string GateKind(const model::LatentActionModel& m) {
+  if (m.code_shape().groups > 1) return "model";
+  return m.has_code_attention() ? "half split of the decoder's attention to the code" : "fixed half split";
+}
+
 CausalSubject ModelSubject(model::LatentActionModel& m, const torch::Tensor& frame) {
   const auto shape = m.code_shape();
   const int64_t N = shape.groups, T = shape.tokens, d = shape.dim, G = m.grid();
@@ -27,11 +32,19 @@ CausalSubject ModelSubject(model::LatentActionModel& m, const torch::Tensor& fra
   if (N > 1) {
     s.gates = [model, frame, to_model](const torch::Tensor& a) { return model->Gates(frame, to_model(a)); };
   } else {
-    // Appendix H: monolithic models get a fixed half-image split (left / right token columns).
+    // Appendix H: "a fixed half-image split of the code's decoder attention map": the left and
+    // right token columns, each weighted by where the decoder attends to the code when it does
+    // (UniVLA, LAPA), the same map for both halves; a decoder that adds the code to every token
+    // (DreamDojo, Moto) or a GDLAM at N = 1 has no such map and keeps the plain halves.
     auto cols = torch::arange(G, frame.options().dtype(torch::kLong)).repeat({G});  // column of each token, row-major grid
     auto left = (cols < (G + 1) / 2).to(torch::kFloat);
     auto halves = torch::stack({left, 1 - left});  // [2, P]
-    s.gates = [halves](const torch::Tensor& a) { return halves.unsqueeze(0).expand({a.size(0), 2, halves.size(1)}); };
+    if (m.has_code_attention())
+      s.gates = [model, frame, to_model, halves](const torch::Tensor& a) {
+        return halves.unsqueeze(0) * model->CodeAttention(frame, to_model(a)).unsqueeze(1);  // [B, 2, P]
+      };
+    else
+      s.gates = [halves](const torch::Tensor& a) { return halves.unsqueeze(0).expand({a.size(0), 2, halves.size(1)}); };
   }
   return s;
 }

@@ -8,6 +8,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <string>
 #include <vector>
 
 #include "model/latent_action_model.h"  // LatentActionModel
@@ -27,10 +28,15 @@ struct CausalSubject {
   std::function<torch::Tensor(const torch::Tensor& a)> project;
 };
 
+/// What ModelSubject's gates are: "model" (the model's own, N >= 2), or for a monolithic code
+/// (Appendix H) "fixed half split" or "half split of the decoder's attention to the code".
+std::string GateKind(const model::LatentActionModel& m);
+
 /// A model of any family on the batch whose current states are `frame` [B, P, F] (GDLAM: the
 /// compressed tokens c_t). Monolithic models (N = 1) are split in half (Appendix H): units
 /// [0, U/2) and [U/2, U) are the two "groups", and their gates are the fixed left and right
-/// halves of the token grid.
+/// halves of the token grid, each weighted by the code's decoder attention map where the
+/// family's decoder attends to the code (LatentActionModel::CodeAttention).
 CausalSubject ModelSubject(model::LatentActionModel& m, const torch::Tensor& frame);
 /// The code a [B, N, tau, d] in the subject's [B, N', U'] layout (the half split for N = 1).
 torch::Tensor SubjectCode(const torch::Tensor& a);

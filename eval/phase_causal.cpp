@@ -209,10 +209,11 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   return out;
 }
 
-void ReportCausal(const CausalResult& causal, bool half_split, const pb::EvalConfig& e, const std::string& data,
+void ReportCausal(const CausalResult& causal, const std::string& gate, const pb::EvalConfig& e, const std::string& data,
                   const std::string& out, Clock* clock, json* report, json* skipped) {
   json c;
-  c["half_split"] = half_split;
+  c["half_split"] = gate != "model";
+  c["gate"] = gate;
   c["noise"] = ResponseJson(causal.noise);
   c["resample"] = ResponseJson(causal.resample);
   c["swap"] = ResponseJson(causal.swap);

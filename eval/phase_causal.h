@@ -35,7 +35,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
 /// The report's "causal", "fidelity", "gate_maps" and "gate_leakage" entries and the response
 /// and swap heatmaps in `out`; Cross-R^2 on the causal set's codes. What cannot be measured goes
 /// to `skipped` with the reason (`data` names the store).
-void ReportCausal(const CausalResult& causal, bool half_split, const pb::EvalConfig& e, const std::string& data,
+void ReportCausal(const CausalResult& causal, const std::string& gate, const pb::EvalConfig& e, const std::string& data,
                   const std::string& out, Clock* clock, json* report, json* skipped);
 
 }  // namespace gdlam::eval

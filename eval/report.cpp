@@ -110,8 +110,9 @@ std::string RenderMarkdown(const json& r) {
     }
   }
   if (const auto& c = At(r, {"causal"}); !c.is_null()) {
-    o << "\n**Causal group separation (Appendix H, Table 2)**" << (c.value("half_split", false) ? " (monolithic code split in half)" : "")
-      << "\n\n";
+    o << "\n**Causal group separation (Appendix H, Table 2)**";
+    if (c.value("half_split", false)) o << " (monolithic code split in half; gates: " << c.value("gate", "fixed half split") << ")";
+    o << "\n\n";
     Header(o, {"Model", "Diag.↑", "Leakage↓", "Cross-R²↓"});
     Row(o, {name, FormatStat(At(c, {"noise", "diag"})), FormatStat(At(c, {"noise", "leakage"})), FormatStat(At(c, {"cross_r2"}))});
     if (!At(c, {"noise"}).is_null())

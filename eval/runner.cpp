@@ -23,6 +23,7 @@
 #include "eval/codes_io.h"               // ReadMatrix, ParseGroups
 #include "eval/distributed.h"            // Ranks
 #include "eval/encode.h"                 // EncodePairs
+#include "eval/causal.h"                 // GateKind
 #include "eval/phase_causal.h"           // RunCausal, ReportCausal
 #include "eval/phase_common.h"           // Clock, Seeds
 #include "eval/phase_disentanglement.h"  // Disentanglement
@@ -214,7 +215,7 @@ int EvalCheckpoint(const EvalArgs& args, const Ranks& ranks) {
     skipped.push_back({{"metric", "OOD linear probe"}, {"reason", args.data + " holds no actions"}});
   }
 
-  ReportCausal(causal, m.model->code_shape().groups == 1, e, args.data, out, &clock, &report, &skipped);
+  ReportCausal(causal, GateKind(*m.model), e, args.data, out, &clock, &report, &skipped);
   if (!m.model->has_gates())
     skipped.push_back({{"metric", "gate leakage and gate pictures"}, {"reason", m.model->family() + " has no gates"}});
   clock.Time("pictures", [&] {

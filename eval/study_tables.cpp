@@ -154,7 +154,7 @@ std::string Cell(const Stat& s) {
   if (s.n < 2) return m;
   return m + " ± " + (small ? fmt::format("{:.1e}", s.std) : fmt::format("{:.3f}", s.std));
 }
-std::string Paper(double v) { return std::isfinite(v) ? fmt::format("{:.2f}", v) : "-"; }
+std::string Paper(double v) { return std::isfinite(v) ? fmt::format("{:g}", v) : "-"; }  // as printed: 0.86, 0.126
 
 // "higher" (or lower) than the other by more than the larger seed std.
 std::string Ordering(const Stat& a, const Stat& b, bool higher, const char* metric) {

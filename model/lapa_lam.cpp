@@ -27,7 +27,7 @@ LapaBlockImpl::LapaBlockImpl(int64_t W, int64_t heads, int64_t g, bool along_tim
   mlp = register_module("mlp", Mlp(W, 4 * W));
 }
 
-torch::Tensor LapaBlockImpl::forward(torch::Tensor x, const torch::Tensor& context) {
+torch::Tensor LapaBlockImpl::forward(torch::Tensor x, const torch::Tensor& context, torch::Tensor* context_mass) {
   const int64_t B = x.size(0), T = x.size(1), S = x.size(2), W = x.size(3);
   GDLAM_ASSERT(S == grid * grid, "{} tokens per frame on a {} x {} grid", S, grid, grid);
   auto g = x.permute({0, 3, 1, 2}).reshape({B, W, T, grid, grid});
@@ -43,7 +43,9 @@ torch::Tensor LapaBlockImpl::forward(torch::Tensor x, const torch::Tensor& conte
   if (!cross.is_empty()) {
     GDLAM_ASSERT(context.defined() && T == 1, "a cross-attention layer needs a context and one frame");
     const auto ctx = torch::cat({norm_context(context), null_context.unsqueeze(0).expand({B, 2, W})}, 1);
-    x = x + cross(norm2(x).reshape({B, S, W}), ctx).reshape({B, 1, S, W});
+    const auto queries = norm2(x).reshape({B, S, W});
+    if (context_mass) *context_mass = cross->Weights(queries, ctx).narrow(3, 0, context.size(1)).sum(-1).mean(1);
+    x = x + cross(queries, ctx).reshape({B, 1, S, W});
   }
   return x + mlp(norm3(x));
 }
@@ -82,9 +84,15 @@ LapaLamImpl::LapaLamImpl(const pb::Config& cfg, const std::string& weights) : cf
 }
 
 namespace {
+// `context_mass` (optional): the mean over the blocks of each one's mass on the context.
 torch::Tensor Stack(torch::nn::ModuleList& blocks, torch::nn::LayerNorm& norm, torch::Tensor x,
-                    const torch::Tensor& context = {}) {
-  for (const auto& b : *blocks) x = b->as<LapaBlock>()->forward(x, context);
+                    const torch::Tensor& context = {}, torch::Tensor* context_mass = nullptr) {
+  torch::Tensor m, sum;
+  for (const auto& b : *blocks) {
+    x = b->as<LapaBlock>()->forward(x, context, context_mass ? &m : nullptr);
+    if (context_mass && m.defined()) sum = sum.defined() ? sum + m : m;
+  }
+  if (context_mass) *context_mass = sum.defined() ? sum / double(blocks->size()) : sum;
   return norm(x);
 }
 }  // namespace
@@ -102,14 +110,20 @@ torch::Tensor LapaLamImpl::Encode(const torch::Tensor& frame, const torch::Tenso
   return Pool(x.select(1, 1)) - Pool(x.select(1, 0));  // nsvq.py: encode(last) - encode(first)
 }
 
-torch::Tensor LapaLamImpl::Decode(const torch::Tensor& frame, const torch::Tensor& z_q) {
+torch::Tensor LapaLamImpl::Decode(const torch::Tensor& frame, const torch::Tensor& z_q, torch::Tensor* code_mass) {
   const int64_t B = z_q.size(0), T = z_q.size(1), C = z_q.size(2);
   // nsvq.py decode reads the [B, T, C] tokens back as [B, C, T] and transposes: a fixed
   // interleaving of the tokens' values, kept as LAPA has it.
   const auto actions = project_out(z_q.contiguous().reshape({B, C, T}).transpose(1, 2));  // [B, T, W]
   // The decoder's queries: the current frame's patch embeddings, stop-gradient (LAQ forward).
   const auto q = (patch_embed->forward(frame).detach() + pos).unsqueeze(1);             // [B, 1, P, W]
-  return dec_out(Stack(decoder, decoder_norm, q, actions).squeeze(1));
+  return dec_out(Stack(decoder, decoder_norm, q, actions, code_mass).squeeze(1));
+}
+
+torch::Tensor LapaLamImpl::CodeAttention(const torch::Tensor& frame, const torch::Tensor& code) {
+  torch::Tensor mass;
+  Decode(frame, code.reshape({code.size(0), code.size(1) * code.size(2), code.size(3)}), &mass);
+  return mass;
 }
 
 bool LapaLamImpl::imagenet() const { return cfg_.data().normalize() == pb::DataConfig::IMAGENET; }

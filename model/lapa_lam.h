@@ -25,8 +25,10 @@ namespace gdlam::model {
 class LapaBlockImpl : public torch::nn::Module {
  public:
   LapaBlockImpl(int64_t width, int64_t heads, int64_t grid, bool temporal, bool cross);
-  /// context [B, L, W]: the action tokens (cross-attention layers only).
-  torch::Tensor forward(torch::Tensor x, const torch::Tensor& context = {});
+  /// context [B, L, W]: the action tokens (cross-attention layers only). `context_mass`
+  /// (optional, cross-attention layers): receives the mass [B, S] each query puts on the L action
+  /// tokens (the null tokens take the rest), averaged over heads.
+  torch::Tensor forward(torch::Tensor x, const torch::Tensor& context = {}, torch::Tensor* context_mass = nullptr);
   torch::nn::Conv3d peg{nullptr};
   torch::nn::LayerNorm norm1{nullptr}, norm_context{nullptr}, norm2{nullptr}, norm3{nullptr};
   Attention self{nullptr}, cross{nullptr};
@@ -55,6 +57,9 @@ class LapaLamImpl : public LatentActionModel {
   torch::Tensor Reencode(const torch::Tensor& frame, const torch::Tensor& future) override;
   torch::Tensor ProjectCode(const torch::Tensor& code) override { return vq->Project(code); }
   torch::Tensor Gates(const torch::Tensor&, const torch::Tensor&) override { return {}; }
+  /// The decoder's cross-attention mass from each patch query onto the 4 action tokens.
+  torch::Tensor CodeAttention(const torch::Tensor& frame, const torch::Tensor& code) override;
+  bool has_code_attention() const override { return true; }
   /// Predicted patches -> the frame in the loader's normalisation -> the tokenizer (Appendix C).
   torch::Tensor TokenizerSpace(const torch::Tensor& predicted) override;
   /// v of the noise substitution, per code token.
@@ -72,8 +77,9 @@ class LapaLamImpl : public LatentActionModel {
   torch::Tensor Encode(const torch::Tensor& frame, const torch::Tensor& future);
   /// Encoder tokens [B, P, W] -> code tokens [B, 4, C] (nsvq.py encode: Linear, two convolutions).
   torch::Tensor Pool(const torch::Tensor& tokens);
-  /// Next-frame patches in [0, 1] of `frame` under quantised tokens z_q [B, 4, C].
-  torch::Tensor Decode(const torch::Tensor& frame, const torch::Tensor& z_q);
+  /// Next-frame patches in [0, 1] of `frame` under quantised tokens z_q [B, 4, C]; `code_mass`
+  /// (optional) receives CodeAttention's map [B, P].
+  torch::Tensor Decode(const torch::Tensor& frame, const torch::Tensor& z_q, torch::Tensor* code_mass = nullptr);
 
   pb::Config cfg_;
   TokenizerArch arch_;

@@ -102,6 +102,11 @@ class LatentActionModel : public torch::nn::Module {
   virtual torch::Tensor ProjectCode(const torch::Tensor& code) = 0;
   /// The model's own gate maps [B, N, P] of `code`, or undefined when the family has none.
   virtual torch::Tensor Gates(const torch::Tensor& frame, const torch::Tensor& code) = 0;
+  /// The code's decoder attention map [B, P]: the attention mass each output token puts on the
+  /// code's tokens, averaged over heads and layers (Appendix H's gate of a monolithic baseline);
+  /// undefined when the decoder does not attend to the code (it adds it to every token).
+  virtual torch::Tensor CodeAttention(const torch::Tensor& /*frame*/, const torch::Tensor& /*code*/) { return {}; }
+  virtual bool has_code_attention() const { return false; }
   virtual bool has_gates() const { return false; }
   /// A predicted state in the frozen tokenizer's space [B, P, D] (Appendix C: a prediction in
   /// another space is decoded and re-embedded), to compare with Tokenize(x_t1).

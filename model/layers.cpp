@@ -47,6 +47,13 @@ torch::Tensor AttentionImpl::forward(const torch::Tensor& x, const torch::Tensor
   return out(MultiHeadAttention(q, k, v, attention_kind));
 }
 
+torch::Tensor AttentionImpl::Weights(const torch::Tensor& x, const torch::Tensor& kv) {
+  const int64_t B = x.size(0), H = options.heads(), dh = options.dim() / H;
+  const auto q = query(x).view({B, x.size(1), H, dh}).transpose(1, 2);  // [B, H, Lq, dh]
+  const auto k = key(kv).view({B, kv.size(1), H, dh}).transpose(1, 2);  // [B, H, Lk, dh]
+  return torch::softmax(torch::matmul(q, k.transpose(-2, -1)) / std::sqrt(double(dh)), -1);
+}
+
 MlpImpl::MlpImpl(int64_t dim, int64_t hidden) {
   fc1 = register_module("fc1", torch::nn::Linear(dim, hidden));
   fc2 = register_module("fc2", torch::nn::Linear(hidden, dim));

@@ -41,6 +41,9 @@ class AttentionImpl : public torch::nn::Module, public AttentionUser {
  public:
   explicit AttentionImpl(const AttentionOptions& o);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& kv);
+  /// The attention weights softmax(q k^T / sqrt(dh)) [B, H, Lq, Lk] of forward(x, kv), written
+  /// out (evaluation: where the queries look; forward never materialises them when fused).
+  torch::Tensor Weights(const torch::Tensor& x, const torch::Tensor& kv);
   AttentionOptions options;
   torch::nn::Linear query{nullptr}, key{nullptr}, value{nullptr}, out{nullptr};
 };

@@ -62,9 +62,10 @@ SpaceTimeBlockImpl::SpaceTimeBlockImpl(int64_t width, int64_t heads, bool tempor
   mlp = register_module("mlp", Mlp(width, 4 * width));
 }
 
-torch::Tensor SpaceTimeBlockImpl::forward(torch::Tensor x) {
+torch::Tensor SpaceTimeBlockImpl::forward(torch::Tensor x, torch::Tensor* spatial_weights) {
   const int64_t B = x.size(0), T = x.size(1), S = x.size(2), W = x.size(3);
   auto s = norm1(x.reshape({B * T, S, W}));
+  if (spatial_weights) *spatial_weights = spatial->Weights(s, s);
   x = x + spatial(s, s).reshape({B, T, S, W});
   if (!temporal.is_empty()) {
     GDLAM_ASSERT(T == 2, "the temporal attention here is written for pairs, not {} frames", T);

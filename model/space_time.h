@@ -16,7 +16,8 @@ namespace gdlam::model {
 class SpaceTimeBlockImpl : public torch::nn::Module {
  public:
   SpaceTimeBlockImpl(int64_t width, int64_t heads, bool temporal, bool causal = true);
-  torch::Tensor forward(torch::Tensor x);
+  /// `spatial_weights` (optional): receives the spatial attention's weights [B * T, H, S, S].
+  torch::Tensor forward(torch::Tensor x, torch::Tensor* spatial_weights = nullptr);
   torch::nn::LayerNorm norm1{nullptr}, norm2{nullptr}, norm3{nullptr};
   Attention spatial{nullptr}, temporal{nullptr};
   Mlp mlp{nullptr};

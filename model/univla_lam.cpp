@@ -39,12 +39,26 @@ torch::Tensor UnivlaLamImpl::EncodeContinuous(const torch::Tensor& u_t, const to
   return to_codebook(x.select(1, 1).narrow(1, 0, Q));  // the second frame's queries: the change
 }
 
-torch::Tensor UnivlaLamImpl::Decode(const torch::Tensor& u_t, const torch::Tensor& z_q) {
+torch::Tensor UnivlaLamImpl::Decode(const torch::Tensor& u_t, const torch::Tensor& z_q, torch::Tensor* code_mass) {
   const int64_t Q = z_q.size(1), P = u_t.size(1);
   auto x = torch::cat({action_up(z_q), patch_up(u_t)}, 1).unsqueeze(1);  // [B, 1, Q + P, W]
   x = dec_in->forward(x) + pos;
-  for (const auto& b : *dec_blocks) x = b->as<SpaceTimeBlock>()->forward(x);
+  torch::Tensor w, mass;
+  for (const auto& b : *dec_blocks) {
+    x = b->as<SpaceTimeBlock>()->forward(x, code_mass ? &w : nullptr);
+    if (code_mass) {  // [B, H, Q + P, Q + P]: the current tokens' rows, the action tokens' columns
+      const auto m = w.narrow(2, Q, P).narrow(3, 0, Q).sum(-1).mean(1);  // [B, P]
+      mass = mass.defined() ? mass + m : m;
+    }
+  }
+  if (code_mass) *code_mass = mass.defined() ? mass / double(dec_blocks->size()) : torch::zeros({u_t.size(0), P}, u_t.options());
   return dec_out(x.squeeze(1).narrow(1, Q, P));
+}
+
+torch::Tensor UnivlaLamImpl::CodeAttention(const torch::Tensor& u_t, const torch::Tensor& code) {
+  torch::Tensor mass;
+  Decode(u_t, code.reshape({code.size(0), code.size(1) * code.size(2), code.size(3)}), &mass);
+  return mass;
 }
 
 PairEncoding UnivlaLamImpl::EncodePair(const torch::Tensor& x_t, const torch::Tensor& x_t1) {

@@ -34,6 +34,9 @@ class UnivlaLamImpl : public LatentActionModel {
   torch::Tensor Reencode(const torch::Tensor& u_t, const torch::Tensor& future) override;
   torch::Tensor ProjectCode(const torch::Tensor& code) override;  // the nearest codebook vectors
   torch::Tensor Gates(const torch::Tensor&, const torch::Tensor&) override { return {}; }  // none
+  /// The decoder's self-attention mass from each current token onto the action tokens.
+  torch::Tensor CodeAttention(const torch::Tensor& u_t, const torch::Tensor& code) override;
+  bool has_code_attention() const override { return true; }
   torch::Tensor TokenizerSpace(const torch::Tensor& predicted) override { return predicted; }
   TrainOutputs TrainForward(const TrainInputs& in) override;
   /// Every vq.restart_every steps: codes no token of the step's global batch chose restart.
@@ -41,8 +44,9 @@ class UnivlaLamImpl : public LatentActionModel {
 
   /// The encoder's continuous code [B, Q, C] of the token pair (before quantisation).
   torch::Tensor EncodeContinuous(const torch::Tensor& u_t, const torch::Tensor& u_t1);
-  /// The predicted next tokens [B, P, D] of u_t [B, P, D] under quantised tokens z_q [B, Q, C].
-  torch::Tensor Decode(const torch::Tensor& u_t, const torch::Tensor& z_q);
+  /// The predicted next tokens [B, P, D] of u_t [B, P, D] under quantised tokens z_q [B, Q, C];
+  /// `code_mass` (optional) receives CodeAttention's map [B, P].
+  torch::Tensor Decode(const torch::Tensor& u_t, const torch::Tensor& z_q, torch::Tensor* code_mass = nullptr);
 
   pb::Config cfg_;
   TokenizerArch arch_;

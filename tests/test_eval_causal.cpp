@@ -147,6 +147,36 @@ TEST(CausalLayout, MonolithicCodeIsSplitIntoHalves) {
   EXPECT_THROW(SubjectCode(torch::zeros({1, 1, 1, 3})), UserError);
 }
 
+// Appendix H: a monolithic baseline whose decoder attends to the code gets the two halves of
+// the token grid, each weighted by that attention map; one whose decoder adds the code to every
+// token, the plain halves; GDLAM with groups, its own gates.
+TEST(CausalLayout, MonolithicGatesAreHalvesOfTheDecodersAttentionToTheCode) {
+  torch::manual_seed(14);
+  const std::string smoke = std::string(GDLAM_SOURCE_DIR) + "/configs/smoke.pbtxt";
+  auto lapa = model::BuildModel(config::Load(smoke, {"model.family=LAPA", "model.lapa.width=32",
+      "model.lapa.spatial_depth=1", "model.lapa.temporal_depth=1", "model.lapa.decoder_depth=1",
+      "model.lapa.num_heads=2", "model.lapa.patch_size=8", "model.lapa.codebook_size=4", "model.lapa.code_dim=8"}));
+  lapa->eval();
+  torch::NoGradGuard g;
+  const auto p = lapa->EncodePair(torch::rand({2, 3, 64, 64}), torch::rand({2, 3, 64, 64}));
+  const auto subject = ModelSubject(*lapa, p.frame);
+  EXPECT_EQ(GateKind(*lapa), "half split of the decoder's attention to the code");
+  const auto gates = subject.gates(SubjectCode(p.code));  // [B, 2, P]
+  const auto mass = lapa->CodeAttention(p.frame, p.code);   // [B, P]
+  ASSERT_EQ(gates.sizes(), (std::vector<int64_t>{2, 2, 64}));
+  for (int64_t t = 0; t < 64; ++t) {
+    const bool left = t % 8 < 4;  // row-major 8 x 8 grid: columns 0-3 are the left half
+    EXPECT_EQ(gates[1][left ? 0 : 1][t].item<float>(), mass[1][t].item<float>()) << t;
+    EXPECT_EQ(gates[1][left ? 1 : 0][t].item<float>(), 0.f) << t;
+  }
+  auto moto = model::BuildModel(config::Load(smoke, {"model.family=MOTO", "model.moto.width=32",
+      "model.moto.encoder_depth=1", "model.moto.decoder_width=32", "model.moto.decoder_depth=1", "model.moto.num_heads=2",
+      "model.moto.patch_size=16", "model.moto.vq.codebook_size=8", "model.moto.vq.code_dim=4"}));
+  EXPECT_EQ(GateKind(*moto), "fixed half split");
+  auto gdlam = model::BuildModel(config::Load(smoke));
+  EXPECT_EQ(GateKind(*gdlam), "model");
+}
+
 TEST(CausalLayout, GroupStdIsTheRootMeanUnitVariance) {
   // Group 0 units: {0, 2} and {0, 4} -> variances 1 and 4 -> sqrt(2.5).
   auto codes = torch::tensor({0.f, 0.f, 2.f, 4.f}).view({2, 1, 2});

@@ -237,9 +237,10 @@ TEST(Dreamdojo, TemporalAttentionSeesBothFrames) {
   SpaceTimeBlock block(16, 2, true, /*causal=*/false);
   auto x = torch::randn({1, 2, 3, 16});
   auto y = x.clone();
-  y.select(1, 1).add_(1.0);
+  // Not a constant shift: the block's layer norms remove it before either attention sees it.
+  y.select(1, 1).add_(torch::randn({1, 3, 16}));
   torch::NoGradGuard g;
-  EXPECT_FALSE(torch::allclose(block(x).select(1, 0), block(y).select(1, 0)));
+  EXPECT_FALSE(torch::allclose(block(x).select(1, 0), block(y).select(1, 0), 1e-3, 1e-3));
 }
 
 TEST(Dreamdojo, ObjectiveIsPixelMsePlusBetaKlOnHandValues) {
@@ -511,6 +512,66 @@ TEST(Lapa, TheLatentIsADifferenceTheDecoderQueriesAreStopGradientAndTheCodeIsQua
   EXPECT_FALSE(m->variational());
   ASSERT_EQ(m->StepState().size(), 1u);
   EXPECT_EQ(m->StepState()[0].first, "vq.uses");
+}
+
+// Attention::Weights are the weights forward applies: out(weights @ values) is forward's output.
+TEST(Families, AttentionWeightsAreTheOnesForwardApplies) {
+  torch::manual_seed(12);
+  Attention a(AttentionOptions(8, 2));
+  const auto x = torch::randn({2, 3, 8}), kv = torch::randn({2, 5, 8});
+  torch::NoGradGuard g;
+  const auto w = a->Weights(x, kv);  // [B, H, Lq, Lk]
+  ASSERT_EQ(w.sizes(), (std::vector<int64_t>{2, 2, 3, 5}));
+  EXPECT_TRUE(torch::allclose(w.sum(-1), torch::ones({2, 2, 3}), 1e-6, 1e-6));
+  const auto v = a->value(kv).view({2, 5, 2, 4}).transpose(1, 2);  // [B, H, Lk, dh]
+  const auto o = torch::matmul(w, v).transpose(1, 2).reshape({2, 3, 8});
+  EXPECT_TRUE(torch::allclose(a->out(o), a->forward(x, kv), 1e-5, 1e-5));
+}
+
+// Appendix H's gate of a monolithic baseline: where the decoder attends to the code. UniVLA's
+// current tokens and LAPA's patch queries each put a mass in (0, 1) on the action tokens (the
+// rest goes to the current tokens or the null tokens); asking for it changes no prediction.
+// Decoders that add the code to every token (Moto, DreamDojo) and GDLAM have no such map.
+TEST(Families, TheDecodersAttentionToTheCodeLeavesThePredictionAsItIs) {
+  torch::manual_seed(13);
+  const auto x = torch::rand({2, 3, 64, 64}), x1 = torch::rand({2, 3, 64, 64});
+  for (const auto& cfg : {UnivlaSmoke(), LapaSmoke({"model.lapa.decoder_depth=2"})}) {
+    auto m = BuildModel(cfg);
+    m->eval();
+    torch::NoGradGuard g;
+    const auto p = m->EncodePair(x, x1);
+    const auto before = m->PredictNext(p.frame, p.code);
+    ASSERT_TRUE(m->has_code_attention()) << m->family();
+    const auto mass = m->CodeAttention(p.frame, p.code);
+    ASSERT_EQ(mass.sizes(), (std::vector<int64_t>{2, m->grid() * m->grid()})) << m->family();
+    EXPECT_GT(mass.min().item<double>(), 0) << m->family();
+    EXPECT_LT(mass.max().item<double>(), 1) << m->family();
+    EXPECT_TRUE(torch::equal(m->PredictNext(p.frame, p.code), before)) << m->family();
+  }
+  // LAPA with one decoder block: the map is that block's cross-attention mass on the 4 action
+  // tokens of its 6 context tokens (2 null), by hand from the block's own parts.
+  auto m = BuildModel(LapaSmoke());
+  auto& l = dynamic_cast<LapaLamImpl&>(*m);
+  m->eval();
+  torch::NoGradGuard g;
+  const auto p = m->EncodePair(x, x1);
+  const auto z = p.code.reshape({2, 4, 8});
+  auto* block = l.decoder[0]->as<LapaBlock>();
+  const auto actions = l.project_out(z.contiguous().reshape({2, 8, 4}).transpose(1, 2));
+  auto h = (l.patch_embed->forward(p.frame) + l.pos).unsqueeze(1);  // [B, 1, P, W]
+  auto gpe = h.permute({0, 3, 1, 2}).reshape({2, 32, 1, 8, 8});
+  gpe = block->peg(torch::nn::functional::pad(gpe, torch::nn::functional::PadFuncOptions({1, 1, 1, 1, 2, 0})));
+  h = h + gpe.reshape({2, 32, 1, 64}).permute({0, 2, 3, 1});
+  const auto s = block->norm1(h).reshape({2, 64, 32});
+  h = h + block->self(s, s).reshape({2, 1, 64, 32});
+  const auto ctx = torch::cat({block->norm_context(actions), block->null_context.unsqueeze(0).expand({2, 2, 32})}, 1);
+  const auto w = block->cross->Weights(block->norm2(h).reshape({2, 64, 32}), ctx);  // [B, H, P, 6]
+  EXPECT_TRUE(torch::allclose(m->CodeAttention(p.frame, p.code), w.narrow(3, 0, 4).sum(-1).mean(1), 1e-6, 1e-6));
+  for (const auto& cfg : {MotoSmoke(), DreamdojoSmoke(), Smoke()}) {
+    auto other = BuildModel(cfg);
+    EXPECT_FALSE(other->has_code_attention()) << other->family();
+    EXPECT_FALSE(other->CodeAttention(torch::zeros({1}), torch::zeros({1})).defined()) << other->family();
+  }
 }
 
 TEST(Lapa, AfterStepCountsUsesAndReplacesDeadCodesAtStep10) {
