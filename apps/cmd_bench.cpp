@@ -34,7 +34,11 @@ void AddBench(CLI::App* app) {
   auto json = std::make_shared<std::string>();
   auto profile = std::make_shared<int>(0);
   auto shapes = std::make_shared<bool>(false);
+  auto device = std::make_shared<std::string>("cpu"), precision = std::make_shared<std::string>("fp32");
   args->Add(step, true);
+  step->add_option("--device", *device, "where the step runs: cpu, cuda or cuda:N")->capture_default_str();
+  step->add_option("--precision", *precision, "the forward's precision (train.precision): fp32 or bf16")
+      ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
   step->add_option("--profile", *profile, "also profile one step of the first mode: the top K operators by self time");
   step->add_option("--batch", *batch, "pairs per step (one worker's batch)")->check(CLI::PositiveNumber)->capture_default_str();
   step->add_option("--steps", *steps, "timed steps per mode (after one untimed)")->check(CLI::PositiveNumber)->capture_default_str();
@@ -45,15 +49,17 @@ void AddBench(CLI::App* app) {
   step->callback([=] {
     const pb::Config cfg = args->Load();
     const int t = *threads > 0 ? *threads : int(std::max(1u, std::thread::hardware_concurrency()));
-    const auto r = bench::RunStepBench(cfg, args->path, *batch, *steps, t, *modes, *profile > 0, *shapes);
+    const auto r = bench::RunStepBench(cfg, args->path, *batch, *steps, t, *modes, *profile > 0, *shapes, *device,
+                                       *precision == "bf16" ? pb::TrainConfig::BF16 : pb::TrainConfig::FP32);
     std::fputs(r.Table().c_str(), stdout);
     if (*profile > 0) std::fputs(r.ProfileTable(size_t(*profile)).c_str(), stdout);
     if (!json->empty()) {
       nlohmann::json j;
       j["config"] = r.config, j["batch"] = r.batch, j["threads"] = r.threads, j["matmul_gflops"] = r.matmul_gflops;
+      j["device"] = r.device, j["precision"] = r.precision;
       for (const auto& m : r.modes)
-        j["modes"][m.name] = {{"step_s", m.step_s}, {"gflop", m.gflop}, {"gflops", m.gflops}, {"mfu", m.mfu},
-                              {"peak_mb", m.peak_mb}, {"loss", m.loss}};
+        j["modes"][m.name] = {{"step_s", m.step_s}, {"forward_s", m.forward_s}, {"pairs_s", m.pairs_s}, {"gflop", m.gflop}, {"gflops", m.gflops},
+                              {"mfu", m.mfu}, {"peak_mb", m.peak_mb}, {"loss", m.loss}};
       if (r.has_cache_pair()) j["cache_speedup"] = r.cache_speedup(), j["cache_predicted"] = r.cache_predicted();
       WriteFileAtomic(*json, j.dump(2) + "\n");
     }

@@ -78,8 +78,10 @@ void AddPrecompute(CLI::App* app) {
       ->required();
   cmd->add_flag("--float32", *float32, "store float32 tokens (default float16, half the bytes)");
   cmd->add_option("--batch", *batch, "frames per tokenizer call")->check(CLI::PositiveNumber)->capture_default_str();
-  auto device = std::make_shared<std::string>("auto");
+  auto device = std::make_shared<std::string>("auto"), precision = std::make_shared<std::string>("fp32");
   cmd->add_option("--device", *device, "auto (a GPU where there is one), cpu, cuda or cuda:N")->capture_default_str();
+  cmd->add_option("--precision", *precision, "the tokenizer's arithmetic: fp32, or bf16 (autocast; tokens within bf16 "
+                  "rounding of fp32's)")->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
   cmd->callback([=] {
     pb::Config cfg = args->Load(*weights);
     if (!data->empty()) cfg.mutable_data()->set_path(*data);
@@ -91,7 +93,8 @@ void AddPrecompute(CLI::App* app) {
       torch::manual_seed(int64_t(cfg.train().seed()));  // the tokenizer the trainer builds (worker/trainer.cpp)
       auto m = model::BuildModel(cfg, *weights);  // built on the CPU, then moved: the same weights on any device
       m->to(dev);
-      s = worker::Precompute(*m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size});
+      s = worker::Precompute(*m, cfg, *store, {*out, *float32, *batch, ranks.rank, ranks.size,
+                                               *precision == "bf16" ? pb::TrainConfig::BF16 : pb::TrainConfig::FP32});
     } catch (const UserError& e) {
       if (ranks.mpi && ranks.size > 1) {  // the others may wait in the gather below
         std::fprintf(stderr, "gdlam: error: %s\n", e.what());

@@ -6,7 +6,9 @@
 #include <chrono>
 
 #include "common/error.h"       // GDLAM_CHECK
+#include "model/device.h"       // ParseDeviceFlag, MemoryOf, ResetPeakMemory, Synchronize
 #include "model/gdlam_model.h"  // GdlamModel
+#include "model/precision.h"    // AutocastScope
 #include "model/profile.h"      // FlopCounter, MemoryCounter
 #include "worker/adamw.h"       // AdamW
 
@@ -17,31 +19,40 @@ using Clock = std::chrono::steady_clock;
 double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 }  // namespace
 
-double MatmulGflops() {
-  const int64_t n = 1024;
-  auto a = torch::randn({n, n}), b = torch::randn({n, n});
+namespace {
+// The n^2 matmul rate of `dtype` on `device` (best of 5 rounds of 3), GFLOP/s.
+double MatmulGflopsOn(torch::Device device, torch::ScalarType dtype, int64_t n) {
+  const auto o = torch::TensorOptions().device(device).dtype(dtype);
+  auto a = torch::randn({n, n}, o), b = torch::randn({n, n}, o);
   for (int i = 0; i < 2; ++i) torch::mm(a, b);
+  model::Synchronize(device);
   double best = 1e30;
   for (int rep = 0; rep < 5; ++rep) {
     const auto t0 = Clock::now();
     for (int i = 0; i < 3; ++i) torch::mm(a, b);
+    model::Synchronize(device);
     best = std::min(best, Since(t0) / 3);
   }
   return 2.0 * double(n * n * n) / best / 1e9;
 }
+}  // namespace
+
+double MatmulGflops() { return MatmulGflopsOn(torch::kCPU, torch::kFloat, 1024); }
 
 bool StepBench::has_cache_pair() const { return modes.size() > 1 && modes[0].name == "pixels" && modes[1].name == "cache"; }
 double StepBench::cache_speedup() const { return has_cache_pair() ? modes[0].step_s / modes[1].step_s : 0; }
 double StepBench::cache_predicted() const { return has_cache_pair() ? modes[0].gflop / modes[1].gflop : 0; }
 
 std::string StepBench::Table() const {
-  std::string s = fmt::format("bench step {}: batch {} pair(s), {} thread(s), best of {} steps; matmul 1024^2 {:.1f} GFLOP/s\n",
-                              config, batch, threads, steps, matmul_gflops);
-  s += fmt::format("  {:<11} {:>9} {:>10} {:>9} {:>6} {:>11} {:>10}\n", "mode", "step (s)", "GFLOP", "GFLOP/s", "MFU",
-                   "peak (MB)", "loss");
+  const bool cpu = device == "cpu";
+  std::string s = fmt::format("bench step {}: batch {} pair(s) on {} in {}, {} thread(s), best of {} steps; matmul {} {:.1f} GFLOP/s\n",
+                              config, batch, device, precision, threads, steps, cpu ? "1024^2 fp32" : "8192^2 " + precision,
+                              matmul_gflops);
+  s += fmt::format("  {:<11} {:>9} {:>11} {:>8} {:>10} {:>9} {:>6} {:>11} {:>10}\n", "mode", "step (s)", "forward (s)",
+                   "pairs/s", "GFLOP", "GFLOP/s", "MFU", "peak (MB)", "loss");
   for (const auto& m : modes)
-    s += fmt::format("  {:<11} {:>9.3f} {:>10.2f} {:>9.1f} {:>6.3f} {:>11.0f} {:>10.6f}\n", m.name, m.step_s, m.gflop,
-                     m.gflops, m.mfu, m.peak_mb, m.loss);
+    s += fmt::format("  {:<11} {:>9.4f} {:>11.4f} {:>8.1f} {:>10.2f} {:>9.1f} {:>6.3f} {:>11.0f} {:>10.6f}\n", m.name,
+                     m.step_s, m.forward_s, m.pairs_s, m.gflop, m.gflops, m.mfu, m.peak_mb, m.loss);
   if (has_cache_pair())
     s += fmt::format("  cache speedup {:.2f}x; the counted FLOPs predict {:.2f}x; measured / predicted {:.2f}\n",
                      cache_speedup(), cache_predicted(), cache_speedup() / cache_predicted());
@@ -63,15 +74,20 @@ std::string StepBench::ProfileTable(size_t top) const {
 }
 
 StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int batch, int steps, int threads,
-                       const std::vector<std::string>& modes, bool profile, bool profile_shapes) {
+                       const std::vector<std::string>& modes, bool profile, bool profile_shapes,
+                       const std::string& device_flag, pb::TrainConfig::Precision precision) {
   model::MemoryCounter::Install();
   torch::set_num_threads(threads);
+  const torch::Device dev = model::ParseDeviceFlag(device_flag);
+  model::ApplyNumerics(cfg_in.train());  // train.tf32 as configured (off by default)
+  const bool bf16 = precision == pb::TrainConfig::BF16;
   StepBench r;
   r.config = name, r.batch = batch, r.threads = threads, r.steps = steps;
-  r.matmul_gflops = MatmulGflops();
+  r.device = dev.str(), r.precision = bf16 ? "bf16" : "fp32";
+  r.matmul_gflops = dev.is_cpu() ? MatmulGflops() : MatmulGflopsOn(dev, bf16 ? torch::kBFloat16 : torch::kFloat, 8192);
   const int64_t B = batch, S = cfg_in.data().image_size();
   torch::manual_seed(1);
-  const auto x_t = torch::rand({B, 3, S, S}) * 2 - 1, x_t1 = torch::rand({B, 3, S, S}) * 2 - 1;
+  const auto x_t = (torch::rand({B, 3, S, S}) * 2 - 1).to(dev), x_t1 = (torch::rand({B, 3, S, S}) * 2 - 1).to(dev);
   model::LossWeights w;  // the schedules' end values (configs/paper.pbtxt)
   w.beta_kl = 1e-3, w.lambda_mx = 0.1, w.lambda_gs = 0.05, w.lambda_ge = 0.05, w.lambda_orth = 0.1;
   struct Plan {
@@ -89,6 +105,7 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
     cfg.mutable_train()->set_activation_checkpointing(plan.ckpt);
     torch::manual_seed(int64_t(cfg.train().seed()));  // the same weights in every mode
     model::GdlamModel m(cfg);
+    m->to(dev);
     m->train();
     std::vector<std::pair<std::string, torch::Tensor>> params;
     for (auto& item : m->named_parameters())
@@ -101,35 +118,48 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
     }
     const auto noise_gen = [&] {
       torch::manual_seed(7);  // the same noise every step and mode
-      return model::StepNoise{torch::randn({B, cfg.model().num_groups(), cfg.model().tokens_per_group(), cfg.model().latent_dim()}),
-                              torch::rand({B}), {}};
+      auto eps = torch::randn({B, cfg.model().num_groups(), cfg.model().tokens_per_group(), cfg.model().latent_dim()});
+      auto u = torch::rand({B});
+      return model::StepNoise{eps.to(dev), u.to(dev), {}};
     };
-    double loss = 0;
+    double loss = 0, forward_s = 0;
     const auto step = [&] {
       for (auto& [n, p] : params)
         if (p.grad().defined()) p.mutable_grad().zero_();
-      auto out = m->Forward(x_t, x_t1, w, 0.1, noise_gen(), u_t, u_t1);
+      model::StepOutputs out;
+      const auto noise = noise_gen();
+      model::Synchronize(dev);
+      const auto t0 = Clock::now();
+      {
+        model::AutocastScope autocast(dev, precision);
+        out = m->Forward(x_t, x_t1, w, 0.1, noise, u_t, u_t1);
+      }
+      model::Synchronize(dev);
+      forward_s = Since(t0);
       out.loss.total.backward();
       loss = out.loss.total.item<double>();
       opt.Step(1e-4);
+      model::Synchronize(dev);  // the step ends when the device has finished it
     };
     StepMode mode;
     mode.name = plan.name;
     step();  // warm-up: allocates the gradients, so the peak below is the step's working memory
     {
       model::MemoryCounter::ResetPeak();
-      const int64_t before = model::MemoryCounter::current();
+      const int64_t before = dev.is_cpu() ? model::MemoryCounter::current() : int64_t(model::ResetPeakMemory(dev));
       model::FlopCounter counter;
       step();
       mode.gflop = counter.flops() / 1e9;
-      mode.peak_mb = double(model::MemoryCounter::peak() - before) / 1e6;
+      const int64_t peak = dev.is_cpu() ? model::MemoryCounter::peak() : int64_t(model::MemoryOf(dev).peak_bytes);
+      mode.peak_mb = double(peak - before) / 1e6;
       mode.loss = loss;
     }
-    mode.step_s = 1e30;
+    mode.step_s = mode.forward_s = 1e30;
     for (int i = 0; i < steps; ++i) {
       const auto t0 = Clock::now();
       step();
       mode.step_s = std::min(mode.step_s, Since(t0));
+      mode.forward_s = std::min(mode.forward_s, forward_s);
     }
     if (profile && r.modes.empty()) {
       model::OpProfiler prof(profile_shapes);
@@ -139,6 +169,7 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
       r.profile = prof.rows();
     }
     mode.gflops = mode.gflop / mode.step_s;
+    mode.pairs_s = double(B) / mode.step_s;
     mode.mfu = mode.gflops / r.matmul_gflops;
     r.modes.push_back(mode);
   }

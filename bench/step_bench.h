@@ -1,8 +1,10 @@
 // The training step of a config measured in one process (issue 11, `gdlam bench step`): forward
 // + backward + AdamW at a given batch, with the tokenizer run on the frames ("pixels") and with
 // its tokens given as the feature cache would ("cache"), and optionally with activation
-// checkpointing. Per mode: best step time, FLOPs counted by the operator observer, GFLOP/s, MFU
-// against the 1024^2 matmul of the same run and threads, and peak memory above the model.
+// checkpointing. Per mode: best step time, pairs/s, FLOPs counted by the operator observer,
+// GFLOP/s, MFU against the matmul of the same run, device and precision (1024^2 float32 on the
+// CPU; 8192^2 in the step's precision on a GPU), and peak memory above the model (the CPU
+// allocator's, or the CUDA caching allocator's). On a GPU the step ends when the device is done.
 #pragma once
 
 #include <string>
@@ -22,10 +24,13 @@ struct StepMode {
   double peak_mb = 0;     // peak CPU-allocator bytes during a step, above the bytes live before it
                           // (weights, gradients, moments): activations and temporaries
   double loss = 0;        // the second step's total loss (the modes compute the same)
+  double pairs_s = 0;     // batch / step_s
+  double forward_s = 0;   // best forward alone (losses included) among the timed steps
 };
 
 struct StepBench {
   std::string config;
+  std::string device = "cpu", precision = "fp32";
   int batch = 0, threads = 0, steps = 0;
   double matmul_gflops = 0;
   std::vector<StepMode> modes;
@@ -44,8 +49,10 @@ struct StepBench {
 /// "pixels", "cache", "cache+ckpt" (the cache with train.activation_checkpointing), in order.
 /// profile: one more step of the first mode under the OpProfiler (by operator, or by operator
 /// and input shapes).
+/// device: a --device flag (model/device.h); precision: train.precision for the forward.
 StepBench RunStepBench(const pb::Config& cfg, const std::string& name, int batch, int steps, int threads,
-                       const std::vector<std::string>& modes, bool profile = false, bool profile_shapes = false);
+                       const std::vector<std::string>& modes, bool profile = false, bool profile_shapes = false,
+                       const std::string& device = "cpu", pb::TrainConfig::Precision precision = pb::TrainConfig::FP32);
 
 /// The 1024^2 float matmul rate on the current threads (best of 5), GFLOP/s.
 double MatmulGflops();

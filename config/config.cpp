@@ -250,6 +250,9 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
   GDLAM_CHECK(m.family() == pb::ModelConfig::GDLAM || c.train().oracle_code() == pb::TrainConfig::OFF,
               "{}: train.oracle_code replaces GDLAM's code; model.family = {} has none to replace",
               Origin(o, "train.oracle_code"), pb::ModelConfig::Family_Name(m.family()));
+  GDLAM_CHECK(!(c.train().tf32() && c.train().deterministic()),
+              "{}: train.tf32 = true with train.deterministic = true: deterministic runs keep TF32 off; drop one",
+              Origin(o, "train.tf32"));
   const auto& l = c.loss();
   for (const auto* name : {"beta_kl", "lambda_mx", "lambda_gs", "lambda_ge", "lambda_orth"}) {
     const auto* f = l.GetDescriptor()->FindFieldByName(name);

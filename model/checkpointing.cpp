@@ -1,6 +1,7 @@
 #include "model/checkpointing.h"
 
-#include "common/error.h"  // GDLAM_ASSERT
+#include "common/error.h"      // GDLAM_ASSERT
+#include "model/precision.h"  // AutocastState, AutocastScope
 
 namespace gdlam::model {
 
@@ -22,6 +23,10 @@ struct CheckpointFunction : public torch::autograd::Function<CheckpointFunction>
     c10::List<bool> needs;
     for (const auto& t : inputs) needs.push_back(t.requires_grad());
     ctx->saved_data["needs"] = needs;
+    // The recomputation runs under the forward's autocast (train.precision), not backward's.
+    const auto ac = AutocastState::Current();
+    ctx->saved_data["autocast"] = c10::List<bool>({ac.cpu, ac.cuda});
+    ctx->saved_data["autocast_dtype"] = c10::List<int64_t>({int64_t(ac.cpu_dtype), int64_t(ac.cuda_dtype)});
     ctx->save_for_backward(inputs);
     return {(*fn)(inputs)};  // custom-function forward runs without grad: no activations kept
   }
@@ -32,9 +37,14 @@ struct CheckpointFunction : public torch::autograd::Function<CheckpointFunction>
     const auto saved = ctx->get_saved_variables();
     std::vector<torch::Tensor> in;
     for (size_t i = 0; i < needs.size(); ++i) in.push_back(saved[i].detach().requires_grad_(needs.get(i)));
+    const auto on_off = ctx->saved_data["autocast"].toBoolList();
+    const auto dtypes = ctx->saved_data["autocast_dtype"].toIntList();
+    const AutocastState forward_state{on_off.get(0), on_off.get(1), at::ScalarType(dtypes.get(0)),
+                                      at::ScalarType(dtypes.get(1))};
     torch::Tensor out;
     {
       torch::AutoGradMode on(true);
+      AutocastScope as_in_forward(forward_state);
       out = (*fn)(in);
     }
     torch::autograd::backward({out}, {grad_out[0]});  // parameters' .grad accumulate here

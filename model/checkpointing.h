@@ -1,7 +1,8 @@
 // Activation checkpointing (issue 11, train.activation_checkpointing): a block runs without
 // keeping its intermediate activations; backward runs it again with gradients on and
 // back-propagates through the recomputation (re-entrant, as PyTorch's reentrant checkpoint).
-// Costs one more forward of the block; keeps only its inputs.
+// Costs one more forward of the block; keeps only its inputs. The recomputation runs under the
+// autocast state of the forward (train.precision), so it computes the same values.
 #pragma once
 
 #include <torch/torch.h>

@@ -7,8 +7,12 @@
 
 #ifdef GDLAM_WITH_CUDA
 #include <ATen/cuda/CUDAEvent.h>  // at::cuda::CUDAEvent
+#include <c10/cuda/CUDACachingAllocator.h>  // getDeviceStats
 #include <c10/cuda/CUDAFunctions.h>  // c10::cuda::set_device
+#include <cuda_runtime_api.h>        // cudaMemGetInfo
 #endif
+
+#include <fmt/format.h>
 
 #include "common/error.h"  // GDLAM_CHECK, UserError
 
@@ -67,6 +71,57 @@ torch::Device ParseDeviceFlag(const std::string& flag, int local_rank) {
 torch::Device DeviceOf(const torch::nn::Module& m) {
   const auto params = m.parameters();
   return params.empty() ? torch::Device(torch::kCPU) : params.front().device();
+}
+
+DeviceMemory MemoryOf(torch::Device device) {
+  DeviceMemory m;
+#ifdef GDLAM_WITH_CUDA
+  if (device.is_cuda()) {
+    namespace alloc = c10::cuda::CUDACachingAllocator;
+    const auto stats = alloc::getDeviceStats(device.index());
+    m.peak_bytes = size_t(stats.allocated_bytes[size_t(c10::CachingAllocator::StatType::AGGREGATE)].peak);
+    size_t free = 0, total = 0;
+    if (cudaMemGetInfo(&free, &total) == cudaSuccess) m.total_bytes = total;
+  }
+#else
+  (void)device;
+#endif
+  return m;
+}
+
+size_t ResetPeakMemory(torch::Device device) {
+#ifdef GDLAM_WITH_CUDA
+  if (device.is_cuda()) {
+    namespace alloc = c10::cuda::CUDACachingAllocator;
+    alloc::resetPeakStats(device.index());
+    return size_t(alloc::getDeviceStats(device.index()).allocated_bytes[size_t(c10::CachingAllocator::StatType::AGGREGATE)].current);
+  }
+#else
+  (void)device;
+#endif
+  return 0;
+}
+
+void Synchronize(torch::Device device) {
+#ifdef GDLAM_WITH_CUDA
+  if (device.is_cuda()) c10::cuda::device_synchronize();
+#else
+  (void)device;
+#endif
+}
+
+std::string OutOfMemoryMessage(torch::Device device, int64_t step, int64_t per_worker_batch, int64_t grad_accum,
+                               bool activation_checkpointing) {
+  const auto m = MemoryOf(device);
+  const auto gib = [](size_t b) { return double(b) / double(size_t(1) << 30); };
+  const std::string used = m.total_bytes ? fmt::format(": peak {:.2f} GiB allocated of the device's {:.2f} GiB", gib(m.peak_bytes),
+                                                       gib(m.total_bytes))
+                                         : std::string();
+  std::string advice = "lower train.batch_size";
+  if (per_worker_batch / grad_accum > 1) advice += ", raise train.grad_accum";
+  if (!activation_checkpointing) advice += ", or set train.activation_checkpointing = true";
+  return fmt::format("out of memory on {} at step {} with {} pairs per worker in {} micro-batch(es) of {}{}; {}",
+                     device.str(), step, per_worker_batch, grad_accum, per_worker_batch / grad_accum, used, advice);
 }
 
 struct StepTimer::Impl {

@@ -29,6 +29,23 @@ torch::Device ParseDeviceFlag(const std::string& flag, int local_rank = 0);
 /// Where a module computes: the device of its first parameter (the CPU when it has none).
 torch::Device DeviceOf(const torch::nn::Module& m);
 
+/// A GPU's memory as its caching allocator sees it: the peak bytes allocated since the process
+/// started and the device's total. Zeros on the CPU (the host has no such counter here).
+struct DeviceMemory {
+  size_t peak_bytes = 0, total_bytes = 0;
+};
+DeviceMemory MemoryOf(torch::Device device);
+/// Restarts the allocator's peak at what is allocated now, and returns that (0 on the CPU).
+size_t ResetPeakMemory(torch::Device device);
+/// Waits for the device's queued work (nothing to wait for on the CPU).
+void Synchronize(torch::Device device);
+
+/// The one line an out-of-memory error of a training step becomes: the device, the step, the
+/// per-worker batch (and its micro-batches), the peak and the limit where the device has them, and
+/// what to change.
+std::string OutOfMemoryMessage(torch::Device device, int64_t step, int64_t per_worker_batch, int64_t grad_accum,
+                               bool activation_checkpointing);
+
 /// Seconds between marks of one step. On the CPU, wall clock. On a GPU, events recorded on the
 /// current stream: Elapsed() synchronises with the last mark, so call it once per step, after
 /// the step's one host read has synchronised anyway.

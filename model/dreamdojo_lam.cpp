@@ -1,6 +1,7 @@
 #include "model/dreamdojo_lam.h"
 
 #include "common/error.h"  // GDLAM_CHECK
+#include "model/precision.h"  // Fp32
 
 namespace gdlam::model {
 
@@ -85,10 +86,11 @@ torch::Tensor DreamdojoLamImpl::TokenizerSpace(const torch::Tensor& predicted) {
 TrainOutputs DreamdojoLamImpl::TrainForward(const TrainInputs& in) {
   const int64_t p = cfg_.model().dreamdojo().patch_size(), B = in.x_t.size(0);
   const auto frame = Patchify(ToUnit(in.x_t), p), future = Patchify(ToUnit(in.x_t1), p);
-  const auto [mu, logvar] = Moments(frame, future);
+  const auto [mu_any, logvar_any] = Moments(frame, future);
+  const auto mu = Fp32(mu_any), logvar = Fp32(logvar_any);  // reparameterisation and KL in float32
   const auto eps = in.noise.eps.defined() ? in.noise.eps.reshape({B, -1}) : torch::randn_like(mu);
   const auto z = mu + eps * torch::exp(0.5 * logvar);  // reparameterised
-  const auto mse = (Decode(frame, z) - future).pow(2).mean();  // lam/model.py: mse_loss on [0, 1] frames
+  const auto mse = (Fp32(Decode(frame, z)) - future).pow(2).mean();  // lam/model.py: mse_loss on [0, 1] frames
   const auto kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(1)).mean();
   TrainOutputs r;
   r.total = mse + cfg_.model().dreamdojo().beta() * kl;

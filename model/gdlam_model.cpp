@@ -6,6 +6,7 @@
 #include <limits>
 
 #include "common/error.h"   // GDLAM_CHECK
+#include "model/precision.h"  // Fp32
 
 namespace gdlam::model {
 
@@ -91,6 +92,7 @@ GdlamModelImpl::GdlamModelImpl(const pb::Config& cfg, const std::string& weights
                                                                           .compete(p.gate_competition())
                                                                           .reads_tokens(p.gate_reads_tokens())
                                                                           .nonzero_init(m.ablation().nonzero_gate_init())
+                                                                          .matmul_upsample(cfg.train().deterministic())
                                                                           .uniform(m.ablation().uniform_gate()))));
   pixel_decoder = register_module("pixel_decoder", PixelDecoder(d, m.pixel_decoder().width(), G, arch_.patch));
   if (!m.pixel_decoder().lpips_weights().empty()) {
@@ -156,11 +158,11 @@ StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tenso
   auto& L = out.loss;
   L.latent_mse = LossLatentMse(out.prediction.z, target);
   L.latent_cos = LossLatentCos(out.prediction.z, target);
-  L.anchor = (pixel_decoder(e_t.c) - x_t).pow(2).mean();  // current frame from its own tokens
-  auto x_hat = pixel_decoder(out.prediction.z);           // decoded future frame
+  L.anchor = (Fp32(pixel_decoder(e_t.c)) - x_t).pow(2).mean();  // current frame from its own tokens
+  auto x_hat = Fp32(pixel_decoder(out.prediction.z));           // decoded future frame
   L.pixel_mse = (x_hat - x_t1).pow(2).mean();
   const bool imagenet = cfg_.data().normalize() == pb::DataConfig::IMAGENET;
-  L.pixel_lpips = has_lpips() ? lpips(ToSignedUnit(x_hat, imagenet), ToSignedUnit(x_t1, imagenet)).mean()
+  L.pixel_lpips = has_lpips() ? Fp32(lpips(ToSignedUnit(x_hat, imagenet), ToSignedUnit(x_t1, imagenet))).mean()
                               : torch::zeros({});
   L.rec = w.pixel_mse * L.pixel_mse + w.pixel_lpips * L.pixel_lpips + w.anchor * L.anchor + w.latent_mse * L.latent_mse +
           w.latent_cos * L.latent_cos;

@@ -4,6 +4,7 @@
 
 #include "common/error.h"        // GDLAM_CHECK
 #include "data/rng.h"            // SplitMix64
+#include "model/precision.h"     // Fp32
 #include "model/space_time.h"    // InProjection, Patchify, ToUnitPixels
 #include "model/vector_quantizer.h"  // UsageDiagnostics
 
@@ -156,7 +157,7 @@ TrainOutputs LapaLamImpl::TrainForward(const TrainInputs& in) {
   const auto z = Encode(frame, future);
   const auto v = in.noise.eps.defined() ? in.noise.eps.reshape(z.sizes()) : torch::randn_like(z);
   const auto s = vq(z, v);
-  const auto mse = (Decode(frame, s.q) - future).pow(2).mean();  // LAQ: mse_loss on [0, 1] frames
+  const auto mse = (Fp32(Decode(frame, s.q)) - future).pow(2).mean();  // LAQ: mse_loss on [0, 1] frames
   TrainOutputs r;
   r.total = mse;
   r.terms = {{"total", r.total}, {"pixel_mse", mse}};

@@ -1,12 +1,15 @@
 #include "model/losses.h"
 
+#include "model/precision.h"  // Fp32: every term in float32, whatever train.precision
+
 namespace gdlam::model {
 
 namespace {
-torch::Tensor Pooled(const torch::Tensor& a) { return a.mean(2); }  // [B, N, d]
+torch::Tensor Pooled(const torch::Tensor& a) { return Fp32(a).mean(2); }  // [B, N, d]
 }  // namespace
 
-torch::Tensor LossKlPerGroup(const torch::Tensor& mu, const torch::Tensor& logvar) {
+torch::Tensor LossKlPerGroup(const torch::Tensor& mu_in, const torch::Tensor& logvar_in) {
+  const auto mu = Fp32(mu_in), logvar = Fp32(logvar_in);
   // 0.5 * sum (mu^2 + sigma^2 - 1 - log sigma^2), per group, batch mean
   auto kl = 0.5 * (mu.pow(2) + logvar.exp() - 1 - logvar);  // [B, N, tau, d]
   return kl.sum({2, 3}).mean(0);
@@ -22,10 +25,10 @@ torch::Tensor LossMx(const torch::Tensor& a) {
 }
 
 torch::Tensor LossGs(const torch::Tensor& a) {
-  return a.abs().sum({2, 3}).mean(1).mean(0);  // 1/N sum_k ||a^(k)||_1
+  return Fp32(a).abs().sum({2, 3}).mean(1).mean(0);  // 1/N sum_k ||a^(k)||_1
 }
 
-torch::Tensor LossGe(const torch::Tensor& gates) { return gates.mean({1, 2}).mean(0); }
+torch::Tensor LossGe(const torch::Tensor& gates) { return Fp32(gates).mean({1, 2}).mean(0); }
 
 torch::Tensor LossOrth(const torch::Tensor& a, int64_t static_group) {
   const int64_t N = a.size(1);
@@ -39,12 +42,12 @@ torch::Tensor LossOrth(const torch::Tensor& a, int64_t static_group) {
 }
 
 torch::Tensor LossLatentMse(const torch::Tensor& pred, const torch::Tensor& target) {
-  return (pred - target.detach()).pow(2).mean();
+  return (Fp32(pred) - Fp32(target.detach())).pow(2).mean();
 }
 
 torch::Tensor LossLatentCos(const torch::Tensor& pred, const torch::Tensor& target) {
   auto cos = torch::nn::functional::cosine_similarity(
-      pred, target.detach(), torch::nn::functional::CosineSimilarityFuncOptions().dim(-1).eps(1e-8));
+      Fp32(pred), Fp32(target.detach()), torch::nn::functional::CosineSimilarityFuncOptions().dim(-1).eps(1e-8));
   return (1 - cos).mean();
 }
 

@@ -1,6 +1,7 @@
 #include "model/moto_lam.h"
 
 #include "common/error.h"  // GDLAM_CHECK
+#include "model/precision.h"  // Fp32
 
 namespace gdlam::model {
 
@@ -92,7 +93,7 @@ TrainOutputs MotoLamImpl::TrainForward(const TrainInputs& in) {
   const int64_t p = cfg_.model().moto().patch_size();
   const auto [u_t, u_t1] = PairTokens(*tokenizer, in.x_t, in.x_t1, in.u_t, in.u_t1);
   const auto q = vq(EncodeContinuous(u_t, u_t1));
-  const auto mse = (Decode(Patchify(in.x_t, p), q.z_q) - Patchify(in.x_t1, p)).pow(2).mean();  // recons_loss
+  const auto mse = (Fp32(Decode(Patchify(in.x_t, p), q.z_q)) - Patchify(in.x_t1, p)).pow(2).mean();  // recons_loss
   const auto& vc = cfg_.model().moto().vq();
   TrainOutputs r;
   // latent_motion_tokenizer.py: recons + commit_loss_w (1) x VectorQuantizer2's legacy loss, which

@@ -3,6 +3,7 @@
 #include <ATen/CPUGeneratorImpl.h>  // at::make_generator<at::CPUGeneratorImpl>
 
 #include "common/error.h"             // GDLAM_ASSERT
+#include "model/precision.h"         // Fp32
 #include "model/vector_quantizer.h"  // NearestCode
 
 namespace gdlam::model {
@@ -17,7 +18,8 @@ NoiseSubstitutionVqImpl::NoiseSubstitutionVqImpl(int64_t K, int64_t C) {
   uses = register_buffer("uses", torch::zeros({K}));
 }
 
-NoiseSubstituted NoiseSubstitutionVqImpl::forward(const torch::Tensor& z, const torch::Tensor& v) {
+NoiseSubstituted NoiseSubstitutionVqImpl::forward(const torch::Tensor& z_in, const torch::Tensor& v_in) {
+  const auto z = Fp32(z_in), v = Fp32(v_in);  // the substitution in float32 under bf16 autocast
   GDLAM_ASSERT(v.sizes() == z.sizes(), "noise of {} values for {} token values", v.numel(), z.numel());
   NoiseSubstituted r;
   r.indices = NearestCode(z, codebook);

@@ -2,6 +2,7 @@
 
 #include "common/error.h"   // GDLAM_CHECK
 #include "model/layers.h"  // UniformInit
+#include "model/precision.h"  // BilinearMatrix
 
 #include <cmath>
 
@@ -21,6 +22,8 @@ SpatialGateImpl::SpatialGateImpl(const SpatialGateOptions& o) : options(o) {
     b3 = register_parameter("b3", torch::full({N, g2}, o.init_bias()));
   }
   if (o.reads_tokens()) wz = register_parameter("wz", torch::zeros({N, d}));
+  if (o.matmul_upsample() && o.gate_grid() != o.grid())
+    upsample_matrix = register_buffer("upsample_matrix", BilinearMatrix(o.gate_grid(), o.grid()));
   if (o.uniform())  // Table "arch-abl", "uniform gate": the gate has nothing to learn
     for (auto& p : parameters()) p.set_requires_grad(false);
 }
@@ -35,7 +38,9 @@ torch::Tensor SpatialGateImpl::forward(const torch::Tensor& a, const torch::Tens
   auto logits = torch::einsum("bnh,nhk->bnk", {h, w3}) + b3;  // [B, N, g*g]
   namespace F = torch::nn::functional;
   auto upsample = [&](torch::Tensor m) {  // [B * N, 1, g, g] -> [B, N, G * G]
-    if (g != G)
+    if (g != G && upsample_matrix.defined())
+      m = torch::matmul(torch::matmul(upsample_matrix.to(m.scalar_type()), m), upsample_matrix.to(m.scalar_type()).t());
+    else if (g != G)
       m = F::interpolate(m, F::InterpolateFuncOptions()
                                 .size(std::vector<int64_t>{G, G})
                                 .mode(torch::kBilinear)

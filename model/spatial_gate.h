@@ -28,6 +28,9 @@ struct SpatialGateOptions {
   // what it sees (the gripper, wherever it is) instead of what its pooled latent encodes. w_g
   // starts at zero; the code's mask logits are then upsampled before the sigmoid.
   TORCH_ARG(bool, reads_tokens) = false;
+  // train.deterministic: the bilinear upsampling as R m R^T with a fixed interpolation matrix R
+  // (model/precision.h), the same values to float rounding, with a deterministic backward on a GPU.
+  TORCH_ARG(bool, matmul_upsample) = false;
 };
 
 class SpatialGateImpl : public torch::nn::Module {
@@ -41,6 +44,7 @@ class SpatialGateImpl : public torch::nn::Module {
   // Per-group MLP weights, batched over groups: [N, in, out] and [N, out].
   torch::Tensor w1, b1, w2, b2, w3, b3;
   torch::Tensor wz;  // [N, d], only with reads_tokens
+  torch::Tensor upsample_matrix;  // [grid, gate_grid] buffer, only with matmul_upsample
 };
 TORCH_MODULE(SpatialGate);
 

@@ -1,6 +1,7 @@
 #include "model/univla_lam.h"
 
 #include "common/error.h"  // GDLAM_CHECK
+#include "model/precision.h"  // Fp32
 
 namespace gdlam::model {
 
@@ -84,7 +85,7 @@ TrainOutputs UnivlaLamImpl::TrainForward(const TrainInputs& in) {
   const auto pred = Decode(u_t, q.z_q);
   const auto& vc = cfg_.model().univla().vq();
   TrainOutputs r;
-  const auto mse = (pred - u_t1).pow(2).mean();  // UniVLA genie/model.py: mse_loss
+  const auto mse = (Fp32(pred) - Fp32(u_t1)).pow(2).mean();  // UniVLA genie/model.py: mse_loss
   r.total = mse + vc.codebook_weight() * q.codebook_loss + vc.commitment() * q.commitment_loss;
   r.terms = {{"total", r.total}, {"feature_mse", mse}, {"codebook", q.codebook_loss}, {"commitment", q.commitment_loss}};
   r.diagnostics = UsageDiagnostics(q.usage);

@@ -6,6 +6,7 @@
 
 #include "common/error.h"  // GDLAM_CHECK
 #include "data/rng.h"      // SplitMix64
+#include "model/precision.h"  // Fp32: distances and losses in float32 under bf16 autocast
 
 namespace gdlam::model {
 
@@ -16,7 +17,7 @@ VectorQuantizerImpl::VectorQuantizerImpl(int64_t K, int64_t C) {
 torch::Tensor NearestCode(const torch::Tensor& z, const torch::Tensor& codebook) {
   GDLAM_ASSERT(z.size(-1) == codebook.size(1), "quantiser input width {} vs codebook width {}", z.size(-1), codebook.size(1));
   torch::NoGradGuard g;
-  const auto flat = z.reshape({-1, 1, z.size(-1)});
+  const auto flat = Fp32(z).reshape({-1, 1, z.size(-1)});
   const auto d2 = (flat - codebook.unsqueeze(0)).pow(2).sum(-1);  // [M, K]
   auto sizes = z.sizes().vec();
   sizes.pop_back();
@@ -30,7 +31,8 @@ torch::Tensor VectorQuantizerImpl::Project(const torch::Tensor& z) {
   return codebook.index_select(0, Nearest(z).reshape({-1})).reshape(z.sizes());
 }
 
-Quantized VectorQuantizerImpl::forward(const torch::Tensor& z) {
+Quantized VectorQuantizerImpl::forward(const torch::Tensor& z_in) {
+  const auto z = Fp32(z_in);
   Quantized q;
   q.indices = Nearest(z);
   const auto e = codebook.index_select(0, q.indices.reshape({-1})).reshape(z.sizes());  // gradient to the codebook

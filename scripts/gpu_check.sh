@@ -1,13 +1,18 @@
 #!/usr/bin/env bash
 # The CUDA check, on a GPU machine (run from the repository root, as root): unpacks the dependency
 # bundle that scripts/gpu_bundle.sh made (gpu-bundle/), builds gdlam with the CUDA code path against
-# the machine's own LibTorch, runs the CUDA tests (tests/test_cuda.cpp) and the attention tests, and
-# writes $OUT/gpu_check.json and $OUT/gpu_check.log (OUT defaults to ./gpu-check-out).
+# the machine's own LibTorch, runs the CUDA tests (tests/test_cuda.cpp: the CPU's numbers, bf16
+# against fp32 over 200 steps, a deterministic resume bit for bit, the out-of-memory line) and the
+# attention tests, then measures the paper's step in bf16 (`bench step`, batch 1 and the largest of
+# GDLAM_GPU_CHECK_BENCH_BATCHES that fits) and `precompute` at 224 px, and writes
+# $OUT/gpu_check.json (the measurements under "bench") and $OUT/gpu_check.log (OUT defaults to
+# ./gpu-check-out). GDLAM_GPU_CHECK_BENCH=0 skips the measurements.
 #
 # It first checks, within seconds, that a build can work at all (a GPU, nvcc, cmake, ninja, g++,
 # the bundle's protoc and mpicc, LibTorch >= 2.11) and stops with one line otherwise. Everything
 # fits in GDLAM_GPU_CHECK_LIMIT_S (480 s): the build of the test binaries and the tests come first,
-# then the rest of the build; a phase that would overrun is cut and reported.
+# then gdlam and the measurements, then the rest of the build; a phase that would overrun is cut
+# and reported.
 #
 #   GDLAM_GPU_CHECK_NO_GPU_OK=1      no GPU needed (a dry run on a CPU machine; CUDA tests skip)
 #   GDLAM_GPU_CHECK_CONFIGURE_ONLY=1 stop after the configure
@@ -32,7 +37,7 @@ main() {
   # What the JSON reports; filled in as the phases go.
   ok=false reason="" mode=full phase=checks
   gpu_name="" gpu_driver="" torch_version="" torch_cuda="" torch_dir="" nvcc_version="" cmake_version=""
-  t_checks="" t_unpack="" t_configure="" t_build="" t_test="" t_build_all="" build_all=""
+  t_checks="" t_unpack="" t_configure="" t_build="" t_test="" t_build_all="" build_all="" t_bench=""
   [ "${GDLAM_GPU_CHECK_CONFIGURE_ONLY:-0}" = 1 ] && mode=configure-only
   trap write_json EXIT
   echo "gpu_check: $(date -u +%FT%TZ) on $(hostname), $(nproc) cores, limit ${limit} s, output in $OUT"
@@ -166,7 +171,17 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
     phase="build-all"
     t0=$SECONDS
     local build_rc=0
-    within "building everything else" 15 ninja -C "$build" -j"$(nproc)" || build_rc=$?
+    # gdlam itself first: the measurements need it; the rest of the build after them.
+    within "building gdlam" 15 ninja -C "$build" -j"$(nproc)" gdlam || build_rc=$?
+    if [ "$build_rc" -eq 0 ] && [ "${GDLAM_GPU_CHECK_BENCH:-1}" != 0 ]; then
+      t_build_all=$((SECONDS - t0))
+      phase=bench
+      local tb=$SECONDS
+      measure || true
+      t_bench=$((SECONDS - tb))
+      phase="build-all"
+    fi
+    [ "$build_rc" -ne 0 ] || within "building everything else" 15 ninja -C "$build" -j"$(nproc)" || build_rc=$?
     case $build_rc in 0) build_all=ok ;; 124) build_all=out-of-time ;; *) build_all=failed ;; esac
     t_build_all=$((SECONDS - t0))
     echo "gpu_check: the rest of the build: $build_all in ${t_build_all} s"
@@ -178,6 +193,36 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
   elif [ "$build_all" = out-of-time ]; then reason="the tests passed but the rest of the build ran out of time"
   else ok=true
   fi
+}
+
+# The GPU measurements (DESIGN 2; docs/gpu.md): the paper's step in bf16 at batch 1 (the forward of
+# one pair) and at the largest batch of GDLAM_GPU_CHECK_BENCH_BATCHES that fits, in each mode, and
+# the paper tokenizer's precompute rate at 224 px in bf16. Each writes JSON or a line under $OUT;
+# a measurement that fails or runs out of time is reported, not fatal (the tests decide the check).
+measure() {
+  local g=$build/bin/gdlam dev=cuda b tmp=$OUT/bench-work
+  [ -n "$gpu_name" ] || dev=cpu # the dry run of GDLAM_GPU_CHECK_NO_GPU_OK=1
+  rm -rf "$tmp" && mkdir -p "$tmp"
+  within "bench step at batch 1" 15 "$g" bench step --config configs/paper.pbtxt --device $dev --precision bf16 \
+    --batch 1 --steps 5 --modes pixels --json "$OUT/bench_batch1.json" > "$OUT/bench_batch1.txt" 2>&1 ||
+    echo "gpu_check: bench step at batch 1 failed: $(tail -n 2 "$OUT/bench_batch1.txt")"
+  cat "$OUT/bench_batch1.txt"
+  for b in ${GDLAM_GPU_CHECK_BENCH_BATCHES:-128 64 32 16}; do  # the first that fits
+    if within "bench step at batch $b" 15 "$g" bench step --config configs/paper.pbtxt --device $dev --precision bf16 \
+         --batch "$b" --steps 3 --modes cache,cache+ckpt,pixels --json "$OUT/bench_step.json" > "$OUT/bench_step.txt" 2>&1; then
+      cat "$OUT/bench_step.txt"
+      break
+    fi
+    echo "gpu_check: bench step at batch $b did not run: $(tail -n 1 "$OUT/bench_step.txt")"
+    [ $((limit - SECONDS)) -gt 60 ] || break
+  done
+  within "synth for precompute" 15 "$g" synth --config configs/paper.pbtxt --out "$tmp/frames" --log-level warn \
+    --set synth.num_episodes=${GDLAM_GPU_CHECK_PRECOMPUTE_EPISODES:-16} --set synth.episode_length=64 > /dev/null &&
+  within "precompute" 15 "$g" precompute --config configs/paper.pbtxt --data "$tmp/frames" --out "$tmp/cache" \
+    --device $dev --precision bf16 --batch 64 --log-level warn > "$OUT/precompute.txt" 2>&1 ||
+    echo "gpu_check: precompute failed: $(tail -n 2 "$OUT/precompute.txt" 2>/dev/null)"
+  cat "$OUT/precompute.txt" 2>/dev/null || true
+  rm -rf "$tmp"
 }
 
 # Runs a command with what is left of the time limit, less a reserve for what comes after it.
@@ -210,7 +255,7 @@ write_json() {
   OK=$ok REASON=$reason MODE=$mode PHASE=$phase GPU_NAME=$gpu_name GPU_DRIVER=$gpu_driver \
   TORCH_VERSION=$torch_version TORCH_CUDA=$torch_cuda TORCH_DIR=$torch_dir NVCC=$nvcc_version \
   CMAKE=$cmake_version T_CHECKS=$t_checks T_UNPACK=$t_unpack T_CONFIGURE=$t_configure T_BUILD=$t_build \
-  T_TEST=$t_test T_BUILD_ALL=$t_build_all BUILD_ALL=$build_all T_TOTAL=$SECONDS \
+  T_TEST=$t_test T_BUILD_ALL=$t_build_all BUILD_ALL=$build_all T_BENCH=$t_bench T_TOTAL=$SECONDS OUT_DIR=$OUT \
   JUNIT=$OUT/junit LIMIT=$limit NO_GPU_OK=${GDLAM_GPU_CHECK_NO_GPU_OK:-0} \
   python3 - "$OUT/gpu_check.json" <<'EOF' || { [ $? -eq 3 ] || echo "gpu_check: could not write $OUT/gpu_check.json" >&2; [ "$rc" -ne 0 ] || rc=1; }
 import datetime, json, os, socket, sys
@@ -235,6 +280,18 @@ if e["PHASE"] in ("test", "build-all", "done") and os.path.exists(os.path.join(j
         status, seconds = results.get(name, ("timeout" if name in late else "not-run", None))
         tests.append({"name": name, "status": status, "seconds": seconds})
 count = {s: sum(t["status"] == s for t in tests) for s in ("pass", "fail", "skip", "timeout", "not-run")}
+# The measurements, as their commands wrote them (absent when they did not run).
+bench = {}
+for key, name in (("step_batch1", "bench_batch1.json"), ("step", "bench_step.json")):
+    path = os.path.join(e["OUT_DIR"], name)
+    if os.path.exists(path):
+        bench[key] = json.load(open(path))
+pre = os.path.join(e["OUT_DIR"], "precompute.txt")
+if os.path.exists(pre):
+    import re
+    m = re.search(r"\(([0-9]+) frames in ([0-9.]+) s, ([0-9.]+) frames/s", open(pre).read())
+    if m:
+        bench["precompute"] = {"frames": int(m.group(1)), "seconds": float(m.group(2)), "frames_per_s": float(m.group(3))}
 ok = e["OK"] == "true"
 reason = e["REASON"]
 if ok and e["MODE"] == "full":
@@ -258,12 +315,14 @@ report = {
     "cmake": e["CMAKE"] or None,
     "limit_seconds": num("LIMIT"),
     "seconds": {"checks": num("T_CHECKS"), "unpack": num("T_UNPACK"), "configure": num("T_CONFIGURE"),
-                "build": num("T_BUILD"), "test": num("T_TEST"), "build_rest": num("T_BUILD_ALL"), "total": num("T_TOTAL")},
+                "build": num("T_BUILD"), "test": num("T_TEST"), "build_rest": num("T_BUILD_ALL"), "bench": num("T_BENCH"),
+                "total": num("T_TOTAL")},
     "build_seconds": None if num("T_BUILD") is None else num("T_BUILD") + (num("T_BUILD_ALL") or 0),  # both builds
     "test_seconds": num("T_TEST"),
     "build_rest": e["BUILD_ALL"] or None,
     "counts": count,
     "tests": tests,
+    "bench": bench,
 }
 with open(sys.argv[1], "w") as f:
     json.dump(report, f, indent=2)

@@ -35,6 +35,10 @@ gdlam_test(test_adamw SOURCES test_adamw.cpp DEPS gdlam_worker gdlam_model gdlam
 gdlam_use_torch(test_adamw)
 target_compile_definitions(test_adamw PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+gdlam_test(test_precision SOURCES test_precision.cpp DEPS gdlam_worker gdlam_coordinator gdlam_data gdlam_model gdlam_config)
+gdlam_use_torch(test_precision)
+target_compile_definitions(test_precision PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
 # Evaluation: known-answer tests of every metric (label-free, neural MI, causal protocols).
 foreach(t test_eval_metrics test_eval_neural test_eval_causal test_inverse_dynamics)
   gdlam_test(${t} SOURCES ${t}.cpp DEPS gdlam_eval gdlam_config)
@@ -48,7 +52,7 @@ add_executable(train_check train_check.cpp)
 target_compile_options(train_check PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(train_check PRIVATE gdlam_coordinator gdlam_checkpoints)
 gdlam_use_torch(train_check)
-foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonfinite commitfail cache sharding
+foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonfinite oom commitfail cache sharding
              mixture family lapa)
   add_test(NAME train_${case}
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:train_check>

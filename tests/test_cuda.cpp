@@ -118,12 +118,14 @@ class CudaTraining : public Cuda {
   void TearDown() override {
     if (!root_.empty()) fs::remove_all(root_);
   }
-  pb::Config Config(const std::string& device) const {
-    return Smoke({"synth.num_episodes=6", "synth.episode_length=8", "data.path=" + data_, "train.batch_size=4",
-                  "train.steps=20", "train.device=" + device});
+  pb::Config Config(const std::string& device, const std::vector<std::string>& extra = {}) const {
+    std::vector<std::string> o = {"synth.num_episodes=6", "synth.episode_length=8", "data.path=" + data_,
+                                  "train.batch_size=4", "train.steps=20", "train.device=" + device};
+    o.insert(o.end(), extra.begin(), extra.end());
+    return Smoke(o);
   }
-  std::unique_ptr<worker::Trainer> MakeTrainer(const std::string& device) {
-    cfg_ = Config(device);
+  std::unique_ptr<worker::Trainer> MakeTrainer(const std::string& device, const std::vector<std::string>& extra = {}) {
+    cfg_ = Config(device, extra);
     sources_ = data::Mixture::Open(cfg_.data());
     return std::make_unique<worker::Trainer>(cfg_, "", comm_.get(), *sources_, data::LoaderState{cfg_.train().seed(), 0, 0});
   }
@@ -275,6 +277,84 @@ TEST_F(CudaTraining, EvalAndDiagnoseOnTheGpuFollowTheCpu) {
   }
   close(report[0], report[1], {"/causal/noise", "/causal/resample", "/causal/swap", "/fidelity", "/gate_maps", "/gate_leakage"});
   close(diagnosis[0], diagnosis[1], {"/latent", "/pixel", "/code", "/grad", "/gate_mean"});
+}
+
+// train.precision = BF16 on the GPU (issue's check): 200 steps of the smoke config against float32,
+// the loss within 2% at every logged step (train.log_every), activation checkpointing on in bf16
+// so its recomputation under the forward's autocast is part of it.
+TEST_F(CudaTraining, Bf16TwoHundredStepsFollowFloat32WithinTwoPercent) {
+  std::vector<double> loss[2];
+  for (int bf16 = 0; bf16 < 2; ++bf16) {
+    auto t = MakeTrainer("CUDA", bf16 ? std::vector<std::string>{"train.steps=200", "train.precision=BF16",
+                                                                 "train.activation_checkpointing=true"}
+                                      : std::vector<std::string>{"train.steps=200"});
+    t->SyncParameters();
+    for (int64_t s = 0; s < 200; ++s) loss[bf16].push_back(t->Step(coordinator::PlanStep(cfg_, s)).losses().at("total"));
+    for (const auto& [name, p] : t->trainable()) ASSERT_EQ(p.scalar_type(), torch::kFloat) << name;
+  }
+  double worst = 0;
+  for (size_t s = 0; s < loss[0].size(); s += size_t(cfg_.train().log_every())) {
+    const double rel = std::abs(loss[1][s] - loss[0][s]) / std::abs(loss[0][s]);
+    worst = std::max(worst, rel);
+    std::printf("step %3zu: loss fp32 %.6f bf16 %.6f (%.2f%%)\n", s, loss[0][s], loss[1][s], 100 * rel);
+    EXPECT_LE(rel, 0.02) << "step " << s;
+  }
+  std::printf("bf16 vs fp32 over 200 steps: largest relative difference at a logged step %.4f\n", worst);
+}
+
+// train.deterministic on the GPU: two runs give the same bits, and a run saved at step 3 and
+// resumed by a new trainer ends where the uninterrupted one does, bit for bit.
+TEST_F(CudaTraining, DeterministicRunsAndResumesBitForBit) {
+  const std::vector<std::string> det = {"train.deterministic=true", "train.steps=8"};
+  const auto run = [&](worker::Trainer& t, int64_t from, int64_t to) {
+    for (int64_t s = from; s < to; ++s) t.Step(coordinator::PlanStep(cfg_, s));
+  };
+  auto a = MakeTrainer("CUDA", det);
+  a->SyncParameters();
+  run(*a, 0, 8);
+  auto b = MakeTrainer("CUDA", det);
+  b->SyncParameters();
+  run(*b, 0, 3);
+  const std::string dir = (root_ / "det_step3").string();
+  fs::create_directories(dir);
+  b->Save(dir, true);
+  b.reset();
+  // The resumed trainer reads the sample order from step 3, as `--resume` does.
+  cfg_ = Config("CUDA", det);
+  sources_ = data::Mixture::Open(cfg_.data());
+  auto c = std::make_unique<worker::Trainer>(cfg_, "", comm_.get(), *sources_, data::LoaderState{cfg_.train().seed(), 3, 3 * 4});
+  c->Load(dir);
+  run(*c, 3, 8);
+  int differ = 0;
+  for (size_t i = 0; i < a->trainable().size(); ++i)
+    if (!torch::equal(a->trainable()[i].second.cpu(), c->trainable()[i].second.cpu())) {
+      ++differ;
+      ADD_FAILURE() << a->trainable()[i].first << " differs after the resume";
+    }
+  std::printf("deterministic resume on the GPU: %d of %zu tensors differ\n", differ, a->trainable().size());
+}
+
+// Out of GPU memory: LibTorch's error, and the one line the worker makes of it names the batch,
+// the peak and the device's limit.
+TEST_F(CudaTraining, OutOfMemoryBecomesOneLineWithThePeakAndTheLimit) {
+  auto t = MakeTrainer("CUDA");
+  t->SyncParameters();
+  t->Step(coordinator::PlanStep(cfg_, 0));
+  const auto total = model::MemoryOf(t->device()).total_bytes;
+  ASSERT_GT(total, 0u);
+  bool raised = false;
+  try {
+    auto huge = torch::empty({int64_t(total / 2)}, torch::TensorOptions().device(t->device()).dtype(torch::kFloat));
+    huge.fill_(0);
+  } catch (const c10::OutOfMemoryError&) {
+    raised = true;
+  }
+  ASSERT_TRUE(raised) << "2x the device's memory was allocated";
+  const auto line = model::OutOfMemoryMessage(t->device(), 1, 4, 1, false);
+  std::printf("%s\n", line.c_str());
+  EXPECT_NE(line.find("out of memory on cuda:0 at step 1 with 4 pairs per worker"), std::string::npos) << line;
+  EXPECT_NE(line.find("GiB allocated of the device's"), std::string::npos) << line;
+  EXPECT_EQ(line.find('\n'), std::string::npos);
 }
 
 }  // namespace

@@ -7,6 +7,7 @@ case=$1 gdlam=$2 check=$3 src=$4 work=$5
 source "$(dirname "$self")/mpi_case.sh"
 [ -n "${GDLAM_TEST_STALL:-}" ] && flags+=(-x GDLAM_TEST_STALL)
 [ -n "${GDLAM_TEST_NAN:-}" ] && flags+=(-x GDLAM_TEST_NAN)
+[ -n "${GDLAM_TEST_OOM:-}" ] && flags+=(-x GDLAM_TEST_OOM)
 mpi() { local np=$1; shift; mpirun "${flags[@]}" -np "$np" "$gdlam" train "$@"; }
 "$gdlam" synth --config "$src/configs/smoke.pbtxt" --out data --log-level warn >/dev/null
 cfgargs=(--config "$src/configs/smoke.pbtxt" --set data.path="$work/data")
@@ -142,6 +143,21 @@ nonfinite)  # NaN on one worker from step 3: skipped everywhere; 3 in a row (> 2
   grep -q "stopping with a checkpoint of the last good state" log || fail "no stop message: $(cat log)"
   [ "$(cat nan/run/latest)" = "step-000000006" ] || fail "latest is $(cat nan/run/latest), expected step-000000006"
   "$check" verify nan/run
+  ;;
+oom)  # out of memory in a step (LibTorch's error, injected): one line naming the batch, a non-zero exit, the checkpoint before intact
+  set +e
+  GDLAM_TEST_OOM=1:7 "$self" _oom "$gdlam" "$check" "$src" "$work/oom" > log 2>&1
+  rc=$?
+  set -e
+  [ $rc -ne 0 ] || fail "exit 0 after an out-of-memory error: $(cat log)"
+  grep -q "worker 1 failed at step 7: out of memory on cpu at step 7 with 2 pairs per worker in 1 micro-batch(es) of 2; lower train.batch_size" log ||
+    fail "no one-line out-of-memory message: $(cat log)"
+  if grep -q "Exception raised from\|frame #" log; then fail "a stack trace reached the log: $(cat log)"; fi
+  [ "$(cat oom/run/latest)" = "step-000000005" ] || fail "latest is $(cat oom/run/latest), expected step-000000005"
+  "$check" verify oom/run
+  ;;
+_oom)
+  mpi 3 "${base[@]}" --set train.steps=20 --set train.batch_size=4 --set train.checkpoint_every=5 --run-dir run
   ;;
 _nan)
   mpi 3 "${cfgargs[@]}" --set train.steps=20 --set train.max_nonfinite_in_row=2 --run-dir run

@@ -66,7 +66,9 @@ void GradBuckets::OnGrad(int i, const torch::Tensor& grad) {
   // The hook sees this backward's gradient before it is accumulated: add earlier micro-batches.
   torch::NoGradGuard no_grad;
   auto dst = torch::from_blob(flat_.data() + slot.offset, p.sizes(), torch::kFloat);
-  if (p.grad().defined()) torch::add_out(dst, p.grad(), grad).mul_(prescale_);
+  if (!grad.is_cpu())  // MPI reads host memory: the same arithmetic on the device, then one copy down
+    dst.copy_(p.grad().defined() ? (p.grad() + grad).mul_(prescale_) : grad * prescale_);
+  else if (p.grad().defined()) torch::add_out(dst, p.grad(), grad).mul_(prescale_);
   else torch::mul_out(dst, grad, prescale_);
   if (++b.ready == int(b.params.size())) StartInOrder();
   Progress();
@@ -96,7 +98,7 @@ double GradBuckets::FinishBackward() {
     auto& b = buckets_[size_t(slots_[i].bucket)];
     torch::NoGradGuard no_grad;
     auto dst = torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
-    if (params_[i].grad().defined()) torch::mul_out(dst, params_[i].grad(), prescale_);
+    if (params_[i].grad().defined()) dst.copy_(params_[i].grad() * prescale_);
     else dst.zero_();
     seen_[i] = true;
     ++b.ready;

@@ -8,6 +8,7 @@
 #include "common/error.h"     // GDLAM_CHECK
 #include "common/progress.h"  // Progress
 #include "data/pair_loader.h"   // NormalizeFrame
+#include "model/precision.h"   // AutocastScope, Fp32
 
 namespace gdlam::worker {
 
@@ -67,7 +68,12 @@ PrecomputeSummary Precompute(model::LatentActionModel& m, const pb::Config& cfg,
           store.ReadFrame(e, t0b + i, rgb.data());
           data::NormalizeFrame(rgb.data(), S, S, cfg.data().normalize(), px + size_t(i) * 3 * plane);
         }
-        parts.push_back(m.Tokenize(x.to(device)).cpu());
+        torch::Tensor tokens;
+        {
+          model::AutocastScope autocast(device, o.precision);
+          tokens = m.Tokenize(x.to(device));
+        }
+        parts.push_back(model::Fp32(tokens).cpu());
         sum.frames += n;
         progress.Update(double(sum.frames));
       }

@@ -20,6 +20,9 @@ struct PrecomputeOptions {
   bool float32 = false;  // float16 by default
   int batch = 16;        // frames per tokenizer call (fixed, so a rerun computes the same values)
   int rank = 0, world = 1;
+  // The tokenizer's arithmetic: BF16 runs it under bf16 autocast (a GPU's tensor cores; the
+  // tokens then carry bf16 rounding, 2^-8 of their value, coarser than float16 storage's).
+  pb::TrainConfig::Precision precision = pb::TrainConfig::FP32;
 };
 
 struct PrecomputeSummary {

@@ -12,6 +12,7 @@
 #include "common/error.h"            // GDLAM_CHECK
 #include "data/rng.h"                // SplitMix64
 #include "model/family.h"            // BuildModel
+#include "model/precision.h"         // ApplyNumerics, AutocastScope
 #include "model/weight_decay.h"      // DecayedParameters
 #include "worker/precompute.h"       // FeatureIdentityOf
 
@@ -29,6 +30,15 @@ bool InjectNonFinite(int rank, int64_t step) {
   return s && std::sscanf(s, "%d:%lld", &r, &from) == 2 && r == rank && step >= from;
 }
 
+// Test-only switch: GDLAM_TEST_OOM=<worker>:<step> raises LibTorch's out-of-memory error in that
+// worker's forward at that step, the error a GPU's allocator raises.
+bool InjectOutOfMemory(int rank, int64_t step) {
+  static const char* s = std::getenv("GDLAM_TEST_OOM");
+  int r = -1;
+  long long at = -1;
+  return s && std::sscanf(s, "%d:%lld", &r, &at) == 2 && r == rank && step == at;
+}
+
 }  // namespace
 
 Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::Mixture& sources,
@@ -36,6 +46,7 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
     : cfg_(cfg), comm_(comm) {
   const int W = comm->size();
   const int per_worker = cfg.train().batch_size() / W;
+  model::ApplyNumerics(cfg.train());  // before the first CUDA call: cuBLAS reads its workspace setting then
   device_ = model::ChooseWorkerDevice(cfg.train().device(), comm->local_rank(), comm->local_size());
   // The gradient buckets and the sharded optimizer live in host memory (MPI reads them); a GPU
   // run stages its gradients there. The sharded update on a GPU comes with NCCL, not here.
@@ -182,7 +193,12 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
     const auto sl = [&](const torch::Tensor& x) { return x.defined() ? x.narrow(0, k * micro, micro) : x; };
     model::TrainInputs in{sl(x_t), sl(x_t1), sl(u_t), sl(u_t1), w, plan.anti_leak_p(),
                           {sl(noise.eps), sl(noise.anti_leak), sl(noise.oracle)}};
-    auto out = model_->TrainForward(in);
+    model::TrainOutputs out;
+    {  // train.precision: the forward under autocast; backward follows the dtypes it recorded
+      model::AutocastScope autocast(device_, cfg_.train().precision());
+      if (InjectOutOfMemory(comm_->rank(), plan.step())) TORCH_CHECK_WITH(OutOfMemoryError, false, "injected (GDLAM_TEST_OOM)");
+      out = model_->TrainForward(in);
+    }
     std::vector<torch::Tensor> parts;
     term_names.clear(), diag_names.clear();
     for (const auto& [name, v] : out.terms) {

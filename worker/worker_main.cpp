@@ -11,6 +11,7 @@
 #include "common/error.h"          // UserError
 #include "common/threads.h"        // ChooseThreads
 #include "data/mixture.h"          // Mixture
+#include "model/device.h"          // OutOfMemoryMessage
 #include "proto/messages.pb.h"     // pb::StepPlan, pb::StepReport, pb::StartInfo
 #include "worker/communicator.h"   // MakeMpiCommunicator
 #include "protocol/mpi_check.h"      // MPI_CHECK
@@ -97,6 +98,18 @@ int RunWorker(const protocol::TrainArgs& args, void* worker_comm) {
         trainer->Save(plan.checkpoint_dir(), rank == 0);  // parameters are identical on every worker
         if (rank == 0) report.set_checkpoint_written(true);
       }
+    } catch (const c10::OutOfMemoryError&) {  // a GPU's allocator (or GDLAM_TEST_OOM): one line, no stack
+      report.set_rank(rank);
+      report.set_step(plan.step());
+      const auto& t = cfg.train();
+      report.set_error(model::OutOfMemoryMessage(trainer->device(), plan.step(), t.batch_size() / W, t.grad_accum(),
+                                                 t.activation_checkpointing()));
+    } catch (const std::bad_alloc&) {  // the host's
+      report.set_rank(rank);
+      report.set_step(plan.step());
+      const auto& t = cfg.train();
+      report.set_error(model::OutOfMemoryMessage(torch::kCPU, plan.step(), t.batch_size() / W, t.grad_accum(),
+                                                 t.activation_checkpointing()));
     } catch (const std::exception& e) {
       report.set_rank(rank);
       report.set_step(plan.step());
