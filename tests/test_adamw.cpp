@@ -134,5 +134,63 @@ TEST(ShardedAdamW, OneWorkerIsTheReplicatedOptimizerBitForBit) {
   EXPECT_EQ(again.state_bytes(), 2 * sizeof(float) * size_t(15 + GradBuckets::kPiece + 3 + 7));
 }
 
+// The device-memory path of the gradient buckets (NCCL on a GPU) with a stand-in reducer on the
+// CPU: it records each collective it is asked for. The buckets are enqueued once each, in bucket
+// order (the reverse of the parameters'), however backward orders the gradients, with one join
+// after the last; with one worker (the sum of one is the identity) the .grads are those of the
+// host path, bit for bit, over two micro-batches.
+class RecordingReducer final : public DeviceReducer {
+ public:
+  void AllreduceSum(float* data, size_t n) override { calls.emplace_back(data, n); }
+  void JoinCurrentStream() override { joins.push_back(calls.size()); }
+  double LastSeconds() override { return 0; }
+  std::vector<std::pair<float*, size_t>> calls;
+  std::vector<size_t> joins;
+};
+
+TEST(GradBuckets, TheDeviceReducerGetsEveryBucketOnceInOrderAndTheHostPathsGradients) {
+  torch::manual_seed(4);
+  auto comm = MakeLocalCommunicator();
+  const std::vector<std::vector<int64_t>> shapes = {{300}, {200}, {100}, {250}, {50}};  // floats
+  std::vector<torch::Tensor> host, dev;
+  for (const auto& s : shapes) {
+    host.push_back(torch::randn(s).requires_grad_(true));
+    dev.push_back(host.back().detach().clone().requires_grad_(true));
+  }
+  const double mb = 400.0 * 4 / (1024 * 1024);  // buckets of up to 400 floats
+  GradBuckets on_host(host, mb, comm.get());
+  RecordingReducer reducer;
+  GradBuckets on_device(dev, mb, comm.get(), false, &reducer);
+  ASSERT_EQ(on_device.num_buckets(), on_host.num_buckets());
+  ASSERT_GE(on_device.num_buckets(), 3);
+  const auto coef = [&](size_t i, int k) { return torch::full(shapes[i], double(k + 1) * 0.5 + double(i)); };
+  for (auto* ps : {&host, &dev}) {
+    auto& b = ps == &host ? on_host : on_device;
+    for (int k = 0; k < 2; ++k) {  // two micro-batches: communicate on the last
+      b.BeginBackward(k == 1);
+      // Parameter 2 reaches backward first and parameter 4 not at all (its gradient is zero).
+      torch::Tensor loss = ((*ps)[2] * (*ps)[2] * coef(2, k)).sum() * 3;
+      for (size_t i : {0, 1, 3}) loss = loss + ((*ps)[i] * coef(i, k)).sum();
+      loss.backward();
+    }
+    b.FinishBackward();
+  }
+  // One call per bucket, in the flat buffer's order (its offsets grow), and one join after all.
+  ASSERT_EQ(int(reducer.calls.size()), on_device.num_buckets());
+  size_t covered = 0;
+  for (size_t k = 0; k < reducer.calls.size(); ++k) {
+    if (k > 0) {
+      EXPECT_EQ(reducer.calls[k].first, reducer.calls[k - 1].first + reducer.calls[k - 1].second) << k;
+    }
+    covered += reducer.calls[k].second;
+  }
+  EXPECT_EQ(covered, size_t(300 + 200 + 100 + 250 + 50));
+  EXPECT_EQ(reducer.joins, (std::vector<size_t>{reducer.calls.size()}));
+  for (size_t i = 0; i < shapes.size(); ++i) {
+    EXPECT_TRUE(torch::equal(dev[i].grad(), host[i].grad())) << "parameter " << i;
+  }
+  EXPECT_TRUE(torch::equal(dev[4].grad(), torch::zeros({50})));
+}
+
 }  // namespace
 }  // namespace gdlam::worker

@@ -25,6 +25,7 @@
 #include "model/device.h"           // CudaDeviceCount
 #include "model/gdlam_model.h"      // GdlamModel
 #include "worker/communicator.h"    // MakeLocalCommunicator
+#include "worker/nccl_reducer.h"    // BuiltWithNccl
 #include "worker/precompute.h"      // Precompute, FeatureIdentityOf
 #include "worker/trainer.h"         // Trainer
 
@@ -332,6 +333,24 @@ TEST_F(CudaTraining, DeterministicRunsAndResumesBitForBit) {
       ADD_FAILURE() << a->trainable()[i].first << " differs after the resume";
     }
   std::printf("deterministic resume on the GPU: %d of %zu tensors differ\n", differ, a->trainable().size());
+}
+
+// The NCCL gradient path against the host path over MPI's stand-in, one worker on the same GPU:
+// the same prescaled sums in the same order, so the same parameters bit for bit after 5 steps.
+// (NCCL refuses two workers on one GPU: the multi-worker tests keep MPI on the CPU.)
+TEST_F(CudaTraining, NcclGradientsGiveTheHostPathsParametersOnOneGpu) {
+  if (!worker::BuiltWithNccl()) GTEST_SKIP() << "built without NCCL";
+  std::vector<torch::Tensor> params[2];
+  for (int nccl = 0; nccl < 2; ++nccl) {
+    auto t = MakeTrainer("CUDA", {nccl ? "train.nccl=true" : "train.nccl=false"});
+    t->SyncParameters();
+    double comm_s = 0;
+    for (int64_t s = 0; s < 5; ++s) comm_s += t->Step(coordinator::PlanStep(cfg_, s)).comm_total_s();
+    std::printf("%s: communication %.4f s over 5 steps\n", nccl ? "NCCL" : "host/MPI", comm_s);
+    for (const auto& [name, p] : t->trainable()) params[nccl].push_back(p.cpu());
+  }
+  ASSERT_EQ(params[0].size(), params[1].size());
+  for (size_t i = 0; i < params[0].size(); ++i) EXPECT_TRUE(torch::equal(params[0][i], params[1][i])) << "parameter " << i;
 }
 
 // Out of GPU memory: LibTorch's error, and the one line the worker makes of it names the batch,

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <set>
 
+#include "sharding/issue_order.h"
 #include "sharding/sample_order.h"
 #include "sharding/shard_layout.h"
 
@@ -159,4 +160,24 @@ TEST(ShardLayout, EveryFloatOfEveryTensorHasExactlyOneOwner) {
 }
 
 }  // namespace
+TEST(IssueOrder, BucketsStartInOrderWhateverOrderTheyFill) {
+  // Buckets of 2, 1 and 2 gradients; backward fills bucket 2 first, then 1, then 0.
+  IssueOrder o({2, 1, 2});
+  EXPECT_TRUE(o.Ready(2).empty());
+  EXPECT_TRUE(o.Ready(2).empty());  // bucket 2 is full but 0 and 1 are not started
+  EXPECT_TRUE(o.Ready(1).empty());
+  EXPECT_TRUE(o.Ready(0).empty());
+  EXPECT_EQ(o.started(), 0);
+  EXPECT_EQ(o.Ready(0), (std::vector<int>{0, 1, 2}));  // the last gradient of 0 releases all three
+  EXPECT_TRUE(o.all_started());
+  o.Reset();  // the next backward, in backward's usual order
+  EXPECT_EQ(o.started(), 0);
+  EXPECT_TRUE(o.Ready(0).empty());
+  EXPECT_EQ(o.Ready(0), (std::vector<int>{0}));
+  EXPECT_EQ(o.Ready(1), (std::vector<int>{1}));
+  EXPECT_TRUE(o.Ready(2).empty());
+  EXPECT_EQ(o.Ready(2), (std::vector<int>{2}));
+  EXPECT_DEATH(o.Ready(2), "bucket 2 got more than its 2 gradients");  // a bug: aborts naming it
+}
+
 }  // namespace gdlam::sharding

@@ -20,6 +20,7 @@ class LocalCommunicator final : public Communicator {
   int local_rank() const override { return 0; }
   int local_size() const override { return 1; }
   void Broadcast(float*, size_t, int) override {}
+  void BroadcastBytes(void*, size_t, int) override {}
   void AllreduceSum(float*, size_t) override {}
   double AllreduceMax(double v) override { return v; }
   double AllreduceMin(double v) override { return v; }
@@ -52,6 +53,10 @@ class MpiCommunicator final : public Communicator {
   void Broadcast(float* data, size_t n, int root) override {
     for (size_t off = 0; off < n; off += kChunk)
       MPI_CHECK(MPI_Bcast(data + off, int(std::min(kChunk, n - off)), MPI_FLOAT, root, comm_));
+  }
+  void BroadcastBytes(void* data, size_t n, int root) override {
+    GDLAM_ASSERT(n <= size_t(1) << 30, "BroadcastBytes of {} bytes", n);
+    MPI_CHECK(MPI_Bcast(data, int(n), MPI_BYTE, root, comm_));
   }
   void AllreduceSum(float* data, size_t n) override {
     for (size_t off = 0; off < n; off += kChunk)

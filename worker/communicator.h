@@ -20,6 +20,8 @@ class Communicator {
   virtual int local_rank() const = 0;
   virtual int local_size() const = 0;
   virtual void Broadcast(float* data, size_t n, int root) = 0;
+  /// Raw bytes from `root` (the NCCL communicator's unique id).
+  virtual void BroadcastBytes(void* data, size_t n, int root) = 0;
   virtual void AllreduceSum(float* data, size_t n) = 0;
   virtual double AllreduceMax(double v) = 0;
   virtual double AllreduceMin(double v) = 0;

@@ -10,8 +10,10 @@ namespace {
 double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 }  // namespace
 
-GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard)
-    : params_(std::move(params)), comm_(comm), shard_(shard) {
+GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard,
+                         DeviceReducer* device)
+    : params_(std::move(params)), comm_(comm), device_(device), shard_(shard) {
+  GDLAM_ASSERT(!(device_ && shard_), "optimizer sharding with a device reducer");
   prescale_ = 1.0f / float(comm_->size());
   const size_t cap = std::max<size_t>(1, size_t(bucket_mb * 1024 * 1024 / sizeof(float)));
   slots_.resize(params_.size());
@@ -29,7 +31,11 @@ GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Co
     b.size += n;
     total += n;
   }
-  flat_.resize(total);
+  if (device_) flat_device_ = torch::zeros({int64_t(total)}, params_.at(0).options().dtype(torch::kFloat));
+  else flat_.resize(total);
+  std::vector<int> parts;
+  for (const auto& b : buckets_) parts.push_back(int(b.params.size()));
+  order_ = std::make_unique<sharding::IssueOrder>(parts);
   if (shard_) {
     std::vector<size_t> sizes;
     for (const auto& b : buckets_) sizes.push_back(b.size);
@@ -48,43 +54,52 @@ std::vector<std::pair<size_t, size_t>> GradBuckets::ParamRanges() const {
   return r;
 }
 
+torch::Tensor GradBuckets::SlotOf(size_t i) {
+  const auto& p = params_[i];
+  if (device_) return flat_device_.narrow(0, int64_t(slots_[i].offset), p.numel()).view(p.sizes());
+  return torch::from_blob(flat_.data() + slots_[i].offset, p.sizes(), torch::kFloat);
+}
+
 void GradBuckets::BeginBackward(bool communicate) {
   armed_ = communicate;
-  next_start_ = 0;
+  order_->Reset();
   first_start_ = 0;
   std::fill(seen_.begin(), seen_.end(), false);
-  for (auto& b : buckets_) b.ready = 0, b.handle = -1, b.started = b.done = false;
+  for (auto& b : buckets_) b.handle = -1, b.started = b.done = false;
 }
 
 void GradBuckets::OnGrad(int i, const torch::Tensor& grad) {
   if (!armed_) return;
   auto& p = params_[size_t(i)];
-  const auto& slot = slots_[size_t(i)];
-  auto& b = buckets_[size_t(slot.bucket)];
   GDLAM_ASSERT(!seen_[size_t(i)], "gradient of parameter {} arrived twice in one backward", i);
   seen_[size_t(i)] = true;
   // The hook sees this backward's gradient before it is accumulated: add earlier micro-batches.
   torch::NoGradGuard no_grad;
-  auto dst = torch::from_blob(flat_.data() + slot.offset, p.sizes(), torch::kFloat);
-  if (!grad.is_cpu())  // MPI reads host memory: the same arithmetic on the device, then one copy down
+  auto dst = SlotOf(size_t(i));
+  if (!device_ && !grad.is_cpu())  // MPI reads host memory: the same arithmetic on the device, then one copy down
     dst.copy_(p.grad().defined() ? (p.grad() + grad).mul_(prescale_) : grad * prescale_);
   else if (p.grad().defined()) torch::add_out(dst, p.grad(), grad).mul_(prescale_);
   else torch::mul_out(dst, grad, prescale_);
-  if (++b.ready == int(b.params.size())) StartInOrder();
+  Start(order_->Ready(slots_[size_t(i)].bucket));
   Progress();
 }
 
-void GradBuckets::StartInOrder() {
-  while (next_start_ < int(buckets_.size()) && buckets_[size_t(next_start_)].ready == int(buckets_[size_t(next_start_)].params.size())) {
-    auto& b = buckets_[size_t(next_start_)];
+void GradBuckets::Start(const std::vector<int>& which) {
+  for (int k : which) {
+    auto& b = buckets_[size_t(k)];
     if (first_start_ == 0) first_start_ = Now();
-    b.handle = comm_->StartAllreduceSum(flat_.data() + b.offset, b.size);
+    if (device_) {  // enqueued after the copies above on this stream; the host goes on
+      device_->AllreduceSum(flat_device_.data_ptr<float>() + b.offset, b.size);
+      b.done = true;
+    } else {
+      b.handle = comm_->StartAllreduceSum(flat_.data() + b.offset, b.size);
+    }
     b.started = true;
-    ++next_start_;
   }
 }
 
 void GradBuckets::Progress() {
+  if (device_) return;
   for (auto& b : buckets_)
     if (b.started && !b.done) b.done = comm_->Test(b.handle);
 }
@@ -95,15 +110,15 @@ double GradBuckets::FinishBackward() {
   // Parameters that got no gradient in this step contribute zeros (the same set on every worker).
   for (size_t i = 0; i < params_.size(); ++i) {
     if (seen_[i]) continue;
-    auto& b = buckets_[size_t(slots_[i].bucket)];
     torch::NoGradGuard no_grad;
-    auto dst = torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
+    auto dst = SlotOf(i);
     if (params_[i].grad().defined()) dst.copy_(params_[i].grad() * prescale_);
     else dst.zero_();
     seen_[i] = true;
-    ++b.ready;
+    Start(order_->Ready(slots_[i].bucket));
   }
-  StartInOrder();
+  GDLAM_ASSERT(order_->all_started(), "{} of {} buckets started after backward", order_->started(), buckets_.size());
+  if (device_) device_->JoinCurrentStream();  // the stream waits, not the host
   for (auto& b : buckets_)
     if (!b.done) comm_->Wait(b.handle), b.done = true;
   const double t1 = Now();
@@ -112,7 +127,7 @@ double GradBuckets::FinishBackward() {
   if (shard_) return t1 - t0;  // the optimizer reads its parts of flat_
   torch::NoGradGuard no_grad;
   for (size_t i = 0; i < params_.size(); ++i) {
-    auto src = torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat);
+    auto src = SlotOf(i);
     if (!params_[i].grad().defined()) params_[i].mutable_grad() = torch::zeros_like(params_[i]);
     params_[i].mutable_grad().copy_(src);
   }

@@ -6,6 +6,8 @@
 // progress (Test), so communication advances while backward computes the rest. With optimizer
 // sharding the buckets are still all-reduced (Open MPI's non-blocking reduce-scatter was 12x
 // slower here, DESIGN 2) and each worker's optimizer reads only its parts of the result.
+// On a GPU with a DeviceReducer (NCCL, worker/nccl_reducer.h) the buckets live in device memory
+// and the hooks only enqueue; the host never waits for the GPU.
 #pragma once
 
 #include <torch/torch.h>
@@ -13,8 +15,10 @@
 #include <memory>
 #include <vector>
 
+#include "sharding/issue_order.h"   // IssueOrder
 #include "sharding/shard_layout.h"  // ShardLayout
 #include "worker/communicator.h"    // Communicator
+#include "worker/nccl_reducer.h"    // DeviceReducer
 
 namespace gdlam::worker {
 
@@ -23,7 +27,10 @@ class GradBuckets {
   /// shard: optimizer sharding (ZeRO-1, train.optimizer_sharding). FinishBackward leaves the
   /// averaged gradient in flat() for the optimizer's own parts and the parameters' .grad
   /// untouched; AllgatherParameters then spreads the updated parameters.
-  GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard = false);
+  /// device: reduce on the parameters' device through it (replicated only); null: over `comm`
+  /// through host memory.
+  GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard = false,
+              DeviceReducer* device = nullptr);
   /// Arms the hooks for the backward about to run; `communicate` on the last micro-batch only.
   void BeginBackward(bool communicate);
   /// After backward: starts the buckets still waiting, waits for all, and writes the averaged
@@ -31,7 +38,10 @@ class GradBuckets {
   /// the seconds spent waiting (exposed comm).
   double FinishBackward();
   int num_buckets() const { return int(buckets_.size()); }
-  double comm_total_s() const { return comm_total_s_; }  // from first start to last completion
+  /// From the first start to the last completion. With a DeviceReducer read from CUDA events:
+  /// call it after the step's host read (it waits for the collectives otherwise).
+  double comm_total_s() const { return device_ ? device_->LastSeconds() : comm_total_s_; }
+  bool on_device() const { return device_ != nullptr; }
 
   // Sharded mode. The flat space (sharding/shard_layout.h) is the buckets' floats in issue order.
   const sharding::ShardLayout& layout() const { return *layout_; }
@@ -54,22 +64,24 @@ class GradBuckets {
   struct Bucket {
     size_t offset = 0, size = 0;  // in the flat buffer
     std::vector<int> params;      // [param index]
-    int ready = 0;
     int handle = -1;
     bool started = false, done = false;
   };
   void OnGrad(int param, const torch::Tensor& grad);
-  void StartInOrder();
+  void Start(const std::vector<int>& buckets);  // what order_ released, in order
+  torch::Tensor SlotOf(size_t param);  // the parameter's place in the flat buffer (host or device)
   void Progress();
   std::vector<torch::Tensor> params_;  // [param]
   std::vector<Slot> slots_;            // [param]
   std::vector<bool> seen_;             // [param] gradient arrived in this backward
   std::vector<Bucket> buckets_;        // [bucket], issue order
-  std::vector<float> flat_;            // every bucket, in issue order
+  std::vector<float> flat_;            // every bucket, in issue order (host)
+  torch::Tensor flat_device_;          // the same on the GPU, with a DeviceReducer
+  std::unique_ptr<sharding::IssueOrder> order_;
   std::unique_ptr<sharding::ShardLayout> layout_;  // sharded mode only
   Communicator* comm_;
+  DeviceReducer* device_ = nullptr;
   bool armed_ = false, shard_ = false;
-  int next_start_ = 0;
   float prescale_ = 1;
   double first_start_ = 0, comm_total_s_ = 0;
 };

@@ -75,7 +75,8 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
     GDLAM_ASSERT(decayed[i].first == trainable_[i].first, "decay flags out of order at {}", trainable_[i].first);
     decay.push_back(decayed[i].second);
   }
-  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm, t.optimizer_sharding());
+  if (device_.is_cuda() && t.nccl()) reducer_ = MakeNcclReducer(comm, device_);  // collective over the workers
+  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm, t.optimizer_sharding(), reducer_.get());
   if (t.optimizer_sharding())
     sharded_ = std::make_unique<ShardedAdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay(),
                                               decay, buckets_.get(), comm);
@@ -225,7 +226,7 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   t0 = Clock::now();
   const double exposed = buckets_->FinishBackward();
   r.set_comm_exposed_s(exposed);
-  r.set_comm_total_s(buckets_->comm_total_s());
+  if (!buckets_->on_device()) r.set_comm_total_s(buckets_->comm_total_s());  // on a GPU: after the host read
 
   t0 = Clock::now();
   // Replicated: each parameter's squared gradient norm (a float sum) goes into the same one copy
@@ -246,6 +247,7 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   std::vector<double> kl_groups(hv + n_terms, hv + n_terms + G);
   std::map<std::string, double> diag;
   for (size_t i = 0; i < diag_names.size(); ++i) diag[diag_names[i]] = hv[n_terms + G + i];
+  if (buckets_->on_device()) r.set_comm_total_s(buckets_->comm_total_s());
   r.set_forward_s(timer_->Elapsed(kForward));
   r.set_backward_s(timer_->Elapsed(kBackward));
   double sq = 0;

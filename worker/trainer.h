@@ -16,6 +16,7 @@
 #include "worker/adamw.h"         // AdamW
 #include "worker/communicator.h"  // Communicator
 #include "worker/grad_buckets.h"  // GradBuckets
+#include "worker/nccl_reducer.h"  // DeviceReducer
 #include "worker/sharded_adamw.h" // ShardedAdamW
 
 namespace gdlam::worker {
@@ -54,6 +55,7 @@ class Trainer {
   std::vector<std::pair<std::string, torch::Tensor>> trainable_;  // [param]
   std::unique_ptr<AdamW> adamw_;           // replicated (the reference), or
   std::unique_ptr<ShardedAdamW> sharded_;  // train.optimizer_sharding
+  std::unique_ptr<DeviceReducer> reducer_;  // NCCL, for CUDA workers (train.nccl); before buckets_
   std::unique_ptr<GradBuckets> buckets_;
   std::unique_ptr<data::FeatureCache> cache_;  // data.feature_cache, before loader_ (which reads it)
   std::unique_ptr<data::PairLoader> loader_;

@@ -1,0 +1,160 @@
+#include "worker/nccl_reducer.h"
+
+#include "common/error.h"  // GDLAM_CHECK
+
+#ifdef GDLAM_WITH_NCCL
+#include <c10/cuda/CUDAGuard.h>   // CUDAGuard
+#include <c10/cuda/CUDAStream.h>  // getCurrentCUDAStream, getStreamFromPool
+#include <cuda_runtime_api.h>
+#include <nccl.h>
+
+#include <condition_variable>
+#include <deque>
+#include <mutex>
+#include <thread>
+#include <vector>
+#endif
+
+namespace gdlam::worker {
+
+#ifdef GDLAM_WITH_NCCL
+bool BuiltWithNccl() { return true; }
+
+namespace {
+
+void CudaCheck(cudaError_t e, const char* what) {
+  GDLAM_CHECK(e == cudaSuccess, "CUDA: {} failed: {}", what, cudaGetErrorString(e));
+}
+
+void NcclCheck(ncclResult_t r, const char* what) {
+  GDLAM_CHECK(r == ncclSuccess, "NCCL: {} failed: {} ({})", what, ncclGetErrorString(r), ncclGetLastError(nullptr));
+}
+
+class NcclReducer final : public DeviceReducer {
+ public:
+  NcclReducer(Communicator* comm, torch::Device device)
+      : device_(device), stream_(c10::cuda::getStreamFromPool(/*isHighPriority=*/true, device.index())) {
+    c10::cuda::CUDAGuard guard(device);
+    ncclUniqueId id;
+    if (comm->rank() == 0) NcclCheck(ncclGetUniqueId(&id), "ncclGetUniqueId");
+    comm->BroadcastBytes(&id, sizeof(id), 0);
+    NcclCheck(ncclCommInitRank(&nccl_, comm->size(), id, comm->rank()), "ncclCommInitRank");
+    CudaCheck(cudaEventCreate(&first_), "cudaEventCreate");  // timing events
+    CudaCheck(cudaEventCreate(&last_), "cudaEventCreate");
+    thread_ = std::thread([this] { Issue(); });
+  }
+
+  ~NcclReducer() override {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      stop_ = true;
+    }
+    cv_.notify_all();
+    thread_.join();
+    cudaStreamSynchronize(stream_.stream());
+    ncclCommDestroy(nccl_);
+    cudaEventDestroy(first_);
+    cudaEventDestroy(last_);
+  }
+
+  void AllreduceSum(float* data, size_t n) override {
+    cudaEvent_t ready;
+    CudaCheck(cudaEventCreateWithFlags(&ready, cudaEventDisableTiming), "cudaEventCreateWithFlags");
+    CudaCheck(cudaEventRecord(ready, c10::cuda::getCurrentCUDAStream(device_.index()).stream()), "cudaEventRecord");
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      queue_.push_back({data, n, ready});
+      ++enqueued_;
+    }
+    cv_.notify_all();
+  }
+
+  void JoinCurrentStream() override {
+    std::unique_lock<std::mutex> lock(mu_);
+    done_cv_.wait(lock, [this] { return issued_ == enqueued_ || !error_.empty(); });
+    GDLAM_CHECK(error_.empty(), "{}", error_);
+    if (step_issued_ == 0) return;
+    CudaCheck(cudaEventRecord(last_, stream_.stream()), "cudaEventRecord");
+    CudaCheck(cudaStreamWaitEvent(c10::cuda::getCurrentCUDAStream(device_.index()).stream(), last_, 0),
+              "cudaStreamWaitEvent");
+    joined_ = true;
+    step_issued_ = 0;
+  }
+
+  double LastSeconds() override {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (!joined_) return 0;
+    float ms = 0;
+    if (cudaEventSynchronize(last_) != cudaSuccess || cudaEventElapsedTime(&ms, first_, last_) != cudaSuccess) return 0;
+    return double(ms) / 1e3;
+  }
+
+ private:
+  struct Task {
+    float* data;
+    size_t n;
+    cudaEvent_t ready;
+  };
+
+  // The one thread that calls NCCL: tasks in the order they were enqueued.
+  void Issue() {
+    c10::cuda::CUDAGuard guard(device_);
+    while (true) {
+      Task t;
+      bool first = false;
+      {
+        std::unique_lock<std::mutex> lock(mu_);
+        cv_.wait(lock, [this] { return stop_ || !queue_.empty(); });
+        if (queue_.empty()) return;  // stop_
+        t = queue_.front();
+        queue_.pop_front();
+        first = step_issued_ == 0;
+      }
+      std::string err;
+      const auto s = stream_.stream();
+      if (cudaStreamWaitEvent(s, t.ready, 0) != cudaSuccess) err = "cudaStreamWaitEvent failed";
+      cudaEventDestroy(t.ready);  // released once the wait is done
+      if (err.empty() && first && cudaEventRecord(first_, s) != cudaSuccess) err = "cudaEventRecord failed";
+      if (err.empty()) {
+        const ncclResult_t r = ncclAllReduce(t.data, t.data, t.n, ncclFloat, ncclSum, nccl_, s);
+        if (r != ncclSuccess) err = std::string("NCCL: ncclAllReduce failed: ") + ncclGetErrorString(r);
+      }
+      {
+        std::lock_guard<std::mutex> lock(mu_);
+        ++issued_, ++step_issued_;
+        if (!err.empty() && error_.empty()) error_ = err;
+      }
+      done_cv_.notify_all();
+    }
+  }
+
+  torch::Device device_;
+  c10::cuda::CUDAStream stream_;
+  ncclComm_t nccl_ = nullptr;
+  cudaEvent_t first_ = nullptr, last_ = nullptr;
+  std::thread thread_;
+  std::mutex mu_;
+  std::condition_variable cv_, done_cv_;
+  std::deque<Task> queue_;
+  size_t enqueued_ = 0, issued_ = 0, step_issued_ = 0;
+  bool stop_ = false, joined_ = false;
+  std::string error_;
+};
+
+}  // namespace
+
+std::unique_ptr<DeviceReducer> MakeNcclReducer(Communicator* comm, torch::Device device) {
+  GDLAM_CHECK(device.is_cuda(), "the NCCL gradient all-reduce needs a CUDA device, not {}", device.str());
+  return std::make_unique<NcclReducer>(comm, device);
+}
+
+#else
+bool BuiltWithNccl() { return false; }
+
+std::unique_ptr<DeviceReducer> MakeNcclReducer(Communicator*, torch::Device) {
+  throw UserError("train.nccl = true on a GPU: this build has no NCCL (none was found when it was configured); "
+                  "set train.nccl = false to reduce the gradients over MPI through host memory");
+}
+#endif
+
+}  // namespace gdlam::worker
