@@ -174,7 +174,6 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
     # gdlam itself first: the measurements need it; the rest of the build after them.
     within "building gdlam" 15 ninja -C "$build" -j"$(nproc)" gdlam || build_rc=$?
     if [ "$build_rc" -eq 0 ] && [ "${GDLAM_GPU_CHECK_BENCH:-1}" != 0 ]; then
-      t_build_all=$((SECONDS - t0))
       phase=bench
       local tb=$SECONDS
       measure || true
@@ -183,7 +182,7 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
     fi
     [ "$build_rc" -ne 0 ] || within "building everything else" 15 ninja -C "$build" -j"$(nproc)" || build_rc=$?
     case $build_rc in 0) build_all=ok ;; 124) build_all=out-of-time ;; *) build_all=failed ;; esac
-    t_build_all=$((SECONDS - t0))
+    t_build_all=$((SECONDS - t0 - ${t_bench:-0}))  # the build's own seconds, the measurements' apart
     echo "gpu_check: the rest of the build: $build_all in ${t_build_all} s"
   fi
 
