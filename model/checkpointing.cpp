@@ -3,6 +3,8 @@
 #include "common/error.h"      // GDLAM_ASSERT
 #include "model/precision.h"  // AutocastState, AutocastScope
 
+#include <ATen/autocast_mode.h>  // the weight cache
+
 namespace gdlam::model {
 
 namespace {
@@ -28,7 +30,13 @@ struct CheckpointFunction : public torch::autograd::Function<CheckpointFunction>
     ctx->saved_data["autocast"] = c10::List<bool>({ac.cpu, ac.cuda});
     ctx->saved_data["autocast_dtype"] = c10::List<int64_t>({int64_t(ac.cpu_dtype), int64_t(ac.cuda_dtype)});
     ctx->save_for_backward(inputs);
-    return {(*fn)(inputs)};  // custom-function forward runs without grad: no activations kept
+    // Custom-function forward runs without grad: no activations kept. Autocast's weight cache is
+    // off meanwhile: a bf16 copy made here has no gradient and must not serve a later use.
+    const bool cache = at::autocast::is_autocast_cache_enabled();
+    at::autocast::set_autocast_cache_enabled(false);
+    auto out = (*fn)(inputs);
+    at::autocast::set_autocast_cache_enabled(cache);
+    return {out};
   }
 
   static variable_list backward(AutogradContext* ctx, variable_list grad_out) {

@@ -16,6 +16,7 @@ torch::Tensor LossKlPerGroup(const torch::Tensor& mu_in, const torch::Tensor& lo
 }
 
 torch::Tensor LossMx(const torch::Tensor& a) {
+  Fp32Scope fp32;  // its matmul too, not only its inputs, under bf16 autocast
   const int64_t N = a.size(1);
   if (N < 2) return torch::zeros({}, a.options());
   auto u = torch::nn::functional::normalize(Pooled(a), torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-8));

@@ -342,7 +342,8 @@ TEST_F(CudaTraining, NcclGradientsGiveTheHostPathsParametersOnOneGpu) {
   if (!worker::BuiltWithNccl()) GTEST_SKIP() << "built without NCCL";
   std::vector<torch::Tensor> params[2];
   for (int nccl = 0; nccl < 2; ++nccl) {
-    auto t = MakeTrainer("CUDA", {nccl ? "train.nccl=true" : "train.nccl=false"});
+    // Deterministic: otherwise the backward's atomics alone make two runs differ in the last bits.
+    auto t = MakeTrainer("CUDA", {nccl ? "train.nccl=true" : "train.nccl=false", "train.deterministic=true"});
     t->SyncParameters();
     double comm_s = 0;
     for (int64_t s = 0; s < 5; ++s) comm_s += t->Step(coordinator::PlanStep(cfg_, s)).comm_total_s();

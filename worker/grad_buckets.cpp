@@ -13,7 +13,7 @@ double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::n
 GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard,
                          DeviceReducer* device)
     : params_(std::move(params)), comm_(comm), device_(device), shard_(shard) {
-  GDLAM_ASSERT(!(device_ && shard_), "optimizer sharding with a device reducer");
+
   prescale_ = 1.0f / float(comm_->size());
   const size_t cap = std::max<size_t>(1, size_t(bucket_mb * 1024 * 1024 / sizeof(float)));
   slots_.resize(params_.size());
@@ -31,8 +31,7 @@ GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Co
     b.size += n;
     total += n;
   }
-  if (device_) flat_device_ = torch::zeros({int64_t(total)}, params_.at(0).options().dtype(torch::kFloat));
-  else flat_.resize(total);
+  flat_.resize(total);
   std::vector<int> parts;
   for (const auto& b : buckets_) parts.push_back(int(b.params.size()));
   order_ = std::make_unique<sharding::IssueOrder>(parts);
@@ -41,6 +40,7 @@ GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Co
     for (const auto& b : buckets_) sizes.push_back(b.size);
     layout_ = std::make_unique<sharding::ShardLayout>(sizes, comm_->size(), kPiece);
   }
+  if (device) UseDeviceReducer(device);
   for (size_t i = 0; i < params_.size(); ++i)
     params_[i].register_hook([this, i](torch::Tensor g) {
       OnGrad(int(i), g);
@@ -52,6 +52,14 @@ std::vector<std::pair<size_t, size_t>> GradBuckets::ParamRanges() const {
   std::vector<std::pair<size_t, size_t>> r;
   for (size_t i = 0; i < params_.size(); ++i) r.emplace_back(slots_[i].offset, size_t(params_[i].numel()));
   return r;
+}
+
+void GradBuckets::UseDeviceReducer(DeviceReducer* device) {
+  GDLAM_ASSERT(!shard_, "optimizer sharding with a device reducer");
+  GDLAM_ASSERT(!armed_, "UseDeviceReducer during a backward");
+  device_ = device;
+  flat_device_ = torch::zeros({int64_t(flat_.size())}, params_.at(0).options().dtype(torch::kFloat));
+  std::vector<float>().swap(flat_);
 }
 
 torch::Tensor GradBuckets::SlotOf(size_t i) {

@@ -31,6 +31,9 @@ class GradBuckets {
   /// through host memory.
   GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard = false,
               DeviceReducer* device = nullptr);
+  /// Moves the buckets to the parameters' device and reduces them through `device` from the next
+  /// backward on (the reducer outlives the buckets' use of it).
+  void UseDeviceReducer(DeviceReducer* device);
   /// Arms the hooks for the backward about to run; `communicate` on the last micro-batch only.
   void BeginBackward(bool communicate);
   /// After backward: starts the buckets still waiting, waits for all, and writes the averaged

@@ -35,10 +35,17 @@ class NcclReducer final : public DeviceReducer {
   NcclReducer(Communicator* comm, torch::Device device)
       : device_(device), stream_(c10::cuda::getStreamFromPool(/*isHighPriority=*/true, device.index())) {
     c10::cuda::CUDAGuard guard(device);
-    ncclUniqueId id;
-    if (comm->rank() == 0) NcclCheck(ncclGetUniqueId(&id), "ncclGetUniqueId");
-    comm->BroadcastBytes(&id, sizeof(id), 0);
-    NcclCheck(ncclCommInitRank(&nccl_, comm->size(), id, comm->rank()), "ncclCommInitRank");
+    // Worker 0's id and whether it got one: the others do not wait in NCCL for a worker that failed.
+    struct {
+      int ok = 0;
+      ncclUniqueId id;
+    } start;
+    ncclResult_t got = ncclSuccess;
+    if (comm->rank() == 0) start.ok = (got = ncclGetUniqueId(&start.id)) == ncclSuccess;
+    comm->BroadcastBytes(&start, sizeof(start), 0);
+    if (comm->rank() == 0) NcclCheck(got, "ncclGetUniqueId");
+    GDLAM_CHECK(start.ok, "NCCL: worker 0 could not make the communicator's id");
+    NcclCheck(ncclCommInitRank(&nccl_, comm->size(), start.id, comm->rank()), "ncclCommInitRank");
     CudaCheck(cudaEventCreate(&first_), "cudaEventCreate");  // timing events
     CudaCheck(cudaEventCreate(&last_), "cudaEventCreate");
     thread_ = std::thread([this] { Issue(); });
@@ -51,13 +58,20 @@ class NcclReducer final : public DeviceReducer {
     }
     cv_.notify_all();
     thread_.join();
-    cudaStreamSynchronize(stream_.stream());
-    ncclCommDestroy(nccl_);
+    // Collectives never joined (a step that failed midway) or a failed one may wait forever for
+    // the other workers: abort the communicator instead of waiting for them.
+    if (issued_ != joined_through_ || !error_.empty()) {
+      ncclCommAbort(nccl_);
+    } else {
+      cudaStreamSynchronize(stream_.stream());
+      ncclCommDestroy(nccl_);
+    }
     cudaEventDestroy(first_);
     cudaEventDestroy(last_);
   }
 
   void AllreduceSum(float* data, size_t n) override {
+    c10::cuda::CUDAGuard guard(device_);
     cudaEvent_t ready;
     CudaCheck(cudaEventCreateWithFlags(&ready, cudaEventDisableTiming), "cudaEventCreateWithFlags");
     CudaCheck(cudaEventRecord(ready, c10::cuda::getCurrentCUDAStream(device_.index()).stream()), "cudaEventRecord");
@@ -70,9 +84,11 @@ class NcclReducer final : public DeviceReducer {
   }
 
   void JoinCurrentStream() override {
+    c10::cuda::CUDAGuard guard(device_);
     std::unique_lock<std::mutex> lock(mu_);
-    done_cv_.wait(lock, [this] { return issued_ == enqueued_ || !error_.empty(); });
+    done_cv_.wait(lock, [this] { return issued_ == enqueued_; });
     GDLAM_CHECK(error_.empty(), "{}", error_);
+    joined_through_ = issued_;
     if (step_issued_ == 0) return;
     CudaCheck(cudaEventRecord(last_, stream_.stream()), "cudaEventRecord");
     CudaCheck(cudaStreamWaitEvent(c10::cuda::getCurrentCUDAStream(device_.index()).stream(), last_, 0),
@@ -111,8 +127,14 @@ class NcclReducer final : public DeviceReducer {
         first = step_issued_ == 0;
       }
       std::string err;
+      bool failed_before = false;
+      {
+        std::lock_guard<std::mutex> lock(mu_);
+        failed_before = !error_.empty();
+      }
       const auto s = stream_.stream();
-      if (cudaStreamWaitEvent(s, t.ready, 0) != cudaSuccess) err = "cudaStreamWaitEvent failed";
+      if (failed_before) err = "skipped after an earlier failure";  // issue nothing more
+      else if (cudaStreamWaitEvent(s, t.ready, 0) != cudaSuccess) err = "cudaStreamWaitEvent failed";
       cudaEventDestroy(t.ready);  // released once the wait is done
       if (err.empty() && first && cudaEventRecord(first_, s) != cudaSuccess) err = "cudaEventRecord failed";
       if (err.empty()) {
@@ -136,7 +158,7 @@ class NcclReducer final : public DeviceReducer {
   std::mutex mu_;
   std::condition_variable cv_, done_cv_;
   std::deque<Task> queue_;
-  size_t enqueued_ = 0, issued_ = 0, step_issued_ = 0;
+  size_t enqueued_ = 0, issued_ = 0, step_issued_ = 0, joined_through_ = 0;
   bool stop_ = false, joined_ = false;
   std::string error_;
 };

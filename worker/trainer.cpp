@@ -75,8 +75,7 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
     GDLAM_ASSERT(decayed[i].first == trainable_[i].first, "decay flags out of order at {}", trainable_[i].first);
     decay.push_back(decayed[i].second);
   }
-  if (device_.is_cuda() && t.nccl()) reducer_ = MakeNcclReducer(comm, device_);  // collective over the workers
-  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm, t.optimizer_sharding(), reducer_.get());
+  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm, t.optimizer_sharding());
   if (t.optimizer_sharding())
     sharded_ = std::make_unique<ShardedAdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay(),
                                               decay, buckets_.get(), comm);
@@ -96,6 +95,10 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
 }
 
 void Trainer::SyncParameters() {
+  if (device_.is_cuda() && cfg_.train().nccl() && !reducer_) {  // every worker is here, or none is
+    reducer_ = MakeNcclReducer(comm_, device_);
+    buckets_->UseDeviceReducer(reducer_.get());
+  }
   // Same architecture everywhere? Compare parameter counts first: a broadcast into a different
   // model would be meaningless.
   double numel = 0;

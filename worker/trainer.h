@@ -29,6 +29,8 @@ class Trainer {
   Trainer(const pb::Config& cfg, const std::string& weights, Communicator* comm, const data::Mixture& sources,
           data::LoaderState start);
   /// Worker 0's parameters to everyone, then a checksum check that all workers hold the same.
+  /// CUDA workers start their NCCL communicator here first (train.nccl): collective, so it comes
+  /// after every worker has built its trainer (worker_main.cpp's all-or-none start).
   void SyncParameters();
   pb::StepReport Step(const pb::StepPlan& plan);
   /// model.h5 (trainable parameters and the family's StepState) and optimizer.h5 (moments and step count) into `dir`, by
@@ -55,8 +57,8 @@ class Trainer {
   std::vector<std::pair<std::string, torch::Tensor>> trainable_;  // [param]
   std::unique_ptr<AdamW> adamw_;           // replicated (the reference), or
   std::unique_ptr<ShardedAdamW> sharded_;  // train.optimizer_sharding
-  std::unique_ptr<DeviceReducer> reducer_;  // NCCL, for CUDA workers (train.nccl); before buckets_
   std::unique_ptr<GradBuckets> buckets_;
+  std::unique_ptr<DeviceReducer> reducer_;  // NCCL for CUDA workers (train.nccl); after buckets_, so destroyed first
   std::unique_ptr<data::FeatureCache> cache_;  // data.feature_cache, before loader_ (which reads it)
   std::unique_ptr<data::PairLoader> loader_;
   std::unique_ptr<model::StepTimer> timer_;  // forward and backward seconds of a step
