@@ -159,9 +159,13 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   GDLAM_ASSERT(int64_t(batch.step) == plan.step(), "loader at step {}, plan at {}", batch.step, plan.step());
   r.set_data_s(Since(t0));
   const int64_t B = batch.size, S = batch.height, accum = cfg_.train().grad_accum(), micro = B / accum;
-  // The loader's host floats, copied to the device (a no-op on the CPU).
+  // The loader's host floats, copied to the device (a no-op on the CPU). On a GPU through pinned
+  // memory (LibTorch's caching host allocator, which keeps the block until the copy is done) and
+  // without waiting: the copy runs ahead of the forward on the stream, the host goes on.
   const auto input = [&](const std::vector<float>& v, std::vector<int64_t> shape) {
-    return torch::from_blob(const_cast<float*>(v.data()), shape, torch::kFloat).to(device_);
+    auto host = torch::from_blob(const_cast<float*>(v.data()), shape, torch::kFloat);
+    if (device_.is_cpu()) return host;
+    return host.pin_memory().to(device_, /*non_blocking=*/true);
   };
   auto x_t = input(batch.x_t, {B, 3, S, S}), x_t1 = input(batch.x_t1, {B, 3, S, S});
   torch::Tensor u_t, u_t1;  // cached tokenizer tokens [B, P, D] (data.feature_cache)
