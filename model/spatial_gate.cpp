@@ -38,13 +38,15 @@ torch::Tensor SpatialGateImpl::forward(const torch::Tensor& a, const torch::Tens
   auto logits = torch::einsum("bnh,nhk->bnk", {h, w3}) + b3;  // [B, N, g*g]
   namespace F = torch::nn::functional;
   auto upsample = [&](torch::Tensor m) {  // [B * N, 1, g, g] -> [B, N, G * G]
-    if (g != G && upsample_matrix.defined())
-      m = torch::matmul(torch::matmul(upsample_matrix.to(m.scalar_type()), m), upsample_matrix.to(m.scalar_type()).t());
-    else if (g != G)
+    if (g != G && upsample_matrix.defined()) {
+      const auto r = upsample_matrix.to(m.scalar_type());
+      m = torch::matmul(torch::matmul(r, m), r.t());
+    } else if (g != G) {
       m = F::interpolate(m, F::InterpolateFuncOptions()
                                 .size(std::vector<int64_t>{G, G})
                                 .mode(torch::kBilinear)
                                 .align_corners(false));
+    }
     return m.reshape({B, N, G * G});
   };
   // Softmax over [logit_1 .. logit_N, 0] (groups compete for each cell) or N sigmoids.

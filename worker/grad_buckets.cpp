@@ -13,7 +13,6 @@ double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::n
 GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard,
                          DeviceReducer* device)
     : params_(std::move(params)), comm_(comm), device_(device), shard_(shard) {
-
   prescale_ = 1.0f / float(comm_->size());
   const size_t cap = std::max<size_t>(1, size_t(bucket_mb * 1024 * 1024 / sizeof(float)));
   slots_.resize(params_.size());

@@ -48,8 +48,9 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
   const int per_worker = cfg.train().batch_size() / W;
   model::ApplyNumerics(cfg.train());  // before the first CUDA call: cuBLAS reads its workspace setting then
   device_ = model::ChooseWorkerDevice(cfg.train().device(), comm->local_rank(), comm->local_size());
-  // The gradient buckets and the sharded optimizer live in host memory (MPI reads them); a GPU
-  // run stages its gradients there. The sharded update on a GPU comes with NCCL, not here.
+  // The sharded optimizer lives in host memory (MPI reads it); on a GPU it needs NCCL's
+  // reduce-scatter and all-gather, not built yet. Replicated GPU gradients go over NCCL
+  // (train.nccl, SyncParameters) or through the host buckets.
   GDLAM_CHECK(!(device_.is_cuda() && cfg.train().optimizer_sharding()),
               "train.optimizer_sharding on a GPU ({}) is not built yet: train replicated (the default) or on the CPU",
               device_.str());
@@ -233,7 +234,6 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   t0 = Clock::now();
   const double exposed = buckets_->FinishBackward();
   r.set_comm_exposed_s(exposed);
-  if (!buckets_->on_device()) r.set_comm_total_s(buckets_->comm_total_s());  // on a GPU: after the host read
 
   t0 = Clock::now();
   // Replicated: each parameter's squared gradient norm (a float sum) goes into the same one copy
@@ -254,7 +254,7 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   std::vector<double> kl_groups(hv + n_terms, hv + n_terms + G);
   std::map<std::string, double> diag;
   for (size_t i = 0; i < diag_names.size(); ++i) diag[diag_names[i]] = hv[n_terms + G + i];
-  if (buckets_->on_device()) r.set_comm_total_s(buckets_->comm_total_s());
+  r.set_comm_total_s(buckets_->comm_total_s());  // after the host read: on a GPU it reads CUDA events
   r.set_forward_s(timer_->Elapsed(kForward));
   r.set_backward_s(timer_->Elapsed(kBackward));
   double sq = 0;

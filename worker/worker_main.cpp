@@ -92,6 +92,15 @@ int RunWorker(const protocol::TrainArgs& args, void* worker_comm) {
     protocol::RecvProto(&plan, 0, protocol::kTagPlan, 100);
     if (plan.stop()) break;
     pb::StepReport report;
+    const auto failed = [&](const std::string& why) {
+      report.set_rank(rank);
+      report.set_step(plan.step());
+      report.set_error(why);
+    };
+    const auto out_of_memory = [&](torch::Device where) {
+      const auto& t = cfg.train();
+      failed(model::OutOfMemoryMessage(where, plan.step(), t.batch_size() / W, t.grad_accum(), t.activation_checkpointing()));
+    };
     try {
       report = trainer->Step(plan);
       if (!plan.checkpoint_dir().empty()) {
@@ -99,21 +108,11 @@ int RunWorker(const protocol::TrainArgs& args, void* worker_comm) {
         if (rank == 0) report.set_checkpoint_written(true);
       }
     } catch (const c10::OutOfMemoryError&) {  // a GPU's allocator (or GDLAM_TEST_OOM): one line, no stack
-      report.set_rank(rank);
-      report.set_step(plan.step());
-      const auto& t = cfg.train();
-      report.set_error(model::OutOfMemoryMessage(trainer->device(), plan.step(), t.batch_size() / W, t.grad_accum(),
-                                                 t.activation_checkpointing()));
+      out_of_memory(trainer->device());
     } catch (const std::bad_alloc&) {  // the host's
-      report.set_rank(rank);
-      report.set_step(plan.step());
-      const auto& t = cfg.train();
-      report.set_error(model::OutOfMemoryMessage(torch::kCPU, plan.step(), t.batch_size() / W, t.grad_accum(),
-                                                 t.activation_checkpointing()));
+      out_of_memory(torch::kCPU);
     } catch (const std::exception& e) {
-      report.set_rank(rank);
-      report.set_step(plan.step());
-      report.set_error(e.what());
+      failed(e.what());
     }
     while (StallHere(rank, plan.step())) ::pause();
     protocol::SendProto(report, 0, protocol::kTagReport);
