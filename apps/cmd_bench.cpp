@@ -57,9 +57,11 @@ void AddBench(CLI::App* app) {
       nlohmann::json j;
       j["config"] = r.config, j["batch"] = r.batch, j["threads"] = r.threads, j["matmul_gflops"] = r.matmul_gflops;
       j["device"] = r.device, j["precision"] = r.precision;
-      for (const auto& m : r.modes)
+      for (const auto& m : r.modes) {
         j["modes"][m.name] = {{"step_s", m.step_s}, {"forward_s", m.forward_s}, {"pairs_s", m.pairs_s}, {"gflop", m.gflop}, {"gflops", m.gflops},
                               {"mfu", m.mfu}, {"peak_mb", m.peak_mb}, {"loss", m.loss}};
+        if (m.idle_share() >= 0) j["modes"][m.name]["gpu_busy_s"] = m.gpu_busy_s, j["modes"][m.name]["gpu_idle_share"] = m.idle_share();
+      }
       if (r.has_cache_pair()) j["cache_speedup"] = r.cache_speedup(), j["cache_predicted"] = r.cache_predicted();
       WriteFileAtomic(*json, j.dump(2) + "\n");
     }

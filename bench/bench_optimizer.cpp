@@ -32,7 +32,9 @@ int main(int argc, char** argv) {
       nb.emplace_back("t" + std::to_string(b.size()), b.back());
     }
   }
-  GradBuckets buckets(a, 25, comm.get(), /*shard=*/true);
+  GradBuckets::Options bo;
+  bo.bucket_mb = 25, bo.shard = true;
+  GradBuckets buckets(a, bo, comm.get());
   ShardedAdamW sharded(na, 0.9, 0.999, 1e-8, 1e-2, std::vector<bool>(a.size(), true), &buckets, comm.get());
   AdamW ref(nb, 0.9, 0.999, 1e-8, 1e-2);
   for (auto& p : a) p.mutable_grad() = torch::zeros_like(p);

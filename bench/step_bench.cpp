@@ -3,7 +3,11 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include <torch/csrc/autograd/profiler_kineto.h>  // the GPU's busy time
+
 #include <chrono>
+#include <functional>
+#include <set>
 
 #include "common/error.h"       // GDLAM_CHECK
 #include "model/device.h"       // ParseDeviceFlag, MemoryOf, ResetPeakMemory, Synchronize
@@ -39,6 +43,39 @@ double MatmulGflopsOn(torch::Device device, torch::ScalarType dtype, int64_t n) 
 
 double MatmulGflops() { return MatmulGflopsOn(torch::kCPU, torch::kFloat, 1024); }
 
+namespace {
+// Seconds the GPU was busy while `f` ran: the union of the intervals of the device activity
+// Kineto records through CUPTI (kernels, copies, fills; overlapping streams counted once).
+// -1 when it recorded none (LibTorch without Kineto's CUDA support or CUPTI).
+double GpuBusySeconds(const std::function<void()>& f) {
+  namespace prof = torch::autograd::profiler;
+  using torch::profiler::impl::ActivityType;
+  const torch::profiler::impl::ProfilerConfig config(torch::profiler::impl::ProfilerState::KINETO);
+  const std::set<ActivityType> activities = {ActivityType::CPU, ActivityType::CUDA};
+  prof::prepareProfiler(config, activities);
+  prof::enableProfiler(config, activities);
+  try {
+    f();
+  } catch (...) {
+    prof::disableProfiler();
+    throw;
+  }
+  const auto result = prof::disableProfiler();
+  std::vector<std::pair<uint64_t, uint64_t>> spans;
+  for (const auto& e : result->events())
+    if (e.deviceType() == c10::DeviceType::CUDA && e.endNs() > e.startNs()) spans.emplace_back(e.startNs(), e.endNs());
+  if (spans.empty()) return -1;
+  std::sort(spans.begin(), spans.end());
+  uint64_t busy = 0, lo = spans[0].first, hi = spans[0].second;
+  for (const auto& [a, b] : spans) {
+    if (a > hi) busy += hi - lo, lo = a;
+    hi = std::max(hi, b);
+  }
+  busy += hi - lo;
+  return double(busy) / 1e9;
+}
+}  // namespace
+
 bool StepBench::has_cache_pair() const { return modes.size() > 1 && modes[0].name == "pixels" && modes[1].name == "cache"; }
 double StepBench::cache_speedup() const { return has_cache_pair() ? modes[0].step_s / modes[1].step_s : 0; }
 double StepBench::cache_predicted() const { return has_cache_pair() ? modes[0].gflop / modes[1].gflop : 0; }
@@ -48,11 +85,13 @@ std::string StepBench::Table() const {
   std::string s = fmt::format("bench step {}: batch {} pair(s) on {} in {}, {} thread(s), best of {} steps; matmul {} {:.1f} GFLOP/s\n",
                               config, batch, device, precision, threads, steps, cpu ? "1024^2 fp32" : "8192^2 " + precision,
                               matmul_gflops);
-  s += fmt::format("  {:<11} {:>9} {:>11} {:>8} {:>10} {:>9} {:>6} {:>11} {:>10}\n", "mode", "step (s)", "forward (s)",
-                   "pairs/s", "GFLOP", "GFLOP/s", "MFU", "peak (MB)", "loss");
-  for (const auto& m : modes)
-    s += fmt::format("  {:<11} {:>9.4f} {:>11.4f} {:>8.1f} {:>10.2f} {:>9.1f} {:>6.3f} {:>11.0f} {:>10.6f}\n", m.name,
-                     m.step_s, m.forward_s, m.pairs_s, m.gflop, m.gflops, m.mfu, m.peak_mb, m.loss);
+  s += fmt::format("  {:<11} {:>9} {:>11} {:>8} {:>10} {:>9} {:>6} {:>11} {:>10}{}\n", "mode", "step (s)", "forward (s)",
+                   "pairs/s", "GFLOP", "GFLOP/s", "MFU", "peak (MB)", "loss", cpu ? "" : "  GPU idle");
+  for (const auto& m : modes) {
+    const std::string idle = cpu ? "" : m.idle_share() < 0 ? "  n/a" : fmt::format("  {:>8.3f}", m.idle_share());
+    s += fmt::format("  {:<11} {:>9.4f} {:>11.4f} {:>8.1f} {:>10.2f} {:>9.1f} {:>6.3f} {:>11.0f} {:>10.6f}{}\n", m.name,
+                     m.step_s, m.forward_s, m.pairs_s, m.gflop, m.gflops, m.mfu, m.peak_mb, m.loss, idle);
+  }
   if (has_cache_pair())
     s += fmt::format("  cache speedup {:.2f}x; the counted FLOPs predict {:.2f}x; measured / predicted {:.2f}\n",
                      cache_speedup(), cache_predicted(), cache_speedup() / cache_predicted());
@@ -123,7 +162,9 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
       return model::StepNoise{eps.to(dev), u.to(dev), {}};
     };
     double loss = 0, forward_s = 0;
-    const auto step = [&] {
+    // time_forward: end the forward with a device synchronisation to time it (a GPU then idles
+    // until backward is queued, so on a GPU the step time comes from steps without it).
+    const auto step = [&](bool time_forward) {
       for (auto& [n, p] : params)
         if (p.grad().defined()) p.mutable_grad().zero_();
       model::StepOutputs out;
@@ -134,8 +175,10 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
         model::AutocastScope autocast(dev, precision);
         out = m->Forward(x_t, x_t1, w, 0.1, noise, u_t, u_t1);
       }
-      model::Synchronize(dev);
-      forward_s = Since(t0);
+      if (time_forward) {
+        model::Synchronize(dev);
+        forward_s = Since(t0);
+      }
       out.loss.total.backward();
       loss = out.loss.total.item<double>();
       opt.Step(1e-4);
@@ -143,28 +186,35 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
     };
     StepMode mode;
     mode.name = plan.name;
-    step();  // warm-up: allocates the gradients, so the peak below is the step's working memory
+    step(true);  // warm-up: allocates the gradients, so the peak below is the step's working memory
     {
       model::MemoryCounter::ResetPeak();
       const int64_t before = dev.is_cpu() ? model::MemoryCounter::current() : int64_t(model::ResetPeakMemory(dev));
       model::FlopCounter counter;
-      step();
+      step(true);
       mode.gflop = counter.flops() / 1e9;
       const int64_t peak = dev.is_cpu() ? model::MemoryCounter::peak() : int64_t(model::MemoryOf(dev).peak_bytes);
       mode.peak_mb = double(peak - before) / 1e6;
       mode.loss = loss;
     }
     mode.step_s = mode.forward_s = 1e30;
-    for (int i = 0; i < steps; ++i) {
+    for (int i = 0; i < steps; ++i) {  // on the CPU the forward's end costs nothing: one set of steps
       const auto t0 = Clock::now();
-      step();
+      step(dev.is_cpu());
       mode.step_s = std::min(mode.step_s, Since(t0));
-      mode.forward_s = std::min(mode.forward_s, forward_s);
+      if (dev.is_cpu()) mode.forward_s = std::min(mode.forward_s, forward_s);
+    }
+    if (!dev.is_cpu()) {
+      for (int i = 0; i < steps; ++i) {
+        step(true);
+        mode.forward_s = std::min(mode.forward_s, forward_s);
+      }
+      mode.gpu_busy_s = GpuBusySeconds([&] { step(false); });
     }
     if (profile && r.modes.empty()) {
       model::OpProfiler prof(profile_shapes);
       const auto t0 = Clock::now();
-      step();
+      step(true);
       r.profiled_step_s = Since(t0);
       r.profile = prof.rows();
     }

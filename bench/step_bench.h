@@ -4,9 +4,13 @@
 // checkpointing. Per mode: best step time, pairs/s, FLOPs counted by the operator observer,
 // GFLOP/s, MFU against the matmul of the same run, device and precision (1024^2 float32 on the
 // CPU; 8192^2 in the step's precision on a GPU), and peak memory above the model (the CPU
-// allocator's, or the CUDA caching allocator's). On a GPU the step ends when the device is done.
+// allocator's, or the CUDA caching allocator's). On a GPU the step ends when the device is done,
+// the forward is timed in steps of its own (its end is a device synchronisation), and one more
+// step runs under LibTorch's Kineto profiler for the time the GPU was busy: the share of a step
+// it sits idle is 1 - busy / step time.
 #pragma once
 
+#include <algorithm>
 #include <string>
 #include <vector>
 
@@ -26,6 +30,10 @@ struct StepMode {
   double loss = 0;        // the second step's total loss (the modes compute the same)
   double pairs_s = 0;     // batch / step_s
   double forward_s = 0;   // best forward alone (losses included) among the timed steps
+  double gpu_busy_s = -1; // GPU: the union of its kernels' and copies' intervals in one step
+                          // (Kineto's CUDA activity); -1 where not measured (the CPU, no CUPTI)
+  /// The share of step_s the GPU sits idle, or -1 where not measured.
+  double idle_share() const { return gpu_busy_s < 0 ? -1 : std::max(0.0, 1.0 - gpu_busy_s / step_s); }
 };
 
 struct StepBench {

@@ -250,6 +250,12 @@ void ValidateRelations(const pb::Config& c, const Origins& o) {
   GDLAM_CHECK(m.family() == pb::ModelConfig::GDLAM || c.train().oracle_code() == pb::TrainConfig::OFF,
               "{}: train.oracle_code replaces GDLAM's code; model.family = {} has none to replace",
               Origin(o, "train.oracle_code"), pb::ModelConfig::Family_Name(m.family()));
+  GDLAM_CHECK(c.train().grad_reduce() == pb::TrainConfig::FP32 ||
+                  (c.train().nccl() && !c.train().optimizer_sharding() && c.train().device() != pb::TrainConfig::CPU),
+              "{}: train.grad_reduce = BF16 is the NCCL all-reduce of CUDA workers with the replicated optimizer "
+              "(here: device {}, nccl {}, optimizer_sharding {}); the MPI path and the sharded optimizer reduce in float32",
+              Origin(o, "train.grad_reduce"), pb::TrainConfig::Device_Name(c.train().device()), c.train().nccl(),
+              c.train().optimizer_sharding());
   GDLAM_CHECK(!(c.train().tf32() && c.train().deterministic()),
               "{}: train.tf32 = true with train.deterministic = true: deterministic runs keep TF32 off; drop one",
               Origin(o, "train.tf32"));

@@ -260,25 +260,37 @@ int64_t FeatureCache::tokens() const { return impl_->id.tokens; }
 int64_t FeatureCache::dim() const { return impl_->id.dim; }
 bool FeatureCache::float16() const { return impl_->half; }
 
+namespace {
+// The hyperslab of frame t of episode e, read into `dst` as `type`.
+void ReadFrameTokens(const FeatureCache::Impl& impl, int e, int64_t t, hid_t type, void* dst);
+}  // namespace
+
 void FeatureCache::ReadTokens(int e, int64_t t, float* dst) const {
-  GDLAM_ASSERT(e >= 0 && size_t(e) < impl_->episodes.size(), "episode {} out of range", e);
+  if (!impl_->half) return ReadFrameTokens(*impl_, e, t, H5T_NATIVE_FLOAT, dst);
+  thread_local std::vector<uint16_t> bits;
+  bits.resize(size_t(impl_->id.tokens * impl_->id.dim));
+  ReadTokenBits(e, t, bits.data());
+  for (size_t i = 0; i < bits.size(); ++i) dst[i] = HalfToFloat(bits[i]);
+}
+
+void FeatureCache::ReadTokenBits(int e, int64_t t, uint16_t* dst) const {
+  GDLAM_ASSERT(impl_->half, "ReadTokenBits on a float32 cache");
+  ReadFrameTokens(*impl_, e, t, impl_->half_type.get(), dst);
+}
+
+namespace {
+void ReadFrameTokens(const FeatureCache::Impl& impl, int e, int64_t t, hid_t type, void* dst) {
+  GDLAM_ASSERT(e >= 0 && size_t(e) < impl.episodes.size(), "episode {} out of range", e);
   h5::Quiet();
-  const auto& w = impl_->episodes[size_t(e)];
-  const hsize_t P = hsize_t(impl_->id.tokens), D = hsize_t(impl_->id.dim);
+  const auto& w = impl.episodes[size_t(e)];
+  const hsize_t P = hsize_t(impl.id.tokens), D = hsize_t(impl.id.dim);
   h5::Handle fspace(H5Dget_space(w.dset.get()));
   hsize_t offset[3] = {hsize_t(t), 0, 0}, count[3] = {1, P, D};
   H5Sselect_hyperslab(fspace.get(), H5S_SELECT_SET, offset, nullptr, count, nullptr);
   h5::Handle mspace(H5Screate_simple(3, count, nullptr));
-  if (!impl_->half) {
-    GDLAM_CHECK(H5Dread(w.dset.get(), H5T_NATIVE_FLOAT, mspace.get(), fspace.get(), H5P_DEFAULT, dst) >= 0,
-                "{}: frame {} cannot be read (damaged or truncated shard)", w.name, t);
-    return;
-  }
-  thread_local std::vector<uint16_t> bits;
-  bits.resize(size_t(P * D));
-  GDLAM_CHECK(H5Dread(w.dset.get(), impl_->half_type.get(), mspace.get(), fspace.get(), H5P_DEFAULT, bits.data()) >= 0,
+  GDLAM_CHECK(H5Dread(w.dset.get(), type, mspace.get(), fspace.get(), H5P_DEFAULT, dst) >= 0,
               "{}: frame {} cannot be read (damaged or truncated shard)", w.name, t);
-  for (size_t i = 0; i < bits.size(); ++i) dst[i] = HalfToFloat(bits[i]);
 }
+}  // namespace
 
 }  // namespace gdlam::data

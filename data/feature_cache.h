@@ -69,6 +69,8 @@ class FeatureCache {
   bool float16() const;
   /// Tokens [P, D] of frame t of store episode e as float32. Thread-safe.
   void ReadTokens(int e, int64_t t, float* dst) const;
+  /// The same as float16 bits, as stored (float16 caches only). Thread-safe.
+  void ReadTokenBits(int e, int64_t t, uint16_t* dst) const;
 
   struct Impl;
 

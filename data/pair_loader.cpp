@@ -13,27 +13,39 @@
 
 namespace gdlam::data {
 
-void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::Normalize normalize, float* dst) {
+void FrameScaleShift(pb::DataConfig::Normalize normalize, int c, float* scale, float* shift) {
   // uint8 -> float: x' = (x / 255 - mean_c) / std_c (ImageNet statistics, as DINOv2 expects).
-  const size_t plane = size_t(height) * size_t(width);
   const float mean[3] = {0.485f, 0.456f, 0.406f}, sd[3] = {0.229f, 0.224f, 0.225f};
   const bool imagenet = normalize == pb::DataConfig::IMAGENET;
+  *scale = imagenet ? 1.0f / (255.0f * sd[c]) : 1.0f / 255.0f;
+  *shift = imagenet ? -mean[c] / sd[c] : 0.0f;
+}
+
+void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::Normalize normalize, float* dst) {
+  const size_t plane = size_t(height) * size_t(width);
   for (int c = 0; c < 3; ++c) {
-    const float scale = imagenet ? 1.0f / (255.0f * sd[c]) : 1.0f / 255.0f, shift = imagenet ? -mean[c] / sd[c] : 0.0f;
+    float scale, shift;
+    FrameScaleShift(normalize, c, &scale, &shift);
     for (size_t i = 0; i < plane; ++i) dst[size_t(c) * plane + i] = float(rgb[i * 3 + size_t(c)]) * scale + shift;
   }
 }
 
 namespace {
-// Sizes `out` for B pairs of H x W frames with A action and K factor columns.
-void Shape(int B, int H, int W, int A, int K, size_t tokens, Batch* out) {
+// Sizes `out` for B pairs of H x W frames with A action and K factor columns; `raw`: frames as
+// stored, and tokens too when `half` (a float16 cache).
+void Shape(int B, int H, int W, int A, int K, size_t tokens, bool raw, bool half, Batch* out) {
   const size_t plane = size_t(H) * size_t(W);
   out->size = B;
   out->height = H;
   out->width = W;
   out->step = 0;
-  out->x_t.resize(size_t(B) * 3 * plane);
-  out->x_t1.resize(size_t(B) * 3 * plane);
+  out->x_t.resize(raw ? 0 : size_t(B) * 3 * plane);
+  out->x_t1.resize(raw ? 0 : size_t(B) * 3 * plane);
+  out->rgb_t.resize(raw ? size_t(B) * 3 * plane : 0);
+  out->rgb_t1.resize(raw ? size_t(B) * 3 * plane : 0);
+  const bool bits = raw && half;
+  out->h_t.resize(bits ? size_t(B) * tokens : 0);
+  out->h_t1.resize(bits ? size_t(B) * tokens : 0);
   out->net_action.resize(size_t(B) * size_t(A));
   out->factors.resize(size_t(B) * size_t(K));
   out->pair.resize(size_t(B));
@@ -41,8 +53,8 @@ void Shape(int B, int H, int W, int A, int K, size_t tokens, Batch* out) {
   out->position.assign(size_t(B), 0);
   out->episode.resize(size_t(B));
   out->t.resize(size_t(B));
-  out->u_t.resize(size_t(B) * tokens);
-  out->u_t1.resize(size_t(B) * tokens);
+  out->u_t.resize(bits ? 0 : size_t(B) * tokens);
+  out->u_t1.resize(bits ? 0 : size_t(B) * tokens);
 }
 
 // Sample b of `out`: pair `id` of `store` at the stride of `pairs`. A and K are the batch's
@@ -58,9 +70,18 @@ void FillOne(const EpisodeStore& store, const PairIndex& pairs, const std::vecto
   out->episode[size_t(b)] = p.episode;
   out->t[size_t(b)] = p.t;
   for (int which = 0; which < 2; ++which) {
-    store.ReadFrame(p.episode, p.t + (which ? s : 0), frame->data());
-    NormalizeFrame(frame->data(), H, W, data.normalize(), (which ? out->x_t1 : out->x_t).data() + size_t(b) * 3 * plane);
-    if (cache) cache->ReadTokens(p.episode, p.t + (which ? s : 0), (which ? out->u_t1 : out->u_t).data() + size_t(b) * tokens);
+    const int64_t t = p.t + (which ? s : 0);
+    auto& rgb = which ? out->rgb_t1 : out->rgb_t;
+    if (!rgb.empty()) {  // raw: the device normalises
+      store.ReadFrame(p.episode, t, rgb.data() + size_t(b) * 3 * plane);
+    } else {
+      store.ReadFrame(p.episode, t, frame->data());
+      NormalizeFrame(frame->data(), H, W, data.normalize(), (which ? out->x_t1 : out->x_t).data() + size_t(b) * 3 * plane);
+    }
+    if (!cache) continue;
+    auto& bits = which ? out->h_t1 : out->h_t;
+    if (!bits.empty()) cache->ReadTokenBits(p.episode, t, bits.data() + size_t(b) * tokens);
+    else cache->ReadTokens(p.episode, t, (which ? out->u_t1 : out->u_t).data() + size_t(b) * tokens);
   }
   // Appendix B over the s steps a_t .. a_{t+s-1} that lead from x_t to x_{t+s}.
   if (A > 0)
@@ -79,7 +100,8 @@ void BuildBatch(const Mixture& sources, const pb::DataConfig& data, const Loader
   const auto picks = sources.Order(opt.state.seed).WorkerBatch(position, opt.world, opt.rank, B);
   const int A = sources.action_dim(), K = int(sources.factor_names().size());
   const FeatureCache* cache = opt.cache;
-  Shape(B, sources.height(), sources.width(), A, K, cache ? size_t(cache->tokens() * cache->dim()) : 0, out);
+  Shape(B, sources.height(), sources.width(), A, K, cache ? size_t(cache->tokens() * cache->dim()) : 0, opt.raw_inputs,
+        cache && cache->float16(), out);
   std::vector<uint8_t> frame(size_t(sources.height()) * size_t(sources.width()) * 3);
   for (int b = 0; b < B; ++b) {
     const auto& src = sources.source(picks[size_t(b)].source);
@@ -94,7 +116,7 @@ void BuildBatch(const Mixture& sources, const pb::DataConfig& data, const Loader
 void FillPairs(const EpisodeStore& store, const PairIndex& pairs, const pb::DataConfig& data,
                const std::vector<uint64_t>& ids, Batch* out, const FeatureCache* cache) {
   const int B = int(ids.size()), A = store.action_dim(), K = int(store.factor_names().size());
-  Shape(B, store.height(), store.width(), A, K, cache ? size_t(cache->tokens() * cache->dim()) : 0, out);
+  Shape(B, store.height(), store.width(), A, K, cache ? size_t(cache->tokens() * cache->dim()) : 0, false, false, out);
   std::vector<uint8_t> frame(size_t(store.height()) * size_t(store.width()) * 3);
   const auto& stats = store.action_stats();
   for (int b = 0; b < B; ++b)

@@ -14,12 +14,17 @@
 
 namespace gdlam::data {
 
-/// One worker's batch. Images are planar and normalised: x_t, x_t1 [B, 3, H, W].
+/// One worker's batch. Images are planar and normalised: x_t, x_t1 [B, 3, H, W]. With
+/// LoaderOptions::raw_inputs they stay as stored, for the device to normalise (a quarter, or half,
+/// of the bytes to copy): the frames in rgb_t, rgb_t1 and a float16 cache's tokens in h_t, h_t1,
+/// and x_t, x_t1, u_t, u_t1 are empty.
 struct Batch {
   int size = 0, height = 0, width = 0;
   uint64_t step = 0;               // training step this batch belongs to
   std::vector<float> x_t, x_t1;    // [B, 3, H, W]
   std::vector<float> u_t, u_t1;    // [B, P, D] cached tokenizer tokens (data.feature_cache), else empty
+  std::vector<uint8_t> rgb_t, rgb_t1;  // raw_inputs: [B, H, W, 3] RGB as stored
+  std::vector<uint16_t> h_t, h_t1;     // raw_inputs and a float16 cache: [B, P, D] float16 bits
   std::vector<float> net_action;   // [B, A] Appendix B net relative action (A = 0: no actions)
   std::vector<float> factors;      // [B, K] pair factors (NetFactors)
   std::vector<uint64_t> pair;      // [B] pair index within its source
@@ -42,6 +47,7 @@ struct LoaderOptions {
   int world = 1, rank = 0, per_worker_batch = 1;
   LoaderState state;
   const FeatureCache* cache = nullptr;  // data.feature_cache opened by the caller (outlives the loader)
+  bool raw_inputs = false;              // frames (and float16 tokens) as stored: Batch says where
 };
 
 /// Builds batches on `data.loader_threads()` threads, up to `data.prefetch_batches()` ahead.
@@ -65,6 +71,9 @@ class PairLoader {
 /// One frame [H, W, 3] RGB uint8 -> planar [3, H, W] floats under data.normalize (what the
 /// model sees: ImageNet mean / std, or [0, 1]).
 void NormalizeFrame(const uint8_t* rgb, int height, int width, pb::DataConfig::Normalize normalize, float* dst);
+/// The affine map of channel c that NormalizeFrame applies: x' = float(x) * scale + shift, two
+/// roundings (what a device that normalises must do to give the same floats).
+void FrameScaleShift(pb::DataConfig::Normalize normalize, int c, float* scale, float* shift);
 
 /// Builds the batch of `step` (>= opt.state.next_step) on the calling thread (what the loader
 /// threads run): its global batch starts at position + (step - next_step) * world * per_worker.

@@ -7,6 +7,7 @@
 namespace gdlam::sharding {
 
 size_t Piece::part_offset(int rank) const {
+  if (part > 0) return flat + size_t(rank) * part;
   size_t off = flat;
   for (int r = 0; r < rank; ++r) off += size_t(counts[size_t(r)]);
   return off;
@@ -25,6 +26,21 @@ ShardLayout::ShardLayout(const std::vector<size_t>& bucket_sizes, int world, siz
     }
     total_ += n;
   }
+}
+
+ShardLayout ShardLayout::Padded(const std::vector<size_t>& bucket_sizes, int world, size_t align) {
+  GDLAM_ASSERT(world >= 1 && align > 0, "ShardLayout::Padded: world {} align {}", world, align);
+  ShardLayout layout(world);
+  const size_t W = size_t(world);
+  for (size_t n : bucket_sizes) {
+    Piece p;
+    p.flat = layout.total_;
+    p.part = std::max<size_t>(1, ((n + W - 1) / W + align - 1) / align) * align;
+    for (size_t r = 0; r < W; ++r) p.counts.push_back(int(std::min(p.part, n - std::min(n, r * p.part))));
+    layout.total_ += W * p.part;
+    layout.pieces_.push_back({std::move(p)});
+  }
+  return layout;
 }
 
 std::vector<Part> ShardLayout::Owned(int rank) const {

@@ -8,6 +8,10 @@
 // flat order: rank r keeps the AdamW moments of those floats and updates them. Cutting every
 // piece, not the whole space, keeps each rank's share of every bucket, so a reduce-scatter (not
 // used with this MPI, DESIGN 2) could start as soon as backward fills a bucket.
+//
+// NCCL's reduce-scatter and all-gather need parts of one size (ShardLayout::Padded): there each
+// bucket is one piece of W equal parts, the last ones filled with fewer floats and padded; the
+// padding lies in the flat space but no rank owns it.
 #pragma once
 
 #include <cstddef>
@@ -18,6 +22,7 @@ namespace gdlam::sharding {
 struct Piece {
   size_t flat = 0;          // first float in the flat space
   std::vector<int> counts;  // [rank] floats of each rank's part (sum = the piece's length)
+  size_t part = 0;          // padded layout: every part's length (counts[r] <= part); else 0
   size_t part_offset(int rank) const;  // flat offset of `rank`'s part inside the piece
 };
 
@@ -37,13 +42,18 @@ class ShardLayout {
  public:
   /// bucket_sizes: floats per bucket, in flat order. piece: most floats per piece (> 0).
   ShardLayout(const std::vector<size_t>& bucket_sizes, int world, size_t piece);
+  /// Each bucket one piece of W parts of `part` floats: ceil(n / W) rounded up to a multiple of
+  /// `align`. Part r lies at piece.flat + r * part and holds counts[r] = min(part, n - r * part)
+  /// floats (at least 0), then padding; the next bucket starts W * part floats after the piece.
+  static ShardLayout Padded(const std::vector<size_t>& bucket_sizes, int world, size_t align);
   int world() const { return world_; }
   const std::vector<std::vector<Piece>>& pieces() const { return pieces_; }  // [bucket][piece]
   std::vector<Part> Owned(int rank) const;  // in flat order
   size_t shard_size(int rank) const;
-  size_t total() const { return total_; }
+  size_t total() const { return total_; }  // floats of the flat space, padding included
 
  private:
+  explicit ShardLayout(int world) : world_(world) {}
   int world_;
   size_t total_ = 0;
   std::vector<std::vector<Piece>> pieces_;

@@ -54,7 +54,7 @@ target_compile_options(train_check PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(train_check PRIVATE gdlam_coordinator gdlam_checkpoints)
 gdlam_use_torch(train_check)
 foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonfinite oom commitfail cache sharding
-             mixture family lapa)
+             mixture family lapa hosts supervisor)
   add_test(NAME train_${case}
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:train_check>
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/train_${case})

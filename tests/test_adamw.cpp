@@ -4,8 +4,12 @@
 // one's, bit for bit, and its moments survive a gather and a reload.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <condition_variable>
+#include <mutex>
 #include <set>
+#include <thread>
 
 #include "config/config.h"       // config::Load
 #include "model/gdlam_model.h"   // GdlamModel
@@ -19,6 +23,12 @@ namespace gdlam::worker {
 namespace {
 
 const std::string kSrc = GDLAM_SOURCE_DIR;
+
+GradBuckets::Options Opts(double mb, bool shard, bool on_device, torch::ScalarType type = torch::kFloat) {
+  GradBuckets::Options o;
+  o.bucket_mb = mb, o.shard = shard, o.on_device = on_device, o.reduce_type = type;
+  return o;
+}
 
 TEST(AdamW, ATensorWithNoGradientAndNoDecayStaysBitIdentical) {
   torch::manual_seed(0);
@@ -91,7 +101,7 @@ TEST(ShardedAdamW, OneWorkerIsTheReplicatedOptimizerBitForBit) {
     nb.emplace_back("t" + std::to_string(i), b.back());
   }
   const std::vector<bool> decay = {true, true, false};
-  GradBuckets buckets(a, 0.5, comm.get(), /*shard=*/true);
+  GradBuckets buckets(a, Opts(0.5, true, false), comm.get());
   ShardedAdamW sharded(na, 0.9, 0.999, 1e-8, 1e-2, decay, &buckets, comm.get());
   AdamW ref(nb, 0.9, 0.999, 1e-8, 1e-2, decay);
   for (int step = 0; step < 4; ++step) {
@@ -141,10 +151,16 @@ TEST(ShardedAdamW, OneWorkerIsTheReplicatedOptimizerBitForBit) {
 // host path, bit for bit, over two micro-batches.
 class RecordingReducer final : public DeviceReducer {
  public:
-  void AllreduceSum(float* data, size_t n) override { calls.emplace_back(data, n); }
+  void AllreduceSum(void* data, size_t n, torch::ScalarType type) override {
+    calls.emplace_back(static_cast<float*>(data), n);
+    types.push_back(type);
+  }
+  void ReduceScatterSum(float*, size_t) override { ADD_FAILURE() << "reduce-scatter without sharding"; }
+  void Allgather(float*, size_t) override { ADD_FAILURE() << "all-gather without sharding"; }
   void JoinCurrentStream() override { joins.push_back(calls.size()); }
   double LastSeconds() override { return 0; }
   std::vector<std::pair<float*, size_t>> calls;
+  std::vector<torch::ScalarType> types;
   std::vector<size_t> joins;
 };
 
@@ -158,9 +174,10 @@ TEST(GradBuckets, TheDeviceReducerGetsEveryBucketOnceInOrderAndTheHostPathsGradi
     dev.push_back(host.back().detach().clone().requires_grad_(true));
   }
   const double mb = 400.0 * 4 / (1024 * 1024);  // buckets of up to 400 floats
-  GradBuckets on_host(host, mb, comm.get());
+  GradBuckets on_host(host, Opts(mb, false, false), comm.get());
   RecordingReducer reducer;
-  GradBuckets on_device(dev, mb, comm.get(), false, &reducer);
+  GradBuckets on_device(dev, Opts(mb, false, true), comm.get());
+  on_device.UseDeviceReducer(&reducer);
   ASSERT_EQ(on_device.num_buckets(), on_host.num_buckets());
   ASSERT_GE(on_device.num_buckets(), 3);
   const auto coef = [&](size_t i, int k) { return torch::full(shapes[i], double(k + 1) * 0.5 + double(i)); };
@@ -190,6 +207,228 @@ TEST(GradBuckets, TheDeviceReducerGetsEveryBucketOnceInOrderAndTheHostPathsGradi
     EXPECT_TRUE(torch::equal(dev[i].grad(), host[i].grad())) << "parameter " << i;
   }
   EXPECT_TRUE(torch::equal(dev[4].grad(), torch::zeros({50})));
+}
+
+
+TEST(GradBuckets, Bfloat16BucketsRoundTheMicroBatchSumOnce) {
+  // train.grad_reduce = BF16: the bucket holds bfloat16 and is reduced as such; the float32 sum
+  // of the micro-batches is scaled and rounded once, and .grad is float32 again.
+  torch::manual_seed(5);
+  auto comm = MakeLocalCommunicator();
+  std::vector<torch::Tensor> p = {torch::randn({40}).requires_grad_(true), torch::randn({3, 7}).requires_grad_(true)};
+  RecordingReducer reducer;
+  GradBuckets b(p, Opts(1, false, true, torch::kBFloat16), comm.get());
+  b.UseDeviceReducer(&reducer);
+  const auto c0 = torch::randn({40}), c1 = torch::randn({3, 7}), d0 = torch::randn({40}), d1 = torch::randn({3, 7});
+  b.BeginBackward(false);
+  ((p[0] * c0).sum() + (p[1] * c1).sum()).backward();
+  b.BeginBackward(true);
+  ((p[0] * d0).sum() + (p[1] * d1).sum()).backward();
+  b.FinishBackward();
+  ASSERT_EQ(reducer.types, (std::vector<torch::ScalarType>{torch::kBFloat16}));
+  EXPECT_EQ(reducer.calls.at(0).second, size_t(40 + 21));
+  EXPECT_EQ(p[0].grad().scalar_type(), torch::kFloat);
+  EXPECT_TRUE(torch::equal(p[0].grad(), (c0 + d0).to(torch::kBFloat16).to(torch::kFloat)));
+  EXPECT_TRUE(torch::equal(p[1].grad(), (c1 + d1).to(torch::kBFloat16).to(torch::kFloat)));
+  EXPECT_FALSE(torch::equal(p[0].grad(), c0 + d0)) << "rounded to bfloat16";
+}
+
+// W workers as threads of one process, for the sharded device path without a GPU: a
+// communicator and a reducer whose collectives meet at a barrier and read each other's buffers
+// (sums in rank order, as the reference below adds them).
+class Group {
+ public:
+  explicit Group(int w) : w_(w), ptrs_(size_t(w)), doubles_(size_t(w)) {}
+  int size() const { return w_; }
+  void Wait() {
+    std::unique_lock<std::mutex> lock(mu_);
+    const int gen = gen_;
+    if (++arrived_ == w_) {
+      arrived_ = 0, ++gen_;
+      cv_.notify_all();
+    } else {
+      cv_.wait(lock, [&] { return gen_ != gen; });
+    }
+  }
+  // Every worker's pointer, then a barrier; `f` runs on each, then a barrier.
+  template <typename F>
+  void Meet(int rank, void* mine, F f) {
+    ptrs_[size_t(rank)] = mine;
+    Wait();
+    f(ptrs_);
+    Wait();
+  }
+  double SumDouble(int rank, double v) {
+    doubles_[size_t(rank)] = v;
+    Wait();
+    double s = 0;
+    for (double x : doubles_) s += x;
+    Wait();
+    return s;
+  }
+
+ private:
+  int w_, arrived_ = 0, gen_ = 0;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::vector<void*> ptrs_;
+  std::vector<double> doubles_;
+};
+
+class GroupComm final : public Communicator {
+ public:
+  GroupComm(Group* g, int rank) : g_(g), rank_(rank) {}
+  int rank() const override { return rank_; }
+  int size() const override { return g_->size(); }
+  int local_rank() const override { return 0; }
+  int local_size() const override { return 1; }
+  double AllreduceSumDouble(double v) override { return g_->SumDouble(rank_, v); }
+  void Gather(const float* send, float* recv, const std::vector<int>& counts, int root) override {
+    g_->Meet(rank_, const_cast<float*>(send), [&](const std::vector<void*>& all) {
+      if (rank_ != root) return;
+      for (size_t r = 0; r < all.size(); ++r) {
+        std::copy_n(static_cast<const float*>(all[r]), counts[r], recv);
+        recv += counts[r];
+      }
+    });
+  }
+  // Not used by the sharded optimizer.
+  void Broadcast(float*, size_t, int) override { Unused(); }
+  void BroadcastBytes(void*, size_t, int) override { Unused(); }
+  void AllreduceSum(float*, size_t) override { Unused(); }
+  double AllreduceMax(double) override { return Unused(), 0; }
+  double AllreduceMin(double) override { return Unused(), 0; }
+  int StartAllreduceSum(float*, size_t) override { return Unused(), 0; }
+  bool Test(int) override { return Unused(), true; }
+  void Wait(int) override { Unused(); }
+  int StartAllgather(float*, const std::vector<int>&) override { return Unused(), 0; }
+
+ private:
+  static void Unused() { ADD_FAILURE() << "a collective the sharded optimizer does not use"; }
+  Group* g_;
+  int rank_;
+};
+
+class GroupReducer final : public DeviceReducer {
+ public:
+  GroupReducer(Group* g, int rank) : g_(g), rank_(size_t(rank)) {}
+  void AllreduceSum(void*, size_t, torch::ScalarType) override { ADD_FAILURE() << "all-reduce while sharded"; }
+  void ReduceScatterSum(float* data, size_t part) override {
+    ++reduce_scatters;
+    g_->Meet(int(rank_), data, [&](const std::vector<void*>& all) {
+      for (size_t i = rank_ * part; i < (rank_ + 1) * part; ++i) {
+        float acc = static_cast<const float*>(all[0])[i];
+        for (size_t r = 1; r < all.size(); ++r) acc += static_cast<const float*>(all[r])[i];
+        data[i] = acc;
+      }
+    });
+  }
+  void Allgather(float* data, size_t part) override {
+    ++allgathers;
+    g_->Meet(int(rank_), data, [&](const std::vector<void*>& all) {
+      for (size_t r = 0; r < all.size(); ++r)
+        if (r != rank_) std::copy_n(static_cast<const float*>(all[r]) + r * part, part, data + r * part);
+    });
+  }
+  void JoinCurrentStream() override {}
+  double LastSeconds() override { return 0; }
+  int reduce_scatters = 0, allgathers = 0;
+
+ private:
+  Group* g_;
+  size_t rank_;
+};
+
+TEST(ShardedAdamW, ThreeWorkersOnTheDeviceReducersPaddedPartsAreTheReplicatedOptimizerBitForBit) {
+  // The NCCL layout: each bucket reduce-scattered in W equal padded parts, updated by its owner,
+  // all-gathered. Buckets of 137, 1000 and 15 floats over W = 3, parts rounded up to 64 floats:
+  // counts 64/64/9, 384/384/232 and 15/0/0 (two workers own nothing of the last). Every worker must end with the parameters
+  // and moments of one AdamW on the gradients averaged in the same order, bit for bit.
+  constexpr int W = 3;
+  const std::vector<std::vector<int64_t>> shapes = {{5, 3}, {1000}, {7}, {130}};
+  const std::vector<bool> decay = {true, true, false, true};
+  const double mb = 150.0 * 4 / (1024 * 1024);  // buckets: [130 + 7], [1000], [15]
+  torch::manual_seed(6);
+  std::vector<torch::Tensor> init;
+  for (const auto& s : shapes) init.push_back(torch::randn(s));
+  std::vector<std::vector<std::vector<torch::Tensor>>> coef(3);  // [step][rank][param]
+  for (auto& step : coef)
+    for (int r = 0; r < W; ++r) {
+      step.emplace_back();
+      for (const auto& s : shapes) step.back().push_back(torch::randn(s));
+    }
+  const auto loss_of = [&](const std::vector<torch::Tensor>& ps, const std::vector<torch::Tensor>& c) {
+    torch::Tensor loss = torch::zeros({});
+    for (size_t i = 0; i < ps.size(); ++i) loss = loss + (ps[i] * ps[i] * c[i]).sum();
+    return loss;
+  };
+  // The reference: one replicated AdamW on sum_r (g_r / W), added in rank order.
+  std::vector<torch::Tensor> ref_p;
+  std::vector<std::pair<std::string, torch::Tensor>> ref_named;
+  for (size_t i = 0; i < init.size(); ++i) {
+    ref_p.push_back(init[i].clone().requires_grad_(true));
+    ref_named.emplace_back("t" + std::to_string(i), ref_p.back());
+  }
+  AdamW ref(ref_named, 0.9, 0.999, 1e-8, 1e-2, decay);
+  for (const auto& step : coef) {
+    std::vector<torch::Tensor> avg(init.size());
+    for (int r = 0; r < W; ++r) {
+      for (auto& p : ref_p)
+        if (p.grad().defined()) p.mutable_grad().zero_();
+      loss_of(ref_p, step[size_t(r)]).backward();
+      for (size_t i = 0; i < init.size(); ++i) {
+        auto part = ref_p[i].grad() * (1.0f / float(W));
+        avg[i] = r == 0 ? part : avg[i] + part;
+      }
+    }
+    for (size_t i = 0; i < init.size(); ++i) ref_p[i].mutable_grad() = avg[i] * 0.5;  // the clip below
+    ref.Step(1e-2);
+  }
+  Group group(W);
+  std::vector<std::vector<torch::Tensor>> got(W), got_m(W), got_v(W);
+  std::vector<int> scatters(W), gathers(W), buckets_n(W);
+  std::vector<std::thread> threads;
+  for (int r = 0; r < W; ++r)
+    threads.emplace_back([&, r] {
+      GroupComm comm(&group, r);
+      GroupReducer reducer(&group, r);
+      std::vector<torch::Tensor> ps;
+      std::vector<std::pair<std::string, torch::Tensor>> named;
+      for (size_t i = 0; i < init.size(); ++i) {
+        ps.push_back(init[i].clone().requires_grad_(true));
+        named.emplace_back("t" + std::to_string(i), ps.back());
+      }
+      GradBuckets buckets(ps, Opts(mb, true, true), &comm);
+      buckets.UseDeviceReducer(&reducer);
+      ShardedAdamW opt(named, 0.9, 0.999, 1e-8, 1e-2, decay, &buckets, &comm);
+      for (const auto& step : coef) {
+        for (auto& p : ps)
+          if (p.grad().defined()) p.mutable_grad().zero_();
+        buckets.BeginBackward(true);
+        loss_of(ps, step[size_t(r)]).backward();
+        buckets.FinishBackward();
+        opt.GradSquaredNorm();  // collective: every worker takes part
+        opt.ScaleGrad(0.5);
+        opt.Step(1e-2);
+      }
+      got[size_t(r)] = ps;
+      opt.GatherMoments(&got_m[size_t(r)], &got_v[size_t(r)]);
+      scatters[size_t(r)] = reducer.reduce_scatters, gathers[size_t(r)] = reducer.allgathers;
+      buckets_n[size_t(r)] = buckets.num_buckets();
+    });
+  for (auto& t : threads) t.join();
+  ASSERT_EQ(buckets_n[0], 3);
+  for (int r = 0; r < W; ++r) {
+    EXPECT_EQ(scatters[size_t(r)], 3 * 3) << "one per bucket per step";
+    EXPECT_EQ(gathers[size_t(r)], 3 * 3);
+    for (size_t i = 0; i < init.size(); ++i)
+      EXPECT_TRUE(torch::equal(got[size_t(r)][i].detach(), ref_p[i].detach())) << "worker " << r << ", tensor " << i;
+  }
+  ASSERT_EQ(got_m[0].size(), init.size());
+  for (size_t i = 0; i < init.size(); ++i) {
+    EXPECT_TRUE(torch::equal(got_m[0][i], ref.exp_avg()[i])) << i;
+    EXPECT_TRUE(torch::equal(got_v[0][i], ref.exp_avg_sq()[i])) << i;
+  }
 }
 
 }  // namespace

@@ -25,6 +25,7 @@
 #include "model/device.h"           // CudaDeviceCount
 #include "model/gdlam_model.h"      // GdlamModel
 #include "worker/communicator.h"    // MakeLocalCommunicator
+#include "worker/device_inputs.h"   // NormalizeFrames
 #include "worker/nccl_reducer.h"    // BuiltWithNccl
 #include "worker/precompute.h"      // Precompute, FeatureIdentityOf
 #include "worker/trainer.h"         // Trainer
@@ -352,6 +353,58 @@ TEST_F(CudaTraining, NcclGradientsGiveTheHostPathsParametersOnOneGpu) {
   }
   ASSERT_EQ(params[0].size(), params[1].size());
   for (size_t i = 0; i < params[0].size(); ++i) EXPECT_TRUE(torch::equal(params[0][i], params[1][i])) << "parameter " << i;
+}
+
+// The sharded optimizer on one GPU over NCCL (reduce-scatter, update, all-gather in the padded
+// layout) against the replicated one over NCCL: the same update per element; the gradient norm
+// is summed in another order (per segment against per tensor), so within float rounding.
+TEST_F(CudaTraining, ShardedOptimizerOverNcclFollowsTheReplicatedOne) {
+  if (!worker::BuiltWithNccl()) GTEST_SKIP() << "built without NCCL";
+  std::vector<torch::Tensor> params[2];
+  size_t state[2] = {0, 0};
+  for (int shard = 0; shard < 2; ++shard) {
+    auto t = MakeTrainer("CUDA", {shard ? "train.optimizer_sharding=true" : "train.optimizer_sharding=false",
+                                  "train.deterministic=true", "train.bucket_mb=0.05"});
+    t->SyncParameters();
+    for (int64_t s = 0; s < 5; ++s) t->Step(coordinator::PlanStep(cfg_, s));
+    state[shard] = t->optimizer_state_bytes();
+    for (const auto& [name, p] : t->trainable()) params[shard].push_back(p.cpu());
+  }
+  ASSERT_EQ(params[0].size(), params[1].size());
+  double worst = 0;
+  for (size_t i = 0; i < params[0].size(); ++i) worst = std::max(worst, RelDiff(params[1][i], params[0][i]));
+  std::printf("sharded vs replicated over NCCL after 5 steps: largest relative difference %.3g; optimizer state "
+              "%zu vs %zu bytes (one worker holds every part)\n", worst, state[1], state[0]);
+  EXPECT_LE(worst, 1e-5);
+}
+
+// train.grad_reduce = BF16 on one GPU: each gradient rounded to bfloat16 once; 20 steps of the
+// smoke config stay within 2% of the float32 reduction's loss at every step.
+TEST_F(CudaTraining, Bfloat16GradientReductionFollowsFloat32WithinTwoPercent) {
+  if (!worker::BuiltWithNccl()) GTEST_SKIP() << "built without NCCL";
+  std::vector<double> loss[2];
+  for (int bf16 = 0; bf16 < 2; ++bf16) {
+    auto t = MakeTrainer("CUDA", {bf16 ? "train.grad_reduce=BF16" : "train.grad_reduce=FP32"});
+    t->SyncParameters();
+    for (int64_t s = 0; s < 20; ++s) loss[bf16].push_back(t->Step(coordinator::PlanStep(cfg_, s)).losses().at("total"));
+  }
+  double worst = 0;
+  for (size_t s = 0; s < loss[0].size(); ++s) {
+    const double rel = std::abs(loss[1][s] - loss[0][s]) / std::abs(loss[0][s]);
+    worst = std::max(worst, rel);
+    EXPECT_LE(rel, 0.02) << "step " << s;
+  }
+  std::printf("bf16 vs fp32 gradient reduction over 20 steps: largest relative loss difference %.4f\n", worst);
+}
+
+// A GPU worker's inputs: uint8 frames normalised on the device are the CPU loader's floats.
+TEST_F(CudaTraining, FramesNormalisedOnTheGpuAreTheLoadersFloats) {
+  const auto rgb = torch::randint(0, 256, {4, 16, 16, 3}, torch::kInt32).to(torch::kByte);
+  for (auto normalize : {pb::DataConfig::IMAGENET, pb::DataConfig::UNIT}) {
+    const auto cpu = worker::NormalizeFrames(rgb, normalize);
+    const auto gpu = worker::NormalizeFrames(rgb.cuda(), normalize);
+    EXPECT_TRUE(torch::equal(gpu.cpu(), cpu)) << pb::DataConfig::Normalize_Name(normalize);
+  }
 }
 
 // Out of GPU memory: LibTorch's error, and the one line the worker makes of it names the batch,

@@ -1,7 +1,8 @@
 // The frozen-feature cache (issue 11): float16 decoding by hand, tokens equal to the tokenizer's,
 // the training loss from the cache equal to the loss from pixels (within the storage rounding),
-// every foreign or stale cache refused with the field named, and an interrupted precompute
-// resuming to the same bytes.
+// every foreign or stale cache refused with the field named, an interrupted precompute
+// resuming to the same bytes, and the raw inputs a GPU worker receives (frames as uint8, tokens
+// as float16 bits) normalised to the loader's floats.
 #include <gtest/gtest.h>
 
 #include <torch/torch.h>
@@ -15,9 +16,11 @@
 #include "common/error.h"         // UserError
 #include "config/config.h"        // config::Load
 #include "data/feature_cache.h"   // FeatureCache
+#include "data/mixture.h"         // Mixture
 #include "data/pair_loader.h"     // FillPairs
 #include "data/synth_world.h"     // WriteSynthDataset
 #include "model/gdlam_model.h"     // GdlamModel
+#include "worker/device_inputs.h" // NormalizeFrames, SendBatch
 #include "worker/precompute.h"    // Precompute
 
 namespace gdlam {
@@ -139,6 +142,56 @@ TEST_F(CacheTest, TrainingLossFromTheCacheIsTheLossFromPixels) {
     EXPECT_NEAR(c, a, std::abs(a) * tol);
     EXPECT_NEAR(cached.loss.pixel_mse.item<double>(), pixels.loss.pixel_mse.item<double>(),
                 std::abs(pixels.loss.pixel_mse.item<double>()) * tol);
+  }
+}
+
+// What a CUDA worker's loader sends (worker/device_inputs.h): uint8 frames and float16 token bits
+// become, on the device, exactly the floats the loader makes for a CPU worker.
+TEST(DeviceInputs, NormalizeFramesIsNormalizeFrameBitForBit) {
+  torch::manual_seed(7);
+  const int64_t N = 3, H = 5, W = 7;
+  const auto rgb = torch::randint(0, 256, {N, H, W, 3}, torch::kInt32).to(torch::kByte);
+  rgb[0][0][0][0] = 0, rgb[0][0][0][1] = 255;  // both ends
+  for (auto normalize : {pb::DataConfig::IMAGENET, pb::DataConfig::UNIT}) {
+    std::vector<float> want(size_t(N * 3 * H * W));
+    for (int64_t n = 0; n < N; ++n)
+      data::NormalizeFrame(rgb[n].contiguous().data_ptr<uint8_t>(), int(H), int(W), normalize,
+                           want.data() + size_t(n * 3 * H * W));
+    const auto got = worker::NormalizeFrames(rgb, normalize);
+    ASSERT_EQ(got.sizes(), (std::vector<int64_t>{N, 3, H, W}));
+    EXPECT_TRUE(torch::equal(got, torch::from_blob(want.data(), {N, 3, H, W}, torch::kFloat)))
+        << pb::DataConfig::Normalize_Name(normalize);
+  }
+}
+
+TEST_F(CacheTest, RawBatchesSentToTheDeviceAreTheLoadersFloats) {
+  const auto id = worker::FeatureIdentityOf(*model_, cfg_);
+  auto cfg = cfg_;
+  cfg.mutable_data()->set_path(data_);
+  const auto sources = data::Mixture::Open(cfg.data());
+  for (bool float32 : {false, true}) {
+    SCOPED_TRACE(float32 ? "float32" : "float16");
+    auto cache = data::FeatureCache::Open(Precompute(float32 ? "f32" : "f16", float32), *store_, id);
+    data::LoaderOptions lo;
+    lo.per_worker_batch = 4;
+    lo.cache = cache.get();
+    data::Batch floats, raw;
+    data::BuildBatch(*sources, cfg.data(), lo, 1, &floats);
+    lo.raw_inputs = true;
+    data::BuildBatch(*sources, cfg.data(), lo, 1, &raw);
+    const int64_t P = cache->tokens(), D = cache->dim();
+    EXPECT_TRUE(raw.x_t.empty() && raw.x_t1.empty());
+    EXPECT_EQ(raw.rgb_t.size(), size_t(4 * raw.height * raw.width * 3));
+    EXPECT_EQ(raw.h_t.size(), float32 ? 0u : size_t(4 * P * D)) << "float16 tokens go as their bits";
+    EXPECT_EQ(raw.u_t.empty(), !float32);
+    EXPECT_EQ(raw.pair, floats.pair);
+    const auto a = worker::SendBatch(floats, P, D, cfg.data().normalize(), torch::kCPU);
+    const auto b = worker::SendBatch(raw, P, D, cfg.data().normalize(), torch::kCPU);
+    EXPECT_TRUE(torch::equal(a.x_t, b.x_t));
+    EXPECT_TRUE(torch::equal(a.x_t1, b.x_t1));
+    EXPECT_TRUE(torch::equal(a.u_t, b.u_t));
+    EXPECT_TRUE(torch::equal(a.u_t1, b.u_t1));
+    EXPECT_EQ(b.u_t.scalar_type(), torch::kFloat);
   }
 }
 

@@ -214,5 +214,23 @@ TEST(Precision, Tf32WithDeterministicIsRefusedByName) {
   }
 }
 
+TEST(Precision, Bfloat16GradientReductionOutsideNcclIsRefusedByName) {
+  // train.grad_reduce = BF16 is NCCL's all-reduce with the replicated optimizer: the config
+  // refuses it with the MPI path, on the CPU and with the sharded optimizer; the trainer refuses
+  // it where AUTO chose the CPU.
+  for (const auto& extra : std::vector<std::vector<std::string>>{{"train.nccl=false"}, {"train.device=CPU"},
+                                                                 {"train.optimizer_sharding=true"}}) {
+    auto o = extra;
+    o.push_back("train.grad_reduce=BF16");
+    try {
+      Smoke(o);
+      ADD_FAILURE() << "accepted with " << extra[0];
+    } catch (const UserError& e) {
+      EXPECT_NE(std::string(e.what()).find("train.grad_reduce = BF16 is the NCCL all-reduce"), std::string::npos) << e.what();
+    }
+  }
+  EXPECT_NO_THROW(Smoke({"train.grad_reduce=BF16", "train.device=CUDA"}));
+}
+
 }  // namespace
 }  // namespace gdlam

@@ -159,6 +159,59 @@ TEST(ShardLayout, EveryFloatOfEveryTensorHasExactlyOneOwner) {
     }
 }
 
+TEST(ShardLayout, PaddedPartsHaveOneSizeForNccl) {
+  // Buckets of 7 and 2 floats over 3 workers. Unaligned: parts of ceil(7/3) = 3 (counts 3, 3, 1,
+  // span 9) and of 1 (counts 1, 1, 0) from float 9. Aligned to 4: parts of 4 (4, 3, 0) and of 4
+  // (2, 0, 0) from float 12.
+  auto a = ShardLayout::Padded({7, 2}, 3, 1);
+  ASSERT_EQ(a.pieces().size(), 2u);
+  ASSERT_EQ(a.pieces()[0].size(), 1u);
+  EXPECT_EQ(a.pieces()[0][0].part, 3u);
+  EXPECT_EQ(a.pieces()[0][0].counts, (std::vector<int>{3, 3, 1}));
+  EXPECT_EQ(a.pieces()[1][0].flat, 9u);
+  EXPECT_EQ(a.pieces()[1][0].counts, (std::vector<int>{1, 1, 0}));
+  EXPECT_EQ(a.total(), 12u);
+  const auto r1 = a.Owned(1);
+  ASSERT_EQ(r1.size(), 2u);
+  EXPECT_EQ(r1[0].flat, 3u);
+  EXPECT_EQ(r1[1].flat, 10u);
+  EXPECT_EQ(r1[1].shard, 3u);
+  EXPECT_EQ(a.shard_size(2), 1u);
+  auto b = ShardLayout::Padded({7, 2}, 3, 4);
+  EXPECT_EQ(b.pieces()[0][0].counts, (std::vector<int>{4, 3, 0}));
+  EXPECT_EQ(b.pieces()[1][0].flat, 12u);
+  EXPECT_EQ(b.pieces()[1][0].counts, (std::vector<int>{2, 0, 0}));
+  EXPECT_EQ(b.pieces()[1][0].part_offset(2), 20u);
+  EXPECT_EQ(b.total(), 24u);
+  EXPECT_TRUE(b.Owned(2).empty());
+}
+
+TEST(ShardLayout, PaddedEveryRealFloatHasOneOwnerAndPaddingNone) {
+  const std::vector<size_t> buckets = {10, 1, 3000, 257, 64};
+  for (int world : {1, 2, 3, 5, 8})
+    for (size_t align : {size_t(1), size_t(16), size_t(64)}) {
+      auto layout = ShardLayout::Padded(buckets, world, align);
+      std::vector<int> owners(layout.total(), 0), real(layout.total(), 0);
+      size_t flat = 0;
+      for (size_t k = 0; k < buckets.size(); ++k) {
+        const auto& p = layout.pieces()[k].at(0);
+        EXPECT_EQ(p.flat, flat) << "pieces follow one another";
+        EXPECT_EQ(p.part % align, 0u);
+        EXPECT_GE(p.part * size_t(world), buckets[k]);
+        EXPECT_LT(p.part - (buckets[k] + size_t(world) - 1) / size_t(world), align) << "no more padding than needed";
+        for (size_t i = 0; i < buckets[k]; ++i) real[p.flat + i] = 1;  // the bucket's floats come first
+        for (int r = 0; r < world; ++r) EXPECT_EQ(p.part_offset(r), p.flat + size_t(r) * p.part);
+        flat += p.part * size_t(world);
+      }
+      EXPECT_EQ(flat, layout.total());
+      for (int r = 0; r < world; ++r)
+        for (const auto& part : layout.Owned(r))
+          for (size_t i = 0; i < part.count; ++i) ++owners[part.flat + i];
+      for (size_t i = 0; i < owners.size(); ++i)
+        ASSERT_EQ(owners[i], real[i]) << "float " << i << ", W = " << world << ", align " << align;
+    }
+}
+
 }  // namespace
 TEST(IssueOrder, BucketsStartInOrderWhateverOrderTheyFill) {
   // Buckets of 2, 1 and 2 gradients; backward fills bucket 2 first, then 1, then 0.

@@ -10,11 +10,12 @@ namespace {
 double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 }  // namespace
 
-GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Communicator* comm, bool shard,
-                         DeviceReducer* device)
-    : params_(std::move(params)), comm_(comm), device_(device), shard_(shard) {
+GradBuckets::GradBuckets(std::vector<torch::Tensor> params, const Options& options, Communicator* comm)
+    : params_(std::move(params)), comm_(comm), options_(options) {
+  GDLAM_ASSERT(options_.reduce_type == torch::kFloat || (options_.on_device && !options_.shard),
+               "gradient buckets in {}: on a device reducer, replicated only", c10::toString(options_.reduce_type));
   prescale_ = 1.0f / float(comm_->size());
-  const size_t cap = std::max<size_t>(1, size_t(bucket_mb * 1024 * 1024 / sizeof(float)));
+  const size_t cap = std::max<size_t>(1, size_t(options_.bucket_mb * 1024 * 1024 / sizeof(float)));
   slots_.resize(params_.size());
   seen_.assign(params_.size(), false);
   size_t total = 0;
@@ -30,16 +31,26 @@ GradBuckets::GradBuckets(std::vector<torch::Tensor> params, double bucket_mb, Co
     b.size += n;
     total += n;
   }
-  flat_.resize(total);
+  total_ = total;
   std::vector<int> parts;
   for (const auto& b : buckets_) parts.push_back(int(b.params.size()));
   order_ = std::make_unique<sharding::IssueOrder>(parts);
-  if (shard_) {
+  if (options_.shard) {
     std::vector<size_t> sizes;
     for (const auto& b : buckets_) sizes.push_back(b.size);
-    layout_ = std::make_unique<sharding::ShardLayout>(sizes, comm_->size(), kPiece);
+    if (options_.on_device) {  // equal parts: each bucket moves to its padded place
+      layout_ = std::make_unique<sharding::ShardLayout>(sharding::ShardLayout::Padded(sizes, comm_->size(), kAlign));
+      for (size_t k = 0; k < buckets_.size(); ++k) {
+        const size_t to = layout_->pieces()[k].at(0).flat;
+        for (int i : buckets_[k].params) slots_[size_t(i)].offset += to - buckets_[k].offset;
+        buckets_[k].offset = to;
+      }
+      total_ = layout_->total();
+    } else {
+      layout_ = std::make_unique<sharding::ShardLayout>(sizes, comm_->size(), kPiece);
+    }
   }
-  if (device) UseDeviceReducer(device);
+  if (!options_.on_device) flat_.resize(total_);
   for (size_t i = 0; i < params_.size(); ++i)
     params_[i].register_hook([this, i](torch::Tensor g) {
       OnGrad(int(i), g);
@@ -54,17 +65,24 @@ std::vector<std::pair<size_t, size_t>> GradBuckets::ParamRanges() const {
 }
 
 void GradBuckets::UseDeviceReducer(DeviceReducer* device) {
-  GDLAM_ASSERT(!shard_, "optimizer sharding with a device reducer");
+  GDLAM_ASSERT(options_.on_device, "UseDeviceReducer on host buckets");
   GDLAM_ASSERT(!armed_, "UseDeviceReducer during a backward");
   device_ = device;
-  flat_device_ = torch::zeros({int64_t(flat_.size())}, params_.at(0).options().dtype(torch::kFloat));
-  std::vector<float>().swap(flat_);
+  // Zeros: the padding of the sharded layout stays zero (no gradient is written there).
+  flat_device_ = torch::zeros({int64_t(total_)}, params_.at(0).options().dtype(options_.reduce_type));
+}
+
+torch::Tensor GradBuckets::flat() {
+  if (options_.on_device) {
+    GDLAM_ASSERT(flat_device_.defined(), "device buckets used before UseDeviceReducer");
+    return flat_device_;
+  }
+  return torch::from_blob(flat_.data(), {int64_t(flat_.size())}, torch::kFloat);
 }
 
 torch::Tensor GradBuckets::SlotOf(size_t i) {
   const auto& p = params_[i];
-  if (device_) return flat_device_.narrow(0, int64_t(slots_[i].offset), p.numel()).view(p.sizes());
-  return torch::from_blob(flat_.data() + slots_[i].offset, p.sizes(), torch::kFloat);
+  return flat().narrow(0, int64_t(slots_[i].offset), p.numel()).view(p.sizes());
 }
 
 void GradBuckets::BeginBackward(bool communicate) {
@@ -83,7 +101,9 @@ void GradBuckets::OnGrad(int i, const torch::Tensor& grad) {
   // The hook sees this backward's gradient before it is accumulated: add earlier micro-batches.
   torch::NoGradGuard no_grad;
   auto dst = SlotOf(size_t(i));
-  if (!device_ && !grad.is_cpu())  // MPI reads host memory: the same arithmetic on the device, then one copy down
+  // MPI reads host memory: the same arithmetic on the device, then one copy down. A bfloat16
+  // bucket: the float32 sum, scaled, rounded once.
+  if (dst.device() != grad.device() || dst.scalar_type() != grad.scalar_type())
     dst.copy_(p.grad().defined() ? (p.grad() + grad).mul_(prescale_) : grad * prescale_);
   else if (p.grad().defined()) torch::add_out(dst, p.grad(), grad).mul_(prescale_);
   else torch::mul_out(dst, grad, prescale_);
@@ -96,7 +116,11 @@ void GradBuckets::Start(const std::vector<int>& which) {
     auto& b = buckets_[size_t(k)];
     if (first_start_ == 0) first_start_ = Now();
     if (device_) {  // enqueued after the copies above on this stream; the host goes on
-      device_->AllreduceSum(flat_device_.data_ptr<float>() + b.offset, b.size);
+      if (options_.shard)
+        device_->ReduceScatterSum(flat_device_.data_ptr<float>() + b.offset, layout_->pieces()[size_t(k)].at(0).part);
+      else
+        device_->AllreduceSum(static_cast<char*>(flat_device_.data_ptr()) + b.offset * flat_device_.element_size(),
+                              b.size, options_.reduce_type);
       b.done = true;
     } else {
       b.handle = comm_->StartAllreduceSum(flat_.data() + b.offset, b.size);
@@ -131,7 +155,8 @@ double GradBuckets::FinishBackward() {
   const double t1 = Now();
   comm_total_s_ = first_start_ > 0 ? t1 - first_start_ : 0;
   armed_ = false;
-  if (shard_) return t1 - t0;  // the optimizer reads its parts of flat_
+  gathered_ = 0;
+  if (options_.shard) return t1 - t0;  // the optimizer reads its parts of flat()
   torch::NoGradGuard no_grad;
   for (size_t i = 0; i < params_.size(); ++i) {
     auto src = SlotOf(i);
@@ -141,16 +166,29 @@ double GradBuckets::FinishBackward() {
   return t1 - t0;
 }
 
+void GradBuckets::StartAllgather(int bucket) {
+  GDLAM_ASSERT(options_.shard, "StartAllgather without optimizer sharding");
+  if (!device_) return;
+  GDLAM_ASSERT(bucket == gathered_, "all-gather of bucket {} out of order (next: {})", bucket, gathered_);
+  const auto& piece = layout_->pieces()[size_t(bucket)].at(0);
+  device_->Allgather(flat_device_.data_ptr<float>() + piece.flat, piece.part);
+  ++gathered_;
+}
+
 double GradBuckets::AllgatherParameters() {
-  GDLAM_ASSERT(shard_, "AllgatherParameters without optimizer sharding");
+  GDLAM_ASSERT(options_.shard, "AllgatherParameters without optimizer sharding");
   const double t0 = Now();
-  std::vector<int> handles;
-  for (const auto& bucket : layout_->pieces())
-    for (const auto& piece : bucket) handles.push_back(comm_->StartAllgather(flat_.data() + piece.flat, piece.counts));
-  for (int h : handles) comm_->Wait(h);
+  if (device_) {
+    while (gathered_ < num_buckets()) StartAllgather(gathered_);
+    device_->JoinCurrentStream();
+  } else {
+    std::vector<int> handles;
+    for (const auto& bucket : layout_->pieces())
+      for (const auto& piece : bucket) handles.push_back(comm_->StartAllgather(flat_.data() + piece.flat, piece.counts));
+    for (int h : handles) comm_->Wait(h);
+  }
   torch::NoGradGuard no_grad;
-  for (size_t i = 0; i < params_.size(); ++i)
-    params_[i].copy_(torch::from_blob(flat_.data() + slots_[i].offset, params_[i].sizes(), torch::kFloat));
+  for (size_t i = 0; i < params_.size(); ++i) params_[i].copy_(SlotOf(i));
   return Now() - t0;
 }
 

@@ -33,7 +33,8 @@ void NcclCheck(ncclResult_t r, const char* what) {
 class NcclReducer final : public DeviceReducer {
  public:
   NcclReducer(Communicator* comm, torch::Device device)
-      : device_(device), stream_(c10::cuda::getStreamFromPool(/*isHighPriority=*/true, device.index())) {
+      : device_(device), stream_(c10::cuda::getStreamFromPool(/*isHighPriority=*/true, device.index())),
+        rank_(comm->rank()) {
     c10::cuda::CUDAGuard guard(device);
     // Worker 0's id and whether it got one: the others do not wait in NCCL for a worker that failed.
     struct {
@@ -70,18 +71,12 @@ class NcclReducer final : public DeviceReducer {
     cudaEventDestroy(last_);
   }
 
-  void AllreduceSum(float* data, size_t n) override {
-    c10::cuda::CUDAGuard guard(device_);
-    cudaEvent_t ready;
-    CudaCheck(cudaEventCreateWithFlags(&ready, cudaEventDisableTiming), "cudaEventCreateWithFlags");
-    CudaCheck(cudaEventRecord(ready, c10::cuda::getCurrentCUDAStream(device_.index()).stream()), "cudaEventRecord");
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      queue_.push_back({data, n, ready});
-      ++enqueued_;
-    }
-    cv_.notify_all();
+  void AllreduceSum(void* data, size_t n, torch::ScalarType type) override {
+    GDLAM_ASSERT(type == torch::kFloat || type == torch::kBFloat16, "NCCL all-reduce of {}", c10::toString(type));
+    Enqueue({Op::kAllreduce, data, n, type == torch::kFloat ? ncclFloat : ncclBfloat16, nullptr});
   }
+  void ReduceScatterSum(float* data, size_t part) override { Enqueue({Op::kReduceScatter, data, part, ncclFloat, nullptr}); }
+  void Allgather(float* data, size_t part) override { Enqueue({Op::kAllgather, data, part, ncclFloat, nullptr}); }
 
   void JoinCurrentStream() override {
     c10::cuda::CUDAGuard guard(device_);
@@ -106,11 +101,36 @@ class NcclReducer final : public DeviceReducer {
   }
 
  private:
+  enum class Op { kAllreduce, kReduceScatter, kAllgather };
   struct Task {
-    float* data;
-    size_t n;
+    Op op;
+    void* data;
+    size_t n;  // all-reduce: elements; reduce-scatter and all-gather: one worker's part
+    ncclDataType_t type;
     cudaEvent_t ready;
   };
+
+  // In place as NCCL defines it: the part of worker r is at data + r * n.
+  ncclResult_t Run(const Task& t, cudaStream_t s) {
+    if (t.op == Op::kAllreduce) return ncclAllReduce(t.data, t.data, t.n, t.type, ncclSum, nccl_, s);
+    float* base = static_cast<float*>(t.data);
+    float* mine = base + size_t(rank_) * t.n;
+    if (t.op == Op::kReduceScatter) return ncclReduceScatter(base, mine, t.n, ncclFloat, ncclSum, nccl_, s);
+    return ncclAllGather(mine, base, t.n, ncclFloat, nccl_, s);
+  }
+
+  // Queued for the issuing thread after an event on the caller's current stream.
+  void Enqueue(Task t) {
+    c10::cuda::CUDAGuard guard(device_);
+    CudaCheck(cudaEventCreateWithFlags(&t.ready, cudaEventDisableTiming), "cudaEventCreateWithFlags");
+    CudaCheck(cudaEventRecord(t.ready, c10::cuda::getCurrentCUDAStream(device_.index()).stream()), "cudaEventRecord");
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      queue_.push_back(t);
+      ++enqueued_;
+    }
+    cv_.notify_all();
+  }
 
   // The one thread that calls NCCL: tasks in the order they were enqueued.
   void Issue() {
@@ -138,8 +158,8 @@ class NcclReducer final : public DeviceReducer {
       cudaEventDestroy(t.ready);  // released once the wait is done
       if (err.empty() && first && cudaEventRecord(first_, s) != cudaSuccess) err = "cudaEventRecord failed";
       if (err.empty()) {
-        const ncclResult_t r = ncclAllReduce(t.data, t.data, t.n, ncclFloat, ncclSum, nccl_, s);
-        if (r != ncclSuccess) err = std::string("NCCL: ncclAllReduce failed: ") + ncclGetErrorString(r);
+        const ncclResult_t r = Run(t, s);
+        if (r != ncclSuccess) err = std::string("NCCL: a collective failed: ") + ncclGetErrorString(r);
       }
       {
         std::lock_guard<std::mutex> lock(mu_);
@@ -152,6 +172,7 @@ class NcclReducer final : public DeviceReducer {
 
   torch::Device device_;
   c10::cuda::CUDAStream stream_;
+  int rank_;
   ncclComm_t nccl_ = nullptr;
   cudaEvent_t first_ = nullptr, last_ = nullptr;
   std::thread thread_;

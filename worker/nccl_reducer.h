@@ -20,13 +20,19 @@ namespace gdlam::worker {
 class DeviceReducer {
  public:
   virtual ~DeviceReducer() = default;
-  /// Enqueues the in-place sum over the workers of `n` floats at `data` (device memory that
-  /// outlives the step), after the work the calling thread's current stream has queued so far.
-  virtual void AllreduceSum(float* data, size_t n) = 0;
+  /// Each call enqueues one in-place collective over the workers on device memory that outlives
+  /// the step, after the work the calling thread's current stream has queued so far.
+  /// The sum of `n` elements at `data` (float or bfloat16: train.grad_reduce).
+  virtual void AllreduceSum(void* data, size_t n, torch::ScalarType type) = 0;
+  /// Optimizer sharding: `data` holds W parts of `part` floats; afterwards worker r's part
+  /// (at data + r * part) holds the sum of every worker's part r, the others are unspecified.
+  virtual void ReduceScatterSum(float* data, size_t part) = 0;
+  /// Optimizer sharding: worker r's part (at data + r * part) reaches every worker's `data`.
+  virtual void Allgather(float* data, size_t part) = 0;
   /// Makes the calling thread's current stream wait for every collective enqueued so far; waits
   /// on the host only until they have been issued (never for the GPU).
   virtual void JoinCurrentStream() = 0;
-  /// Seconds from the first collective's start to the last's end in the last joined step (read
+  /// Seconds from the first collective's start to the last's end before the last join (read
   /// from CUDA events after the step's host read has synchronised; 0 before any).
   virtual double LastSeconds() = 0;
 };

@@ -10,6 +10,7 @@ namespace {
 torch::Tensor View(float* data, size_t n) { return torch::from_blob(data, {int64_t(n)}, torch::kFloat); }
 }  // namespace
 
+
 ShardedAdamW::ShardedAdamW(std::vector<std::pair<std::string, torch::Tensor>> params, double beta1, double beta2,
                            double eps, double weight_decay, std::vector<bool> decay, GradBuckets* buckets,
                            Communicator* comm)
@@ -27,35 +28,49 @@ ShardedAdamW::ShardedAdamW(std::vector<std::pair<std::string, torch::Tensor>> pa
     if (r == comm_->rank()) segments_ = std::move(segs);
   }
   const int64_t n = int64_t(buckets_->layout().shard_size(comm_->rank()));
-  m_ = torch::zeros({n});
-  v_ = torch::zeros({n});
+  const auto on = params_.empty() ? torch::TensorOptions() : params_[0].second.options();  // the parameters' device
+  m_ = torch::zeros({n}, on.dtype(torch::kFloat));
+  v_ = torch::zeros({n}, on.dtype(torch::kFloat));
 }
 
 double ShardedAdamW::GradSquaredNorm() {
-  // ATen's float sums (cascaded) per segment, at most one 4 MB piece each, added in double, as the
-  // replicated path sums per tensor. One float-to-double cast of the whole shard instead took
-  // 1.6 s per 50 M parameters (bench_optimizer); BLAS sdot's single float accumulator was 1e-5 off.
-  float* g = buckets_->flat();
+  // ATen's float sums (cascaded) per segment, at most one 4 MB piece each, added in double on the
+  // host in segment order, as the replicated path sums per tensor; one host read for them all
+  // (on a GPU one read per segment would wait once per segment). One float-to-double cast of the
+  // whole shard instead took 1.6 s per 50 M parameters (bench_optimizer); BLAS sdot's single
+  // float accumulator was 1e-5 off.
+  const auto g = buckets_->flat();
+  std::vector<torch::Tensor> each;
+  for (const auto& s : segments_) each.push_back(g.narrow(0, int64_t(s.flat), int64_t(s.count)).pow(2).sum().reshape({1}));
   double local = 0;
-  for (const auto& s : segments_) local += View(g + s.flat, s.count).pow(2).sum().item<double>();
+  if (!each.empty()) {
+    const auto host = torch::cat(each).cpu();
+    const float* h = host.data_ptr<float>();
+    for (size_t i = 0; i < each.size(); ++i) local += double(h[i]);
+  }
   return comm_->AllreduceSumDouble(local);
 }
 
 void ShardedAdamW::ScaleGrad(double scale) {
-  float* g = buckets_->flat();
-  for (const auto& s : segments_) View(g + s.flat, s.count).mul_(scale);
+  const auto g = buckets_->flat();
+  for (const auto& s : segments_) g.narrow(0, int64_t(s.flat), int64_t(s.count)).mul_(scale);
 }
 
 double ShardedAdamW::Step(double lr) {
   torch::NoGradGuard no_grad;
   ++t_;
   const double bc1 = 1 - std::pow(beta1_, double(t_)), bc2 = 1 - std::pow(beta2_, double(t_));
-  float* flat = buckets_->flat();
+  const auto flat = buckets_->flat();
+  const auto& pieces = buckets_->layout().pieces();
+  int bucket = 0;  // the bucket whose parts are being updated (segments are in flat order)
   for (const auto& s : segments_) {
+    // On a GPU each bucket's all-gather starts once its parts are updated (GradBuckets).
+    while (bucket + 1 < int(pieces.size()) && s.flat >= pieces[size_t(bucket) + 1].at(0).flat)
+      buckets_->StartAllgather(bucket++);
     // The update is made in the parameter itself (every worker holds all of it), from the
     // averaged gradient in flat, which it then overwrites for the all-gather.
     auto p = params_[size_t(s.tensor)].second.view({-1}).narrow(0, int64_t(s.tensor_offset), int64_t(s.count));
-    auto g = View(flat + s.flat, s.count);
+    auto g = flat.narrow(0, int64_t(s.flat), int64_t(s.count));
     auto m = m_.narrow(0, int64_t(s.shard), int64_t(s.count)), v = v_.narrow(0, int64_t(s.shard), int64_t(s.count));
     AdamWUpdate(p, g, m, v, decay_[size_t(s.tensor)], lr, beta1_, beta2_, eps_, wd_, bc1, bc2);
     g.copy_(p);

@@ -3,7 +3,9 @@
 // worker/adamw.h's AdamWUpdate on each of its segments (reading the all-reduced gradient in
 // GradBuckets' flat buffer, so no gradient shard is kept), and GradBuckets all-gathers the result.
 // Every element sees the replicated optimizer's arithmetic, so the parameters match a replicated
-// run's within float rounding (the gradient norm is summed in another order). Checkpoints keep
+// run's within float rounding (the gradient norm is summed in another order). On a GPU the
+// moments, the flat buffer and the update live in device memory, the gradient is NCCL's
+// reduce-scatter and each bucket's all-gather starts when its parts are updated. Checkpoints keep
 // the replicated layout: the moments are gathered one whole tensor at a time to save, and cut on load.
 #pragma once
 

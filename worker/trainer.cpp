@@ -14,6 +14,7 @@
 #include "model/family.h"            // BuildModel
 #include "model/precision.h"         // ApplyNumerics, AutocastScope
 #include "model/weight_decay.h"      // DecayedParameters
+#include "worker/device_inputs.h"    // SendBatch
 #include "worker/precompute.h"       // FeatureIdentityOf
 
 namespace gdlam::worker {
@@ -48,12 +49,14 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
   const int per_worker = cfg.train().batch_size() / W;
   model::ApplyNumerics(cfg.train());  // before the first CUDA call: cuBLAS reads its workspace setting then
   device_ = model::ChooseWorkerDevice(cfg.train().device(), comm->local_rank(), comm->local_size());
-  // The sharded optimizer lives in host memory (MPI reads it); on a GPU it needs NCCL's
-  // reduce-scatter and all-gather, not built yet. Replicated GPU gradients go over NCCL
-  // (train.nccl, SyncParameters) or through the host buckets.
-  GDLAM_CHECK(!(device_.is_cuda() && cfg.train().optimizer_sharding()),
-              "train.optimizer_sharding on a GPU ({}) is not built yet: train replicated (the default) or on the CPU",
+  // GPU gradients go over NCCL (train.nccl; the reducer starts in SyncParameters) or through the
+  // host buckets over MPI; the sharded optimizer on a GPU updates device memory, so NCCL only.
+  const bool nccl = device_.is_cuda() && cfg.train().nccl();
+  GDLAM_CHECK(!(device_.is_cuda() && cfg.train().optimizer_sharding() && !nccl),
+              "train.optimizer_sharding on a GPU ({}) needs train.nccl = true (NCCL's reduce-scatter and all-gather)",
               device_.str());
+  GDLAM_CHECK(cfg.train().grad_reduce() == pb::TrainConfig::FP32 || nccl,
+              "train.grad_reduce = BF16 is NCCL's all-reduce on CUDA workers; this worker trains on {}", device_.str());
   torch::manual_seed(int64_t(cfg.train().seed()));  // identical initial model on every worker
   model_ = model::BuildModel(cfg, weights);  // built on the CPU: the same bits whatever the device
   model_->to(device_);
@@ -76,7 +79,10 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
     GDLAM_ASSERT(decayed[i].first == trainable_[i].first, "decay flags out of order at {}", trainable_[i].first);
     decay.push_back(decayed[i].second);
   }
-  buckets_ = std::make_unique<GradBuckets>(params, t.bucket_mb(), comm, t.optimizer_sharding());
+  GradBuckets::Options bo;
+  bo.bucket_mb = t.bucket_mb(), bo.shard = t.optimizer_sharding(), bo.on_device = nccl;
+  bo.reduce_type = t.grad_reduce() == pb::TrainConfig::BF16 ? torch::kBFloat16 : torch::kFloat;
+  buckets_ = std::make_unique<GradBuckets>(params, bo, comm);
   if (t.optimizer_sharding())
     sharded_ = std::make_unique<ShardedAdamW>(trainable_, t.adam_beta1(), t.adam_beta2(), t.adam_eps(), t.weight_decay(),
                                               decay, buckets_.get(), comm);
@@ -87,6 +93,7 @@ Trainer::Trainer(const pb::Config& cfg, const std::string& weights, Communicator
   lo.rank = comm->rank();
   lo.per_worker_batch = per_worker;
   lo.state = start;
+  lo.raw_inputs = device_.is_cuda();  // normalised on the GPU (worker/device_inputs.h)
   if (!cfg.data().feature_cache().empty()) {  // tokens from gdlam precompute: the tokenizer is skipped
     // One dataset only: config.cpp refuses a cache with data.sources.
     cache_ = data::FeatureCache::Open(cfg.data().feature_cache(), *sources.source(0).store, FeatureIdentityOf(*model_, cfg));
@@ -160,20 +167,11 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   GDLAM_ASSERT(int64_t(batch.step) == plan.step(), "loader at step {}, plan at {}", batch.step, plan.step());
   r.set_data_s(Since(t0));
   const int64_t B = batch.size, S = batch.height, accum = cfg_.train().grad_accum(), micro = B / accum;
-  // The loader's host floats, copied to the device (a no-op on the CPU). On a GPU through pinned
-  // memory (LibTorch's caching host allocator, which keeps the block until the copy is done) and
+  // The loader's host bytes on the device (a view on the CPU): on a GPU the raw frames and
+  // float16 tokens, normalised there (worker/device_inputs.h), through pinned memory and
   // without waiting: the copy runs ahead of the forward on the stream, the host goes on.
-  const auto input = [&](const std::vector<float>& v, std::vector<int64_t> shape) {
-    auto host = torch::from_blob(const_cast<float*>(v.data()), shape, torch::kFloat);
-    if (device_.is_cpu()) return host;
-    return host.pin_memory().to(device_, /*non_blocking=*/true);
-  };
-  auto x_t = input(batch.x_t, {B, 3, S, S}), x_t1 = input(batch.x_t1, {B, 3, S, S});
-  torch::Tensor u_t, u_t1;  // cached tokenizer tokens [B, P, D] (data.feature_cache)
-  if (cache_) {
-    u_t = input(batch.u_t, {B, cache_->tokens(), cache_->dim()});
-    u_t1 = input(batch.u_t1, {B, cache_->tokens(), cache_->dim()});
-  }
+  const auto in_dev = SendBatch(batch, cache_ ? cache_->tokens() : 0, cache_ ? cache_->dim() : 0, cfg_.data().normalize(), device_);
+  const auto &x_t = in_dev.x_t, &x_t1 = in_dev.x_t1, &u_t = in_dev.u_t, &u_t1 = in_dev.u_t1;
   const auto noise = Noise(batch);
   model::LossWeights w;
   const auto& l = cfg_.loss();
