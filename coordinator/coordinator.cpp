@@ -11,6 +11,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -215,6 +216,15 @@ int RunCoordinator(const protocol::TrainArgs& args) {
 
   InstallSignals();
   MetricsLog log(args.run_dir);
+  // Under scripts/launch.sh --max-restarts: which start of the job this is, counted in every
+  // metrics line, and why the one before ended.
+  const char* restarts_env = std::getenv("GDLAM_RESTARTS");
+  const int restarts = restarts_env ? std::atoi(restarts_env) : -1;
+  if (restarts > 0) {
+    const char* cause = std::getenv("GDLAM_RESTART_CAUSE");
+    spdlog::warn("restart {} of this job (scripts/launch.sh), from step {}; the attempt before ended: {}", restarts,
+                 start.start_step(), cause && *cause ? cause : "(no cause given)");
+  }
   spdlog::info("training {} steps from step {} on {} worker(s) x {} pairs; logs: {}, {}", cfg.train().steps(),
                start.start_step(), W, per_worker, log.jsonl_path(), log.events_path());
 
@@ -248,7 +258,8 @@ int RunCoordinator(const protocol::TrainArgs& args) {
     const auto reports = Collect(W, step, cfg.train().watchdog_timeout_s());
     const double step_s = std::chrono::duration<double>(Clock::now() - t0).count();
     // 4. Log.
-    const auto m = Aggregate(reports, plan, step_s);
+    auto m = Aggregate(reports, plan, step_s);
+    if (restarts >= 0) m["restarts"] = restarts;
     if (reports.front().skipped()) {
       ++nonfinite_in_row, ++nonfinite_total;
       spdlog::warn("step {}: non-finite loss or gradient, skipped on every worker ({} in a row, {} in all)", step,

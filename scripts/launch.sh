@@ -3,7 +3,18 @@
 # with the flags this machine needs: --oversubscribe (more ranks than cores), --bind-to none (let
 # the kernel spread them), --allow-run-as-root when root, the ring schedule for non-blocking
 # allreduce, and OpenMP threads that wait without spinning.
-# Usage: WORKERS=2 scripts/launch.sh --config configs/smoke.pbtxt --run-dir runs/demo [--resume auto]
+# Usage: WORKERS=2 scripts/launch.sh [--max-restarts N] [--hostfile F] --config C --run-dir DIR [train flags]
+#
+# --max-restarts N supervises the job: when it ends non-zero (a rank killed or crashed, the
+# watchdog fired, a host lost, a checkpoint that could not be written), the supervisor waits
+# (LAUNCH_BACKOFF_S seconds, default 5, doubling up to 60) and starts it again with
+# --resume auto, which takes the newest checkpoint that verifies; up to N times. Each restart is
+# logged with its cause, appended to DIR/restarts.jsonl, and counted in metrics.jsonl
+# ("restarts"); after N it stops with the last cause and that attempt's exit status. Exit 3 (more
+# non-finite steps in a row than allowed) is not restarted: the same state would diverge again.
+# Every attempt's output also goes to DIR/launch.log. A stop by signal or --stop-at-step exits 0
+# and is not restarted. --hostfile F is passed to mpirun (a job across hosts, README "Running on
+# a cluster"); extra mpirun flags go in LAUNCH_MPIRUN_FLAGS; LAUNCH_GDLAM names another binary.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 workers=${WORKERS:-2}
@@ -14,7 +25,80 @@ export OMPI_MCA_coll_libnbc_iallreduce_algorithm=${OMPI_MCA_coll_libnbc_iallredu
 # cores ran 5x slower each instead of 1.2x (bench/bench_threads.sh). Set OMP_WAIT_POLICY=ACTIVE
 # for a node the job has to itself.
 export OMP_WAIT_POLICY=${OMP_WAIT_POLICY-PASSIVE}
-flags=(--oversubscribe --bind-to none)
+flags=(--oversubscribe --bind-to none -x OMP_WAIT_POLICY -x OMPI_MCA_coll_libnbc_iallreduce_algorithm)
 [ "$(id -u)" -eq 0 ] && flags+=(--allow-run-as-root)
-echo "launch: mpirun -np $((1 + workers)) (1 coordinator + $workers workers) gdlam train $*"
-exec mpirun "${flags[@]}" -np $((1 + workers)) build/bin/gdlam train "$@"
+# shellcheck disable=SC2206  # word splitting intended: extra mpirun flags
+flags+=(${LAUNCH_MPIRUN_FLAGS:-})
+max_restarts=""
+args=()
+while [ $# -gt 0 ]; do
+  case $1 in
+    --max-restarts) max_restarts=${2:?--max-restarts needs a number}; shift 2 ;;
+    --hostfile) flags+=(--hostfile "${2:?--hostfile needs a file}"); shift 2 ;;
+    *) args+=("$1"); shift ;;
+  esac
+done
+gdlam=${LAUNCH_GDLAM:-build/bin/gdlam}
+train=("$gdlam" train "${args[@]}")
+echo "launch: mpirun -np $((1 + workers)) (1 coordinator + $workers workers) gdlam train ${args[*]}"
+[ -n "$max_restarts" ] || exec mpirun "${flags[@]}" -np $((1 + workers)) "${train[@]}"
+
+[[ $max_restarts =~ ^[0-9]+$ ]] || { echo "launch: --max-restarts $max_restarts: expected a whole number" >&2; exit 1; }
+run_dir=""
+for ((i = 0; i < ${#args[@]}; ++i)); do [ "${args[i]}" != --run-dir ] || run_dir=${args[i + 1]:-}; done
+[ -n "$run_dir" ] || { echo "launch: --max-restarts needs --run-dir (where the restarts are recorded)" >&2; exit 1; }
+mkdir -p "$run_dir"
+# Restarts resume from the newest good checkpoint, whatever --resume the first attempt had.
+resumed=()
+for ((i = 0; i < ${#args[@]}; ++i)); do
+  if [ "${args[i]}" = --resume ]; then ((++i)); else resumed+=("${args[i]}"); fi
+done
+resumed=("$gdlam" train "${resumed[@]}" --resume auto)
+
+# The cause of an attempt's end, from its output: what the job said last about it.
+cause_of() {
+  local out=$1 line
+  for pattern in 'watchdog: ' 'exited on signal' 'gdlam: error: ' '\] \[error\] ' 'lost communication|lost connection|unable to reach' \
+                 'terminated|aborted|killed'; do
+    line=$(grep -E -- "$pattern" "$out" | grep -v -E 'Per user-direction|^-+$' | tail -n 1 | sed -E 's/^\[[^]]*\] //; s/[[:space:]]+/ /g')
+    [ -z "$line" ] || { printf '%s' "${line:0:300}"; return; }
+  done
+  printf 'no message'
+}
+
+attempt=0 delay=${LAUNCH_BACKOFF_S:-5}
+export GDLAM_RESTARTS=0 GDLAM_RESTART_CAUSE=""
+flags+=(-x GDLAM_RESTARTS -x GDLAM_RESTART_CAUSE)
+cmd=("${train[@]}")
+while true; do
+  out=$(mktemp)
+  t0=$SECONDS
+  set +e
+  mpirun "${flags[@]}" -np $((1 + workers)) "${cmd[@]}" 2>&1 | tee "$out"
+  rc=${PIPESTATUS[0]}
+  set -e
+  cat "$out" >> "$run_dir/launch.log"
+  if [ "$rc" -eq 0 ]; then
+    rm -f "$out"
+    echo "launch: the job ended normally after $attempt restart(s)"
+    exit 0
+  fi
+  cause=$(cause_of "$out")
+  rm -f "$out"
+  if [ "$rc" -eq 3 ]; then
+    echo "launch: exit 3 ($cause): not restarting, the same state would diverge again" >&2
+    exit 3
+  fi
+  if [ "$attempt" -ge "$max_restarts" ]; then
+    echo "launch: stopping after $attempt restart(s) (--max-restarts $max_restarts); last cause (exit $rc): $cause" >&2
+    exit "$rc"
+  fi
+  ((++attempt))
+  echo "launch: restart $attempt of $max_restarts in ${delay} s; the job ended (exit $rc) after $((SECONDS - t0)) s: $cause" >&2
+  python3 -c 'import json, sys, time; print(json.dumps({"time": time.time(), "restart": int(sys.argv[1]), "exit": int(sys.argv[2]),
+              "seconds": int(sys.argv[3]), "cause": sys.argv[4]}))' "$attempt" "$rc" "$((SECONDS - t0))" "$cause" >> "$run_dir/restarts.jsonl"
+  sleep "$delay"
+  delay=$((delay * 2 > 60 ? 60 : delay * 2))
+  export GDLAM_RESTARTS=$attempt GDLAM_RESTART_CAUSE=$cause
+  cmd=("${resumed[@]}")
+done

@@ -22,6 +22,7 @@ packages=(
   libxgboost-dev              # DCI boosted trees (eval)
   libnanoflann-dev            # KSG nearest neighbours (eval)
   libcli11-dev                # the gdlam command line
+  iproute2 util-linux         # the multi-host tests: network namespaces (ip), their hostnames (unshare)
 )
 
 missing=()

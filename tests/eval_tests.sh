@@ -49,6 +49,12 @@ reject() {
   [ ! -e "$out/report.json" ] && [ ! -e "$out/report.md" ] || fail "$what: a report was written to $out"
   echo "$what: $msg"
 }
+# par CMD...: runs CMD in the background, at most two at once; par_wait: waits for the rest. A
+# failing CMD (its FAIL line above) fails the test.
+par_pids=()
+par_wait1() { wait "${par_pids[0]}" || fail "a case run in parallel failed (its FAIL line is above)"; par_pids=("${par_pids[@]:1}"); }
+par() { "$@" & par_pids+=($!); [ ${#par_pids[@]} -lt 2 ] || par_wait1; }
+par_wait() { while [ ${#par_pids[@]} -gt 0 ]; do par_wait1; done; }
 # Headerless CSVs: 600 samples of 4 code units in two groups, factor 0 from group 0's units and
 # factor 1 from group 1's, so the groups are modular by construction.
 codes_csv() {
@@ -184,43 +190,45 @@ badinput)  # one clear error each, never a crash or a report; data without actio
   prepare
   e=("$gdlam" eval --log-level warn)
   ck=(--checkpoint run --data data "${small[@]}")
+  # The inputs first; then the rejections, two at a time (the test runs alone, on 2 cores).
   sed 's/num_groups: 4/num_groups: 2/' "$smoke" > two-groups.pbtxt
-  reject "other model config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config two-groups.pbtxt --out out1
-  reject "paper config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config "$src/configs/paper.pbtxt" --out out1
-  reject "model override" "only eval.\\* fields" out1 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out1
-  reject "unknown device" "--device 'tpu'" out1 "${e[@]}" "${ck[@]}" --device tpu --out out1
   touch a-file
-  reject "--out names a file" "exists and is not a directory" a-file "${e[@]}" "${ck[@]}" --out a-file
-  reject "missing checkpoint" "no-such-run" out2 "${e[@]}" --checkpoint no-such-run --data data --out out2
-  reject "missing data" "no-such-data" out2 "${e[@]}" --checkpoint run --data no-such-data --out out2
   cp -r run/step-000000006 flipped
   flip flipped/model.h5
-  reject "damaged checkpoint" "flipped.*model.h5" out3 "${e[@]}" --checkpoint flipped --data data "${small[@]}" --out out3
-  reject "damaged checkpoint (encode)" "flipped.*model.h5" . "$gdlam" encode --checkpoint flipped --data data --out x.h5 --log-level warn
-  [ ! -e x.h5 ] || fail "encode wrote x.h5 from a damaged checkpoint"
   synth px32 --set data.image_size=32
-  reject "32 px data" "32x32.*64x64" out4 "${e[@]}" --checkpoint run --data px32 "${small[@]}" --out out4
-  reject "32 px data (encode)" "32x32.*64x64" . "$gdlam" encode --checkpoint run --data px32 --out y.h5 --log-level warn
-  [ ! -e y.h5 ] || fail "encode wrote y.h5 from 32 px data"
   synth tiny --set synth.num_episodes=1 --set synth.episode_length=3
-  reject "too few pairs" "too few" out5 "${e[@]}" --checkpoint run --data tiny "${small[@]}" --out out5
   codes_csv 2
   printf '1,2,3\n4,5\n' > ragged.csv
-  reject "ragged CSV" "ragged.csv: line 2 has 2 columns, but line 1 has 3" out6 "${e[@]}" --codes ragged.csv \
-    --factors factors.csv --out out6
   head -n 100 factors.csv > short.csv
-  reject "row counts" "600 rows but --factors short.csv has 100" out7 "${e[@]}" --codes codes.csv --factors short.csv --out out7
-  reject "groups" "sum to 5, but the code has C = 4" out8 "${e[@]}" --codes codes.csv --factors factors.csv --groups 2,3 \
-    --out out8
-  reject "both forms" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --checkpoint run --data data --codes codes.csv \
-    --factors factors.csv --out out9
-  reject "no form" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --data data --out out9
-  reject "codes without factors" "needs --factors" out9 "${e[@]}" --codes codes.csv --out out9
   "$gdlam" encode --checkpoint run --data data --out enc.h5 --log-level warn >/dev/null
-  reject "HDF5 codes without a key" "no dataset key given.*pooled \[276, 128\]" out9 "${e[@]}" --codes enc.h5 \
+  par reject "other model config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config two-groups.pbtxt --out out1
+  par reject "paper config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config "$src/configs/paper.pbtxt" --out out1
+  par reject "model override" "only eval.\\* fields" out1 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out1
+  par reject "unknown device" "--device 'tpu'" out1 "${e[@]}" "${ck[@]}" --device tpu --out out1
+  par reject "--out names a file" "exists and is not a directory" a-file "${e[@]}" "${ck[@]}" --out a-file
+  par reject "missing checkpoint" "no-such-run" out2 "${e[@]}" --checkpoint no-such-run --data data --out out2
+  par reject "missing data" "no-such-data" out2 "${e[@]}" --checkpoint run --data no-such-data --out out2
+  par reject "damaged checkpoint" "flipped.*model.h5" out3 "${e[@]}" --checkpoint flipped --data data "${small[@]}" --out out3
+  par reject "damaged checkpoint (encode)" "flipped.*model.h5" . "$gdlam" encode --checkpoint flipped --data data --out x.h5 --log-level warn
+  par reject "32 px data" "32x32.*64x64" out4 "${e[@]}" --checkpoint run --data px32 "${small[@]}" --out out4
+  par reject "32 px data (encode)" "32x32.*64x64" . "$gdlam" encode --checkpoint run --data px32 --out y.h5 --log-level warn
+  par reject "too few pairs" "too few" out5 "${e[@]}" --checkpoint run --data tiny "${small[@]}" --out out5
+  par reject "ragged CSV" "ragged.csv: line 2 has 2 columns, but line 1 has 3" out6 "${e[@]}" --codes ragged.csv \
+    --factors factors.csv --out out6
+  par reject "row counts" "600 rows but --factors short.csv has 100" out7 "${e[@]}" --codes codes.csv --factors short.csv --out out7
+  par reject "groups" "sum to 5, but the code has C = 4" out8 "${e[@]}" --codes codes.csv --factors factors.csv --groups 2,3 \
+    --out out8
+  par reject "both forms" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --checkpoint run --data data --codes codes.csv \
+    --factors factors.csv --out out9
+  par reject "no form" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --data data --out out9
+  par reject "codes without factors" "needs --factors" out9 "${e[@]}" --codes codes.csv --out out9
+  par reject "HDF5 codes without a key" "no dataset key given.*pooled \[276, 128\]" out9 "${e[@]}" --codes enc.h5 \
     --factors enc.h5 --out out9
-  reject "HDF5 codes, no such key" "no dataset 'latents'" out9 "${e[@]}" --codes enc.h5 --codes-key latents \
+  par reject "HDF5 codes, no such key" "no dataset 'latents'" out9 "${e[@]}" --codes enc.h5 --codes-key latents \
     --factors enc.h5 --factors-key net_action --out out9
+  par_wait
+  [ ! -e x.h5 ] || fail "encode wrote x.h5 from a damaged checkpoint"
+  [ ! -e y.h5 ] || fail "encode wrote y.h5 from 32 px data"
   # Under mpirun a bad input ends every rank with the message, no hang.
   set +e
   msg=$(timeout 120 mpirun "${flags[@]}" -np 2 "$gdlam" eval --checkpoint run --data px32 --out out10 --log-level warn 2>&1)

@@ -232,6 +232,50 @@ commitfail)  # a checkpoint that cannot be committed ends the whole job with the
   [ $(( $(date +%s) - start )) -lt 100 ] || fail "the job hung"
   echo "$out" | grep -q "gdlam: error: .*latest: cannot rename" || fail "reason not reported: $out"
   ;;
+hosts)  # two hosts (network namespaces, TCP between them, tests/hosts/) = one host of the same W, bit for bit
+  source "$src/tests/hosts/hosts.sh"
+  hosts_up 2
+  s=(--set train.steps=6 --set train.batch_size=6 --set train.checkpoint_every=3 --set train.intra_op_threads=1)
+  mpi 4 "${base[@]}" "${s[@]}" --run-dir one
+  # Two ranks per host, in order: the coordinator and worker 0 on the first, workers 1 and 2 on the second.
+  mpirun "${flags[@]}" "${hosts_mpirun[@]}" -np 4 --map-by ppr:2:node "$gdlam" train "${cfgargs[@]}" "${s[@]}" \
+    --run-dir two --log-level info > two.log 2>&1 || fail "the 2-host run failed: $(tail -n 5 two.log)"
+  grep -q "workers: 3 on 2 host(s), 1 on worker 0's" two.log || fail "the workers do not see 2 hosts: $(grep workers: two.log)"
+  [ "$(cut -d' ' -f2 hosts.log | sort -u | wc -l)" -eq 2 ] || fail "Open MPI entered $(sort -u hosts.log | wc -l) host(s), not 2"
+  for f in model.h5 optimizer.h5; do
+    cmp one/step-000000006/$f two/step-000000006/$f || fail "$f of the 2-host run differs from the 1-host run's"
+  done
+  echo "2 hosts = 1 host after 6 steps, byte for byte ($(sort -u hosts.log | tr '\n' ' '))"
+  ;;
+supervisor)  # scripts/launch.sh --max-restarts: a worker SIGKILLed mid-run is restarted from the last checkpoint
+            # and ends with the uninterrupted run's bytes; a fault that repeats stops after N restarts, naming it
+  s=(--set train.steps=16 --set train.checkpoint_every=4 --set train.intra_op_threads=1)
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir straight
+  export LAUNCH_GDLAM=$gdlam LAUNCH_BACKOFF_S=1
+  WORKERS=2 "$src/scripts/launch.sh" --max-restarts 2 "${base[@]}" "${s[@]}" --run-dir "$work/sup" > sup.log 2>&1 &
+  sup=$!
+  for _ in $(seq 600); do [ "$(lines sup)" -ge 6 ] && break; sleep 0.1; done
+  [ "$(lines sup)" -ge 6 ] || fail "the supervised run did not reach step 6: $(tail -n 5 sup.log)"
+  kill -9 "$(cat sup/rank-2.pid)"
+  wait $sup || fail "the supervised run failed: $(tail -n 5 sup.log)"
+  [ "$(wc -l < sup/restarts.jsonl)" -eq 1 ] || fail "expected one restart: $(cat sup/restarts.jsonl)"
+  grep -q '"cause": ".*rank 2.*signal 9' sup/restarts.jsonl || fail "the restart's cause does not name rank 2 and SIGKILL: $(cat sup/restarts.jsonl)"
+  grep -q "restart 1 of 2 in 1 s" sup.log || fail "no restart line: $(grep launch: sup.log)"
+  tail -n 1 sup/metrics.jsonl | grep -q '"restarts": 1' || fail "metrics.jsonl does not count the restart: $(tail -n 1 sup/metrics.jsonl)"
+  for f in model.h5 optimizer.h5; do
+    cmp straight/step-000000016/$f sup/step-000000016/$f || fail "$f after the restart differs from the uninterrupted run's"
+  done
+  # Out of memory at step 6 on every attempt: one restart, then it stops with that cause and a non-zero exit.
+  set +e
+  GDLAM_TEST_OOM=1:6 WORKERS=2 "$src/scripts/launch.sh" --max-restarts 1 "${base[@]}" "${s[@]}" --run-dir "$work/oom" > oom.log 2>&1
+  rc=$?
+  set -e
+  [ $rc -ne 0 ] || fail "a fault on every attempt ended with exit 0"
+  grep -q "stopping after 1 restart(s) (--max-restarts 1); last cause (exit [0-9]*): .*out of memory" oom.log ||
+    fail "the supervisor does not stop with the cause: $(grep launch: oom.log)"
+  [ "$(wc -l < oom/restarts.jsonl)" -eq 1 ] || fail "expected one restart: $(cat oom/restarts.jsonl)"
+  echo "supervisor: $(cat sup/restarts.jsonl)"
+  ;;
 mixture)  # a 3:1 mixture of two worlds (issue 12), the second 0.3 s ahead: inspect shows it; 20 steps straight
           # vs 10, stop, resume, 10: byte-identical parameters and moments
   "$gdlam" synth --config "$src/configs/smoke.pbtxt" --set synth.seed=5 --set synth.num_episodes=6 --out data2 \

@@ -39,13 +39,16 @@ int RunWorker(const protocol::TrainArgs& args, void* worker_comm) {
   auto comm = MakeMpiCommunicator(worker_comm);
   const int W = comm->size(), rank = comm->rank();
   const auto& cfg = args.cfg;
-  // The free cores shared among the W workers (common/threads.h); deterministic when given.
-  ThreadChoice threads = ChooseThreads(cfg.train().intra_op_threads(), W);
+  // Hosts as MPI groups the workers (by shared memory: one group per node).
+  const int hosts = int(comm->AllreduceSumDouble(comm->local_rank() == 0 ? 1.0 : 0.0));
+  if (rank == 0) spdlog::info("workers: {} on {} host(s), {} on worker 0's", W, hosts, comm->local_size());
+  // The free cores of a host shared among its workers (common/threads.h); deterministic when given.
+  ThreadChoice threads = ChooseThreads(cfg.train().intra_op_threads(), comm->local_size());
   threads.threads = int(comm->AllreduceMin(double(threads.threads)));  // every worker the same
   torch::set_num_threads(threads.threads);
   if (rank == 0 && cfg.train().intra_op_threads() == 0)
-    spdlog::info("worker threads: {} each (train.intra_op_threads = 0: the free cores over {} worker(s))",
-                 threads.Describe(), W);
+    spdlog::info("worker threads: {} each (train.intra_op_threads = 0: the free cores over {} worker(s) on a host)",
+                 threads.Describe(), comm->local_size());
 
   pb::StartInfo start;
   protocol::BroadcastProto(&start);
