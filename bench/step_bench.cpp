@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include <kineto/ActivityType.h>                     // libkineto::ActivityType
 #include <torch/csrc/autograd/profiler_kineto.h>  // the GPU's busy time
 
 #include <chrono>
@@ -44,8 +45,8 @@ double MatmulGflopsOn(torch::Device device, torch::ScalarType dtype, int64_t n) 
 double MatmulGflops() { return MatmulGflopsOn(torch::kCPU, torch::kFloat, 1024); }
 
 namespace {
-// Seconds the GPU was busy while `f` ran: the union of the intervals of the device activity
-// Kineto records through CUPTI (kernels, copies, fills; overlapping streams counted once).
+// Seconds the GPU was busy while `f` ran: the union of the intervals of the device work Kineto
+// records through CUPTI (kernels, copies, fills; overlapping streams counted once).
 // -1 when it recorded none (LibTorch without Kineto's CUDA support or CUPTI).
 double GpuBusySeconds(const std::function<void()>& f) {
   namespace prof = torch::autograd::profiler;
@@ -62,8 +63,14 @@ double GpuBusySeconds(const std::function<void()>& f) {
   }
   const auto result = prof::disableProfiler();
   std::vector<std::pair<uint64_t, uint64_t>> spans;
-  for (const auto& e : result->events())
-    if (e.deviceType() == c10::DeviceType::CUDA && e.endNs() > e.startNs()) spans.emplace_back(e.startNs(), e.endNs());
+  for (const auto& e : result->events()) {
+    // Work on the device only: kernels, copies and fills (annotations and synchronisation
+    // records span idle time).
+    const auto kind = libkineto::ActivityType(e.activityType());
+    const bool work = kind == libkineto::ActivityType::CONCURRENT_KERNEL || kind == libkineto::ActivityType::GPU_MEMCPY ||
+                      kind == libkineto::ActivityType::GPU_MEMSET;
+    if (work && e.endNs() > e.startNs()) spans.emplace_back(e.startNs(), e.endNs());
+  }
   if (spans.empty()) return -1;
   std::sort(spans.begin(), spans.end());
   uint64_t busy = 0, lo = spans[0].first, hi = spans[0].second;
@@ -209,7 +216,11 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
         step(true);
         mode.forward_s = std::min(mode.forward_s, forward_s);
       }
+      // Busy time and wall time of the same step (the profiler's overhead on the host, if any,
+      // counts as idle).
+      const auto t0 = Clock::now();
       mode.gpu_busy_s = GpuBusySeconds([&] { step(false); });
+      mode.profiled_s = Since(t0);
     }
     if (profile && r.modes.empty()) {
       model::OpProfiler prof(profile_shapes);

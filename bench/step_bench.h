@@ -6,8 +6,8 @@
 // CPU; 8192^2 in the step's precision on a GPU), and peak memory above the model (the CPU
 // allocator's, or the CUDA caching allocator's). On a GPU the step ends when the device is done,
 // the forward is timed in steps of its own (its end is a device synchronisation), and one more
-// step runs under LibTorch's Kineto profiler for the time the GPU was busy: the share of a step
-// it sits idle is 1 - busy / step time.
+// step runs under LibTorch's Kineto profiler for the time the GPU was busy: the share of that
+// step it sits idle is 1 - busy / its wall time.
 #pragma once
 
 #include <algorithm>
@@ -30,10 +30,11 @@ struct StepMode {
   double loss = 0;        // the second step's total loss (the modes compute the same)
   double pairs_s = 0;     // batch / step_s
   double forward_s = 0;   // best forward alone (losses included) among the timed steps
-  double gpu_busy_s = -1; // GPU: the union of its kernels' and copies' intervals in one step
+  double gpu_busy_s = -1; // GPU: the union of its kernels' and copies' intervals in one more step
                           // (Kineto's CUDA activity); -1 where not measured (the CPU, no CUPTI)
-  /// The share of step_s the GPU sits idle, or -1 where not measured.
-  double idle_share() const { return gpu_busy_s < 0 ? -1 : std::max(0.0, 1.0 - gpu_busy_s / step_s); }
+  double profiled_s = 0;  // that step's wall time
+  /// The share of that step the GPU sat idle, or -1 where not measured.
+  double idle_share() const { return gpu_busy_s < 0 ? -1 : std::max(0.0, 1.0 - gpu_busy_s / profiled_s); }
 };
 
 struct StepBench {

@@ -78,7 +78,7 @@ std::vector<pb::StepReport> Collect(int workers, int64_t step, double timeout_s)
         if (!got[size_t(w)]) silent += fmt::format("{}worker {} (rank {})", silent.empty() ? "" : ", ", w, w + 1);
       spdlog::error("watchdog: {} silent for {:.0f} s at step {} (train.watchdog_timeout_s = {}); aborting the job",
                     silent, waited, step, timeout_s);
-      MPI_Abort(MPI_COMM_WORLD, 3);
+      MPI_Abort(MPI_COMM_WORLD, 4);  // 3 is the non-finite stop (README "Signals", exit statuses)
     }
     ::usleep(1000);
   }
@@ -302,11 +302,11 @@ int RunCoordinator(const protocol::TrainArgs& args) {
       break;
     }
     if (g_stop_signal.load() != 0 && ckpt) {
-      spdlog::info("signal {}: stopped after step {} with a checkpoint", g_stop_signal.load(), step + 1);
+      spdlog::warn("signal {}: stopped after step {} with a checkpoint", g_stop_signal.load(), step + 1);
       break;
     }
     if (stop_at) {
-      spdlog::info("--stop-at-step {}: stopped with a checkpoint; continue with --resume auto", step + 1);
+      spdlog::warn("--stop-at-step {}: stopped with a checkpoint; continue with --resume auto", step + 1);
       break;
     }
   }

@@ -13,8 +13,10 @@
 # ("restarts"); after N it stops with the last cause and that attempt's exit status. Exit 3 (more
 # non-finite steps in a row than allowed) is not restarted: the same state would diverge again.
 # Every attempt's output also goes to DIR/launch.log. A stop by signal or --stop-at-step exits 0
-# and is not restarted. --hostfile F is passed to mpirun (a job across hosts, README "Running on
-# a cluster"); extra mpirun flags go in LAUNCH_MPIRUN_FLAGS; LAUNCH_GDLAM names another binary.
+# and is not restarted; INT or TERM to this script is passed to the coordinator as such a stop. --hostfile F is passed to mpirun (a job across hosts, README "Running on
+# a cluster"); extra mpirun flags go in LAUNCH_MPIRUN_FLAGS; LAUNCH_GDLAM names another binary;
+# LAUNCH_STOPPED_EXIT gives a stop with a checkpoint its own exit status (scripts/slurm/train.sbatch
+# requeues on it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 workers=${WORKERS:-2}
@@ -34,7 +36,9 @@ args=()
 while [ $# -gt 0 ]; do
   case $1 in
     --max-restarts) max_restarts=${2:?--max-restarts needs a number}; shift 2 ;;
+    --max-restarts=*) max_restarts=${1#*=}; shift ;;
     --hostfile) flags+=(--hostfile "${2:?--hostfile needs a file}"); shift 2 ;;
+    --hostfile=*) flags+=(--hostfile "${1#*=}"); shift ;;
     *) args+=("$1"); shift ;;
   esac
 done
@@ -45,13 +49,15 @@ echo "launch: mpirun -np $((1 + workers)) (1 coordinator + $workers workers) gdl
 
 [[ $max_restarts =~ ^[0-9]+$ ]] || { echo "launch: --max-restarts $max_restarts: expected a whole number" >&2; exit 1; }
 run_dir=""
-for ((i = 0; i < ${#args[@]}; ++i)); do [ "${args[i]}" != --run-dir ] || run_dir=${args[i + 1]:-}; done
+for ((i = 0; i < ${#args[@]}; ++i)); do
+  case ${args[i]} in --run-dir) run_dir=${args[i + 1]:-} ;; --run-dir=*) run_dir=${args[i]#*=} ;; esac
+done
 [ -n "$run_dir" ] || { echo "launch: --max-restarts needs --run-dir (where the restarts are recorded)" >&2; exit 1; }
 mkdir -p "$run_dir"
 # Restarts resume from the newest good checkpoint, whatever --resume the first attempt had.
 resumed=()
 for ((i = 0; i < ${#args[@]}; ++i)); do
-  if [ "${args[i]}" = --resume ]; then ((++i)); else resumed+=("${args[i]}"); fi
+  case ${args[i]} in --resume) ((++i)) ;; --resume=*) ;; *) resumed+=("${args[i]}") ;; esac
 done
 resumed=("$gdlam" train "${resumed[@]}" --resume auto)
 
@@ -61,10 +67,29 @@ cause_of() {
   for pattern in 'watchdog: ' 'exited on signal' 'gdlam: error: ' '\] \[error\] ' 'lost communication|lost connection|unable to reach' \
                  'terminated|aborted|killed'; do
     line=$(grep -E -- "$pattern" "$out" | grep -v -E 'Per user-direction|^-+$' | tail -n 1 | sed -E 's/^\[[^]]*\] //; s/[[:space:]]+/ /g')
+    # mpirun names the host it lost on a line of its own below.
+    [[ $line != *"lost communication"* ]] || line+=" ($(grep -m 1 -o 'Remote daemon:.*' "$out" | sed -E 's/[[:space:]]+/ /g'))"
     [ -z "$line" ] || { printf '%s' "${line:0:300}"; return; }
   done
   printf 'no message'
 }
+
+# INT or TERM to the supervisor (Ctrl-C, a scheduler) stops the job as a signal to the
+# coordinator does: it checkpoints after the current step and every rank exits; no restart.
+# mpirun runs in a session of its own so that a terminal's Ctrl-C reaches only this script.
+stopping=0 mpirun_pid="" out=""
+on_signal() {
+  stopping=1
+  local coord
+  coord=$(cat "$run_dir/rank-0.pid" 2> /dev/null || true)
+  if [ -n "$coord" ] && kill -TERM "$coord" 2> /dev/null; then
+    echo "launch: signal received: the coordinator (pid $coord) checkpoints and stops the job" >&2
+  elif [ -n "$mpirun_pid" ]; then
+    kill -TERM "$mpirun_pid" 2> /dev/null || true
+  fi
+}
+trap on_signal INT TERM
+trap 'rm -f "$out"' EXIT
 
 attempt=0 delay=${LAUNCH_BACKOFF_S:-5}
 export GDLAM_RESTARTS=0 GDLAM_RESTART_CAUSE=""
@@ -73,18 +98,34 @@ cmd=("${train[@]}")
 while true; do
   out=$(mktemp)
   t0=$SECONDS
-  set +e
-  mpirun "${flags[@]}" -np $((1 + workers)) "${cmd[@]}" 2>&1 | tee "$out"
-  rc=${PIPESTATUS[0]}
-  set -e
+  rm -f "$run_dir/rank-0.pid"  # the previous attempt's
+  setsid -w mpirun "${flags[@]}" -np $((1 + workers)) "${cmd[@]}" > "$out" 2>&1 < /dev/null &
+  mpirun_pid=$!
+  (trap '' INT TERM; exec tail -n +1 -s 0.2 -f --pid="$mpirun_pid" "$out") &
+  tail_pid=$!
+  rc=0
+  while true; do  # a trapped signal interrupts wait: wait again until mpirun has ended
+    wait "$mpirun_pid" && rc=0 || rc=$?
+    kill -0 "$mpirun_pid" 2> /dev/null || break
+  done
+  wait "$tail_pid" 2> /dev/null || true
   cat "$out" >> "$run_dir/launch.log"
+  stopped=$(grep -o -E "stopped after step [0-9]+ with a checkpoint|--stop-at-step [0-9]+: stopped with a checkpoint" "$out" | tail -n 1 || true)
   if [ "$rc" -eq 0 ]; then
-    rm -f "$out"
-    echo "launch: the job ended normally after $attempt restart(s)"
+    if [ -n "$stopped" ]; then
+      echo "launch: the job $stopped (not the end of training): not restarting; continue with --resume auto"
+      exit "${LAUNCH_STOPPED_EXIT:-0}"
+    else
+      echo "launch: the job ended normally after $attempt restart(s)"
+    fi
     exit 0
   fi
   cause=$(cause_of "$out")
   rm -f "$out"
+  if [ "$stopping" -eq 1 ]; then
+    echo "launch: stopped by a signal; the job ended with exit $rc ($cause): not restarting" >&2
+    exit "$rc"
+  fi
   if [ "$rc" -eq 3 ]; then
     echo "launch: exit 3 ($cause): not restarting, the same state would diverge again" >&2
     exit 3

@@ -23,6 +23,7 @@ packages=(
   libnanoflann-dev            # KSG nearest neighbours (eval)
   libcli11-dev                # the gdlam command line
   iproute2 util-linux         # the multi-host tests: network namespaces (ip), their hostnames (unshare)
+  slurmctld slurmd slurm-client munge  # the Slurm test: a one-node cluster (tests/slurm/)
 )
 
 missing=()

@@ -54,23 +54,38 @@ target_compile_options(train_check PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(train_check PRIVATE gdlam_coordinator gdlam_checkpoints)
 gdlam_use_torch(train_check)
 foreach(case equivalence smoke resume crash flip sigterm watchdog badlaunch nonfinite oom commitfail cache sharding
-             mixture family lapa hosts supervisor)
+             mixture family lapa hosts supervisor slurm)
   add_test(NAME train_${case}
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:train_check>
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/train_${case})
   set_tests_properties(train_${case} PROPERTIES RUN_SERIAL TRUE TIMEOUT 600)
 endforeach()
 
+# The fault matrix in its reduced form (scripts/fault_matrix.sh, 3 of its rows): a worker killed,
+# a host lost, every rank preempted; each must end with the tensors of the run without faults.
+add_test(NAME fault_matrix
+         COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/fault_matrix.sh --rows kill-worker,host-lost,preempt --steps 16
+                 --gdlam $<TARGET_FILE:gdlam> --work ${CMAKE_CURRENT_BINARY_DIR}/fault_matrix)
+set_tests_properties(fault_matrix PROPERTIES RUN_SERIAL TRUE TIMEOUT 600 SKIP_RETURN_CODE 77)
+# The hosts and Slurm need root (network namespaces, the daemons): without it they skip (77).
+set_tests_properties(train_hosts train_slurm PROPERTIES SKIP_RETURN_CODE 77)
+
 # Integration tests of gdlam eval and gdlam encode (tests/eval_tests.sh), one at a time: each
-# trains a tiny run on 1 + 1 ranks and evaluates it with the two cores to itself.
+# evaluates a tiny run trained on 1 + 1 ranks (once, by the eval_prepare fixture, and copied)
+# with the two cores to itself.
 add_executable(eval_check eval_check.cpp)
 target_compile_options(eval_check PRIVATE ${GDLAM_WARNINGS})
 target_link_libraries(eval_check PRIVATE gdlam_data gdlam_config gdlam_common)
+add_test(NAME eval_prepare
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/eval_tests.sh _prepare $<TARGET_FILE:gdlam> $<TARGET_FILE:eval_check>
+                 ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/eval_prepared)
+set_tests_properties(eval_prepare PROPERTIES FIXTURES_SETUP eval_run RUN_SERIAL TRUE TIMEOUT 300)
 foreach(case checkpoint mpi codes encode badinput flip diagnose study sources)
   add_test(NAME eval_${case}
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/eval_tests.sh ${case} $<TARGET_FILE:gdlam> $<TARGET_FILE:eval_check>
                    ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/eval_${case})
-  set_tests_properties(eval_${case} PROPERTIES RUN_SERIAL TRUE TIMEOUT 300)
+  set_tests_properties(eval_${case} PROPERTIES RUN_SERIAL TRUE TIMEOUT 300 FIXTURES_REQUIRED eval_run
+                       ENVIRONMENT GDLAM_EVAL_PREPARED=${CMAKE_CURRENT_BINARY_DIR}/eval_prepared)
 endforeach()
 
 # The CUDA code path against the CPU (tests/test_cuda.cpp): compiled wherever the CUDA code is,

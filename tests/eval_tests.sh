@@ -12,7 +12,17 @@ small=(--set eval.num_seeds=1 --set eval.probe_pairs=60 --set eval.mi_pairs=60 -
        --set eval.dci.trees=20 --set eval.mine.steps=50 --set eval.ba.steps=50 --set eval.cross_r2.steps=50
        --set eval.swap_partners=1)
 synth() { local out=$1; shift; "$gdlam" synth --config "$smoke" --out "$out" --set synth.num_episodes=6 --log-level warn "$@" >/dev/null; }
-prepare() {  # data (ID), data-ood, run/ with step-000000003 and step-000000006
+# data (ID), data-ood, run/ with step-000000003 and step-000000006: copied from
+# $GDLAM_EVAL_PREPARED where the suite made them once (the eval_prepare fixture), else made here.
+prepare() {
+  if [ -n "${GDLAM_EVAL_PREPARED:-}" ] && [ -f "$GDLAM_EVAL_PREPARED/done" ]; then
+    cp -r "$GDLAM_EVAL_PREPARED"/{data,data-ood,run} .
+    echo "prepared: copied from $GDLAM_EVAL_PREPARED"
+    return
+  fi
+  make_run
+}
+make_run() {
   echo "preparing: 6 ID and 6 OOD episodes, 6 training steps on 1 + 1 ranks"
   synth data
   synth data-ood --split ood
@@ -65,6 +75,10 @@ codes_csv() {
 }
 
 case $case in
+_prepare)  # the suite's fixture: one prepared run for every case
+  make_run
+  touch done
+  ;;
 checkpoint)  # a run directory, its latest and one checkpoint: report.json, report.md, pictures, sets
   prepare
   ev log --checkpoint run --data data --ood data-ood --out ev
@@ -201,31 +215,31 @@ badinput)  # one clear error each, never a crash or a report; data without actio
   printf '1,2,3\n4,5\n' > ragged.csv
   head -n 100 factors.csv > short.csv
   "$gdlam" encode --checkpoint run --data data --out enc.h5 --log-level warn >/dev/null
-  par reject "other model config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config two-groups.pbtxt --out out1
-  par reject "paper config" "its model differs" out1 "${e[@]}" "${ck[@]}" --config "$src/configs/paper.pbtxt" --out out1
-  par reject "model override" "only eval.\\* fields" out1 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out1
-  par reject "unknown device" "--device 'tpu'" out1 "${e[@]}" "${ck[@]}" --device tpu --out out1
+  par reject "other model config" "its model differs" out1-1 "${e[@]}" "${ck[@]}" --config two-groups.pbtxt --out out1-1
+  par reject "paper config" "its model differs" out1-2 "${e[@]}" "${ck[@]}" --config "$src/configs/paper.pbtxt" --out out1-2
+  par reject "model override" "only eval.\\* fields" out1-3 "${e[@]}" "${ck[@]}" --set model.num_groups=2 --out out1-3
+  par reject "unknown device" "--device 'tpu'" out1-4 "${e[@]}" "${ck[@]}" --device tpu --out out1-4
   par reject "--out names a file" "exists and is not a directory" a-file "${e[@]}" "${ck[@]}" --out a-file
-  par reject "missing checkpoint" "no-such-run" out2 "${e[@]}" --checkpoint no-such-run --data data --out out2
-  par reject "missing data" "no-such-data" out2 "${e[@]}" --checkpoint run --data no-such-data --out out2
-  par reject "damaged checkpoint" "flipped.*model.h5" out3 "${e[@]}" --checkpoint flipped --data data "${small[@]}" --out out3
+  par reject "missing checkpoint" "no-such-run" out2-6 "${e[@]}" --checkpoint no-such-run --data data --out out2-6
+  par reject "missing data" "no-such-data" out2-7 "${e[@]}" --checkpoint run --data no-such-data --out out2-7
+  par reject "damaged checkpoint" "flipped.*model.h5" out3-8 "${e[@]}" --checkpoint flipped --data data "${small[@]}" --out out3-8
   par reject "damaged checkpoint (encode)" "flipped.*model.h5" . "$gdlam" encode --checkpoint flipped --data data --out x.h5 --log-level warn
-  par reject "32 px data" "32x32.*64x64" out4 "${e[@]}" --checkpoint run --data px32 "${small[@]}" --out out4
+  par reject "32 px data" "32x32.*64x64" out4-10 "${e[@]}" --checkpoint run --data px32 "${small[@]}" --out out4-10
   par reject "32 px data (encode)" "32x32.*64x64" . "$gdlam" encode --checkpoint run --data px32 --out y.h5 --log-level warn
-  par reject "too few pairs" "too few" out5 "${e[@]}" --checkpoint run --data tiny "${small[@]}" --out out5
-  par reject "ragged CSV" "ragged.csv: line 2 has 2 columns, but line 1 has 3" out6 "${e[@]}" --codes ragged.csv \
-    --factors factors.csv --out out6
-  par reject "row counts" "600 rows but --factors short.csv has 100" out7 "${e[@]}" --codes codes.csv --factors short.csv --out out7
-  par reject "groups" "sum to 5, but the code has C = 4" out8 "${e[@]}" --codes codes.csv --factors factors.csv --groups 2,3 \
-    --out out8
-  par reject "both forms" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --checkpoint run --data data --codes codes.csv \
-    --factors factors.csv --out out9
-  par reject "no form" "exactly one of --checkpoint and --codes" out9 "${e[@]}" --data data --out out9
-  par reject "codes without factors" "needs --factors" out9 "${e[@]}" --codes codes.csv --out out9
-  par reject "HDF5 codes without a key" "no dataset key given.*pooled \[276, 128\]" out9 "${e[@]}" --codes enc.h5 \
-    --factors enc.h5 --out out9
-  par reject "HDF5 codes, no such key" "no dataset 'latents'" out9 "${e[@]}" --codes enc.h5 --codes-key latents \
-    --factors enc.h5 --factors-key net_action --out out9
+  par reject "too few pairs" "too few" out5-12 "${e[@]}" --checkpoint run --data tiny "${small[@]}" --out out5-12
+  par reject "ragged CSV" "ragged.csv: line 2 has 2 columns, but line 1 has 3" out6-13 "${e[@]}" --codes ragged.csv \
+    --factors factors.csv --out out6-13
+  par reject "row counts" "600 rows but --factors short.csv has 100" out7-14 "${e[@]}" --codes codes.csv --factors short.csv --out out7-14
+  par reject "groups" "sum to 5, but the code has C = 4" out8-15 "${e[@]}" --codes codes.csv --factors factors.csv --groups 2,3 \
+    --out out8-15
+  par reject "both forms" "exactly one of --checkpoint and --codes" out9-16 "${e[@]}" --checkpoint run --data data --codes codes.csv \
+    --factors factors.csv --out out9-16
+  par reject "no form" "exactly one of --checkpoint and --codes" out9-17 "${e[@]}" --data data --out out9-17
+  par reject "codes without factors" "needs --factors" out9-18 "${e[@]}" --codes codes.csv --out out9-18
+  par reject "HDF5 codes without a key" "no dataset key given.*pooled \[276, 128\]" out9-19 "${e[@]}" --codes enc.h5 \
+    --factors enc.h5 --out out9-19
+  par reject "HDF5 codes, no such key" "no dataset 'latents'" out9-20 "${e[@]}" --codes enc.h5 --codes-key latents \
+    --factors enc.h5 --factors-key net_action --out out9-20
   par_wait
   [ ! -e x.h5 ] || fail "encode wrote x.h5 from a damaged checkpoint"
   [ ! -e y.h5 ] || fail "encode wrote y.h5 from 32 px data"

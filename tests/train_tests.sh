@@ -261,6 +261,8 @@ supervisor)  # scripts/launch.sh --max-restarts: a worker SIGKILLed mid-run is r
   [ "$(wc -l < sup/restarts.jsonl)" -eq 1 ] || fail "expected one restart: $(cat sup/restarts.jsonl)"
   grep -q '"cause": ".*rank 2.*signal 9' sup/restarts.jsonl || fail "the restart's cause does not name rank 2 and SIGKILL: $(cat sup/restarts.jsonl)"
   grep -q "restart 1 of 2 in 1 s" sup.log || fail "no restart line: $(grep launch: sup.log)"
+  grep -q "restart 1 of this job (scripts/launch.sh), from step [48];" sup.log ||
+    fail "the restart did not resume from the checkpoint before the kill: $(grep -i restart sup.log)"
   tail -n 1 sup/metrics.jsonl | grep -q '"restarts": 1' || fail "metrics.jsonl does not count the restart: $(tail -n 1 sup/metrics.jsonl)"
   for f in model.h5 optimizer.h5; do
     cmp straight/step-000000016/$f sup/step-000000016/$f || fail "$f after the restart differs from the uninterrupted run's"
@@ -274,7 +276,52 @@ supervisor)  # scripts/launch.sh --max-restarts: a worker SIGKILLed mid-run is r
   grep -q "stopping after 1 restart(s) (--max-restarts 1); last cause (exit [0-9]*): .*out of memory" oom.log ||
     fail "the supervisor does not stop with the cause: $(grep launch: oom.log)"
   [ "$(wc -l < oom/restarts.jsonl)" -eq 1 ] || fail "expected one restart: $(cat oom/restarts.jsonl)"
+  # Too many non-finite steps in a row (exit 3): the same state would diverge again, no restart.
+  set +e
+  GDLAM_TEST_NAN=1:3 WORKERS=2 "$src/scripts/launch.sh" --max-restarts 2 "${base[@]}" "${s[@]}" --run-dir "$work/nan" > nan.log 2>&1
+  rc=$?
+  set -e
+  [ $rc -eq 3 ] || fail "non-finite steps: exit $rc, expected 3: $(tail -n 3 nan.log)"
+  grep -q "launch: exit 3 .*not restarting" nan.log && [ ! -e nan/restarts.jsonl ] || fail "exit 3 was restarted: $(grep launch: nan.log)"
+  # TERM to the supervisor: the coordinator checkpoints and stops, no restart; a new launch finishes the run.
+  WORKERS=2 "$src/scripts/launch.sh" --max-restarts 2 "${base[@]}" "${s[@]}" --run-dir "$work/term" > term.log 2>&1 &
+  sup=$!
+  for _ in $(seq 600); do [ "$(lines term)" -ge 6 ] && break; sleep 0.1; done
+  kill -TERM $sup
+  wait $sup || fail "TERM to the supervisor: a non-zero exit: $(tail -n 3 term.log)"
+  grep -q "launch: the job stopped after step [0-9]* with a checkpoint (not the end of training): not restarting" term.log ||
+    fail "TERM: no stop line: $(grep -E 'launch:|stopped' term.log)"
+  [ ! -e term/restarts.jsonl ] || fail "TERM was restarted: $(cat term/restarts.jsonl)"
+  WORKERS=2 "$src/scripts/launch.sh" --max-restarts 2 "${base[@]}" "${s[@]}" --run-dir "$work/term" --resume=auto >> term.log 2>&1 ||
+    fail "the launch after the stop: $(tail -n 3 term.log)"
+  for f in model.h5 optimizer.h5; do
+    cmp straight/step-000000016/$f term/step-000000016/$f || fail "$f after the stop and the new launch differs"
+  done
   echo "supervisor: $(cat sup/restarts.jsonl)"
+  ;;
+slurm)  # scripts/slurm/train.sbatch on a one-node Slurm cluster (tests/slurm/): scancel --signal=TERM --batch makes
+       # the job checkpoint and requeue itself; the requeued job resumes and ends with the uninterrupted run's bytes
+  source "$src/tests/slurm/slurm.sh"
+  slurm_up
+  s=(--set train.steps=16 --set train.checkpoint_every=4 --set train.intra_op_threads=1)
+  mpi 3 "${base[@]}" "${s[@]}" --run-dir straight
+  export LAUNCH_GDLAM=$gdlam LAUNCH_BACKOFF_S=1 GDLAM_ROOT=$src
+  job=$(sbatch --parsable -N 1 -n 3 --overcommit -o "$work/job.out" "$src/scripts/slurm/train.sbatch" "${base[@]}" "${s[@]}" \
+        --run-dir "$work/sl")
+  for _ in $(seq 1200); do [ "$(lines sl)" -ge 6 ] && break; sleep 0.1; done
+  [ "$(lines sl)" -ge 6 ] || fail "the Slurm job did not reach step 6 (state $(slurm_state "$job")): $(tail -n 5 job.out 2>&1)"
+  scancel --signal=TERM --batch "$job"
+  # Slurm holds a requeued job for about two minutes (its begin time): start it now.
+  for _ in $(seq 600); do [ "$(slurm_state "$job")" = PENDING ] && break; sleep 0.1; done
+  scontrol update JobId="$job" StartTime=now 2> /dev/null || true
+  for _ in $(seq 1800); do [ "$(slurm_state "$job")" = COMPLETED ] && break; sleep 0.1; done
+  [ "$(slurm_state "$job")" = COMPLETED ] || fail "job $job is $(slurm_state "$job"), not COMPLETED: $(tail -n 8 job.out)"
+  grep -q "requeueing job $job" job.out || fail "the stopped job did not requeue itself: $(grep -E 'train.sbatch|launch:' job.out)"
+  grep -q "job $job (restart count 1)" job.out || fail "the job did not run again after the requeue: $(grep train.sbatch job.out)"
+  for f in model.h5 optimizer.h5; do
+    cmp straight/step-000000016/$f sl/step-000000016/$f || fail "$f after the requeue differs from the uninterrupted run's"
+  done
+  echo "slurm: $(grep -E 'train.sbatch|launch: the job' job.out | tr '\n' ';')"
   ;;
 mixture)  # a 3:1 mixture of two worlds (issue 12), the second 0.3 s ahead: inspect shows it; 20 steps straight
           # vs 10, stop, resume, 10: byte-identical parameters and moments

@@ -12,12 +12,16 @@ torch::Tensor ToDevice(const torch::Tensor& host, torch::Device device) {
 torch::Tensor NormalizeFrames(const torch::Tensor& rgb, pb::DataConfig::Normalize normalize) {
   GDLAM_ASSERT(rgb.dim() == 4 && rgb.size(3) == 3 && rgb.scalar_type() == torch::kByte, "NormalizeFrames: {} of {}",
                c10::str(rgb.sizes()), c10::toString(rgb.scalar_type()));
-  float scale[3], shift[3];
-  for (int c = 0; c < 3; ++c) data::FrameScaleShift(normalize, c, &scale[c], &shift[c]);
-  const auto on = torch::TensorOptions().dtype(torch::kFloat);
-  const auto s = torch::from_blob(scale, {3}, on).to(rgb.device()), h = torch::from_blob(shift, {3}, on).to(rgb.device());
-  // A multiply, then an add (no fused multiply-add): NormalizeFrame's two roundings.
-  return rgb.to(torch::kFloat).mul_(s).add_(h).permute({0, 3, 1, 2}).contiguous();
+  // Per channel, a multiply by a float scalar, then an add (no fused multiply-add):
+  // NormalizeFrame's two roundings. Scalars, not tensors: a small host tensor copied to the GPU
+  // would wait for the stream.
+  auto x = rgb.to(torch::kFloat);
+  for (int c = 0; c < 3; ++c) {
+    float scale, shift;
+    data::FrameScaleShift(normalize, c, &scale, &shift);
+    x.select(3, c).mul_(scale).add_(shift);
+  }
+  return x.permute({0, 3, 1, 2}).contiguous();
 }
 
 DeviceBatch SendBatch(const data::Batch& b, int64_t tokens, int64_t dim, pb::DataConfig::Normalize normalize,

@@ -178,7 +178,7 @@ void GradBuckets::StartAllgather(int bucket) {
 double GradBuckets::AllgatherParameters() {
   GDLAM_ASSERT(options_.shard, "AllgatherParameters without optimizer sharding");
   const double t0 = Now();
-  if (device_) {
+  if (device_) {  // queued, not waited for: its GPU time is inside the step's
     while (gathered_ < num_buckets()) StartAllgather(gathered_);
     device_->JoinCurrentStream();
   } else {
@@ -189,7 +189,7 @@ double GradBuckets::AllgatherParameters() {
   }
   torch::NoGradGuard no_grad;
   for (size_t i = 0; i < params_.size(); ++i) params_[i].copy_(SlotOf(i));
-  return Now() - t0;
+  return device_ ? 0 : Now() - t0;
 }
 
 }  // namespace gdlam::worker

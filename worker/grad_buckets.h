@@ -66,7 +66,8 @@ class GradBuckets {
   /// gather overlaps the update of the buckets after it. Buckets in order; a no-op on the host.
   void StartAllgather(int bucket);
   /// All-gathers every worker's parts of flat() (the buckets not started yet) and copies the
-  /// result into the parameters. Returns the seconds it took (on the device: to enqueue it).
+  /// result into the parameters. Returns the seconds it took; 0 on the device, where it is only
+  /// queued (its GPU time is inside the step's, not measured apart).
   double AllgatherParameters();
 
   static constexpr size_t kPiece = size_t(1) << 20;  // floats per MPI all-gather (4 MB)

@@ -14,7 +14,8 @@ hosts_ip=() hosts_mpirun=()
 
 hosts_up() {
   local n=$1 i ns
-  [ "$(id -u)" -eq 0 ] || { echo "hosts_up: needs root (network namespaces)" >&2; return 1; }
+  # Without root there are no namespaces to make: exit 77, which CTest reports as a skip.
+  [ "$(id -u)" -eq 0 ] || { echo "SKIP: the hosts need root (network namespaces)"; exit 77; }
   command -v ip > /dev/null || { echo "hosts_up: needs iproute2 (ip)" >&2; return 1; }
   hosts_prefix="gd$(($$ % 100000))"
   # A /24 of 198.18.0.0/15 no interface here uses yet.
