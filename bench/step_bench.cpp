@@ -7,6 +7,7 @@
 #include <torch/csrc/autograd/profiler_kineto.h>  // the GPU's busy time
 
 #include <chrono>
+#include <cstdio>
 #include <functional>
 #include <set>
 
@@ -218,8 +219,14 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
       }
       // Busy time and wall time of the same step (the profiler's overhead on the host, if any,
       // counts as idle).
+      // A profiler that cannot start costs the idle share only, not the other figures.
       const auto t0 = Clock::now();
-      mode.gpu_busy_s = GpuBusySeconds([&] { step(false); });
+      try {
+        mode.gpu_busy_s = GpuBusySeconds([&] { step(false); });
+      } catch (const std::exception& e) {
+        std::fprintf(stderr, "bench step: the GPU's busy time is not measured (the profiler failed: %s)\n", e.what());
+        mode.gpu_busy_s = -1;
+      }
       mode.profiled_s = Since(t0);
     }
     if (profile && r.modes.empty()) {
