@@ -10,7 +10,6 @@ namespace {
 torch::Tensor View(float* data, size_t n) { return torch::from_blob(data, {int64_t(n)}, torch::kFloat); }
 }  // namespace
 
-
 ShardedAdamW::ShardedAdamW(std::vector<std::pair<std::string, torch::Tensor>> params, double beta1, double beta2,
                            double eps, double weight_decay, std::vector<bool> decay, GradBuckets* buckets,
                            Communicator* comm)

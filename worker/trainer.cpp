@@ -166,7 +166,7 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   const data::Batch batch = loader_->Next();
   GDLAM_ASSERT(int64_t(batch.step) == plan.step(), "loader at step {}, plan at {}", batch.step, plan.step());
   r.set_data_s(Since(t0));
-  const int64_t B = batch.size, S = batch.height, accum = cfg_.train().grad_accum(), micro = B / accum;
+  const int64_t B = batch.size, accum = cfg_.train().grad_accum(), micro = B / accum;
   // The loader's host bytes on the device (a view on the CPU): on a GPU the raw frames and
   // float16 tokens, normalised there (worker/device_inputs.h), through pinned memory and
   // without waiting: the copy runs ahead of the forward on the stream, the host goes on.
