@@ -311,11 +311,18 @@ slurm)  # scripts/slurm/train.sbatch on a one-node Slurm cluster (tests/slurm/):
   for _ in $(seq 1200); do [ "$(lines sl)" -ge 6 ] && break; sleep 0.1; done
   [ "$(lines sl)" -ge 6 ] || fail "the Slurm job did not reach step 6 (state $(slurm_state "$job")): $(tail -n 5 job.out 2>&1)"
   scancel --signal=TERM --batch "$job"
-  # Slurm holds a requeued job for about two minutes (its begin time): start it now.
+  # Slurm holds a requeued job for its credentials' lifetime (two minutes): start it a few seconds
+  # from now instead. Not at once: slurmd refuses a credential issued in the second the previous
+  # run's was revoked ("Job credential revoked", the job FAILED), found under load.
   for _ in $(seq 600); do [ "$(slurm_state "$job")" = PENDING ] && break; sleep 0.1; done
-  scontrol update JobId="$job" StartTime=now 2> /dev/null || true
-  for _ in $(seq 1800); do [ "$(slurm_state "$job")" = COMPLETED ] && break; sleep 0.1; done
-  [ "$(slurm_state "$job")" = COMPLETED ] || fail "job $job is $(slurm_state "$job"), not COMPLETED: $(tail -n 8 job.out)"
+  scontrol update JobId="$job" StartTime=now+3 2> /dev/null || true
+  for _ in $(seq 1800); do
+    case "$(slurm_state "$job")" in COMPLETED|FAILED|CANCELLED|TIMEOUT|NODE_FAIL|BOOT_FAIL|OUT_OF_MEMORY) break ;; esac
+    sleep 0.1
+  done
+  [ "$(slurm_state "$job")" = COMPLETED ] ||
+    fail "job $job is $(slurm_state "$job"), not COMPLETED: $(tail -n 8 job.out)
+slurmctld: $(grep -E "JobId=$job\b" slurm/log/slurmctld.log | tail -n 8)"
   grep -q "requeueing job $job" job.out || fail "the stopped job did not requeue itself: $(grep -E 'train.sbatch|launch:' job.out)"
   grep -q "job $job (restart count 1)" job.out || fail "the job did not run again after the requeue: $(grep train.sbatch job.out)"
   for f in model.h5 optimizer.h5; do
