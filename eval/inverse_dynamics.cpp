@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <random>
@@ -133,7 +134,8 @@ std::vector<uint64_t> ShuffledPairs(uint64_t n, int count, uint64_t seed) {
 InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
                                       const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
                                       const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
-                                      const ProgressFn& progress, const torch::Tensor& groups) {
+                                      const ProgressFn& progress, const torch::Tensor& groups,
+                                      const FitResume& resume) {
   const int64_t n = x_t.size(0), A = a.size(1);
   GDLAM_CHECK(n >= 10, "inverse dynamics: {} training pairs are too few (need at least 10)", n);
   GDLAM_CHECK(test_x_t.size(0) >= 2, "inverse dynamics: {} test pairs are too few (need at least 2)", test_x_t.size(0));
@@ -164,7 +166,7 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
   InverseDynamicsNet net(c, x_t.size(2), x_t.size(3), A, gen);
   TrainOptions o;
   o.what = "inverse dynamics", o.steps = c.steps(), o.batch_size = c.batch_size(), o.eval_every = c.eval_every();
-  o.patience = c.patience(), o.lr = c.lr(), o.progress = progress;
+  o.patience = c.patience(), o.lr = c.lr(), o.progress = progress, o.resume = resume;
   const auto val_xt = x_t.index_select(0, val_idx), val_xt1 = x_t1.index_select(0, val_idx);
   const auto val_y = target.index_select(0, val_idx);
   InverseDynamicsFit fit;
@@ -177,6 +179,7 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
             .mean();
       },
       [&] { return -(PredictAll(net, val_xt, val_xt1) - val_y).pow(2).mean().item<double>(); });
+  if (fit.stats.stopped) return fit;
 
   const auto pred = PredictAll(net, test_x_t, test_x_t1) * scale + mean;  // the action's own units
   const auto err = (pred - test_a).to(torch::kDouble).pow(2).mean(0);      // [A]
@@ -206,7 +209,13 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
               args.data, train_store->action_dim());
   const int stride = cfg.data().stride();
   const data::PairIndex train_index(*train_store, stride), test_index(*test_store, stride);
+  GDLAM_CHECK(args.stop_at_step == 0 || !args.state.empty(), "--stop-at-step {} needs --state: where the fit is kept",
+              args.stop_at_step);
   const uint64_t seed = cfg.eval().seed();
+  // The state file resumes only the same fit: the same configuration (seed and sizes included)
+  // on the same stores.
+  const FitResume resume{args.state, config::ToText(cfg) + "\ndata: " + args.data + "\nheld-out: " + args.held_out,
+                         args.stop_at_step};
   const auto train = ReadPairs(*train_store, train_index, cfg.data(),
                                ShuffledPairs(train_index.size(), c.train_pairs(), seed), "training pairs");
   const auto test = ReadPairs(*test_store, test_index, cfg.data(),
@@ -216,7 +225,15 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
                                       [progress](int step, double val) {
                                         progress->Update(step, std::isnan(val) ? "" : fmt::format("validation MSE {:.4f}", -val));
                                       },
-                                      train.episode);
+                                      train.episode, resume);
+  progress.reset();
+  if (fit.stats.resumed_at > 0)
+    std::printf("inverse dynamics: resumed after step %d from %s\n", fit.stats.resumed_at, args.state.c_str());
+  if (fit.stats.stopped) {
+    std::printf("inverse dynamics: stopped after step %d; its state is in %s (run again with --state %s to go on)\n",
+                fit.stats.steps, args.state.c_str(), args.state.c_str());
+    return 0;
+  }
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const int A = train_store->action_dim();
   std::vector<std::string> dims = {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"};
@@ -234,6 +251,7 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   // The study's information tables read it in the linear probe's column (eval/study_tables.cpp).
   j["information"]["probe_nmse_id"] = fit.nmse;
   j["steps"] = fit.stats.steps, j["best_step"] = fit.stats.best_step, j["seconds"] = seconds;
+  j["resumed_after_step"] = fit.stats.resumed_at;  // 0: one uninterrupted fit (the numbers are the same either way)
   j["config"] = config::ToText(cfg);
   std::printf("inverse dynamics (supervised ceiling): %lld training pairs of %s, %lld test pairs of %s, %d steps "
               "(best %d), %.1f s\n", (long long)train.x_t.size(0), args.data.c_str(), (long long)test.x_t.size(0),
@@ -242,6 +260,7 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), fit.nmse_per_dim[size_t(k)]);
   std::printf("\n");
   if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
+  if (!args.state.empty()) std::filesystem::remove(args.state);  // done: nothing left to resume
   return 0;
 }
 

@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-#include "eval/mlp_regressor.h"    // TrainStats
+#include "eval/mlp_regressor.h"    // TrainStats, FitResume
 #include "eval/neural_estimate.h"  // ProgressFn
 #include "proto/config.pb.h"       // pb::InverseDynamicsConfig
 
@@ -25,18 +25,23 @@ struct InverseDynamicsFit {
 
 /// Trains on (x_t, x_t1) [n, 3, H, W] (the loader's normalisation) with actions a [n, A], and
 /// scores the test pairs. `groups` [n] (optional): each pair's episode; validation then holds
-/// out a tenth of the episodes, whole, instead of a tenth of the pairs. Weights, the validation slice and the minibatch order come from
-/// `seed`; the global torch generator is not used.
+/// out a tenth of the episodes, whole, instead of a tenth of the pairs. Weights, the validation
+/// slice and the minibatch order come from `seed`; the global torch generator is not used.
+/// `resume` (optional): the training loop's state file; a fit stopped at resume.stop_at_step
+/// returns stats.stopped and no NMSE.
 InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
                                       const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
                                       const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
-                                      const ProgressFn& progress = {}, const torch::Tensor& groups = {});
+                                      const ProgressFn& progress = {}, const torch::Tensor& groups = {},
+                                      const FitResume& resume = {});
 
 struct InverseDynamicsArgs {
   std::string data, held_out;  // training and held-out episode stores (with actions)
   std::string config_path;     // data.* (image size, stride, normalisation) and eval.inverse_dynamics
   std::vector<std::string> overrides;
   std::string out;             // JSON report (optional)
+  std::string state;           // the fit's state file (optional): resumed from when it exists
+  int stop_at_step = 0;        // > 0: stop after this step, the state written, no report
 };
 
 /// `gdlam inverse-dynamics`: prints the table, writes `out` when given; returns the exit code.

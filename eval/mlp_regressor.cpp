@@ -6,6 +6,7 @@
 #include <limits>
 
 #include "common/error.h"  // UserError, GDLAM_CHECK, GDLAM_ASSERT
+#include "eval/fit_state.h"  // SaveFitState, LoadFitState
 
 namespace gdlam::eval {
 
@@ -122,7 +123,23 @@ TrainStats TrainWithEarlyStopping(const std::vector<torch::Tensor>& params, int6
   for (const auto& p : params) best.push_back(p.detach().clone());
   int bad = 0;
   double last_val = std::numeric_limits<double>::quiet_NaN();
-  for (int step = 1; step <= o.steps; ++step) {
+  FitState saved;
+  const auto save = [&](int step) {
+    if (o.resume.path.empty()) return;
+    saved.step = step, saved.pos = pos, saved.order = order, saved.rng = gen.get_state();
+    saved.best_val = st.best_val, saved.last_val = last_val, saved.best_step = st.best_step, saved.bad = bad;
+    SaveFitState(o.resume.path, o.resume.key, saved, params, best, adam);
+  };
+  int first = 1;
+  if (!o.resume.path.empty() && LoadFitState(o.resume.path, o.resume.key, &saved, params, best, &adam)) {
+    GDLAM_CHECK(saved.order.numel() == n_train, "{}: the saved fit state shuffles {} rows, this fit has {}",
+                o.resume.path, saved.order.numel(), n_train);
+    pos = saved.pos, order = saved.order, gen.set_state(saved.rng);
+    st.best_val = saved.best_val, st.best_step = saved.best_step, st.steps = saved.step, bad = saved.bad;
+    last_val = saved.last_val;
+    first = saved.step + 1, st.resumed_at = saved.step;
+  }
+  for (int step = first; step <= o.steps; ++step) {
     if (pos + B > n_train) order = torch::randperm(n_train, gen, torch::kLong), pos = 0;
     const auto idx = order.slice(0, pos, pos + B);
     pos += B;
@@ -137,8 +154,14 @@ TrainStats TrainWithEarlyStopping(const std::vector<torch::Tensor>& params, int6
     }
     adam.step();
     st.steps = step;
+    const bool stop = step == o.resume.stop_at_step && step < o.steps;
     if (step % o.eval_every != 0 && step != o.steps) {
       if (o.progress) o.progress(step, last_val);
+      if (stop) {
+        save(step);
+        st.stopped = true;
+        return st;
+      }
       continue;
     }
     double v;
@@ -155,6 +178,11 @@ TrainStats TrainWithEarlyStopping(const std::vector<torch::Tensor>& params, int6
       for (size_t i = 0; i < params.size(); ++i) best[i].copy_(params[i]);
     } else if (++bad >= o.patience) {
       break;
+    }
+    if (step != o.steps) save(step);  // (the last step's state would resume nothing)
+    if (stop) {
+      st.stopped = true;
+      return st;
     }
   }
   torch::NoGradGuard no_grad;

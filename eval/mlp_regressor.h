@@ -67,12 +67,22 @@ void CheckFinite(const Matrix& m, const std::string& what, const std::string& na
 torch::Tensor ForwardInChunks(const std::function<torch::Tensor(const torch::Tensor&)>& f, const torch::Tensor& x,
                               int64_t chunk = 8192);
 
+/// Optional: the loop's state file (eval/fit_state.h), written at every validation and read at
+/// the start when it exists, so that a killed fit continues bit for bit; `key` names the fit (its
+/// configuration and data). stop_at_step > 0: stop after that step with the state written
+/// (TrainStats::stopped), the weights as they are.
+struct FitResume {
+  std::string path, key;
+  int stop_at_step = 0;
+};
+
 /// The loop's settings, read from the estimator's proto by the two From* helpers.
 struct TrainOptions {
   std::string what;  // estimator named in errors ("MINE")
   int steps = 1, batch_size = 1, eval_every = 1, patience = 1;
   double lr = 1e-3, weight_decay = 0, grad_clip = 0;  // grad_clip 0: no clipping
   ProgressFn progress;                                // optional
+  FitResume resume;                                   // optional
 };
 TrainOptions FromProto(const pb::NeuralMiConfig& c, const std::string& what, const ProgressFn& progress);
 TrainOptions FromProto(const pb::CrossR2Config& c, const std::string& what, const ProgressFn& progress);
@@ -81,6 +91,8 @@ struct TrainStats {
   double best_val = 0;  // the best validation value (higher is better)
   int best_step = 0;
   int steps = 0;  // steps run
+  int resumed_at = 0;    // the step the state file resumed from (0: none)
+  bool stopped = false;  // stop_at_step reached: the fit is not done
 };
 
 /// Maximises validate() by minimising batch_loss over minibatches of the n_train training rows:

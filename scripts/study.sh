@@ -89,8 +89,10 @@ ceiling() {  # SEED: the supervised ceiling on the ceiling data, scored on the h
   [ -f "$out/report.json" ] && { echo "study: supervised-ceiling seed $k: done, skipped"; return 0; }
   mkdir -p "$out"
   local t0=$SECONDS
+  # Its state (every validation) survives a killed study: the rerun goes on from it, bit for bit.
   $G inverse-dynamics --config configs/study/base.pbtxt --data "$RUNS/data/ceiling" --held-out "$RUNS/data/held" \
-    --set eval.seed="$k" "${CEILING[@]}" "${CEILING_EXTRA[@]}" --out "$out/report.json" --log-level warn > "$out/ceiling.log" 2>&1 ||
+    --set eval.seed="$k" "${CEILING[@]}" "${CEILING_EXTRA[@]}" --out "$out/report.json" --state "$RUNS/ceiling-seed$k.state" \
+    --log-level warn >> "$out/ceiling.log" 2>&1 ||
     { echo "study: supervised-ceiling seed $k: failed, see $out/ceiling.log" >&2; return 1; }
   echo "study: supervised-ceiling seed $k: $((SECONDS - t0)) s"
 }

@@ -305,12 +305,24 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
   "$check" range o.json code/mu_norm 0 1e6
   # The supervised ceiling (gdlam inverse-dynamics): trained on data, scored on the OOD episodes.
   id=eval.inverse_dynamics
-  "$gdlam" inverse-dynamics --config "$smoke" --data data --held-out data-ood --out id.json --log-level warn \
-    --set $id.steps=30 --set $id.train_pairs=96 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 \
-    --set eval.threads=1 > id.log 2>&1 || fail "inverse-dynamics: $(cat id.log)"
+  idc=("$gdlam" inverse-dynamics --config "$smoke" --data data --held-out data-ood --log-level warn
+       --set $id.steps=30 --set $id.eval_every=10 --set $id.train_pairs=96 --set $id.test_pairs=32 --set $id.width=4
+       --set $id.hidden=16 --set eval.threads=1)
+  "${idc[@]}" --out id.json > id.log 2>&1 || fail "inverse-dynamics: $(cat id.log)"
   grep -q "test NMSE" id.log || fail "inverse-dynamics printed no NMSE: $(cat id.log)"
   "$check" has id.json nmse_per_dim nmse_by_dim.dx nmse_by_dim.gripper information.probe_nmse_id
   "$check" range id.json nmse 1e-6 100
+  # Stopped after step 15 with its state, run again: the uninterrupted fit's numbers, the state removed.
+  "${idc[@]}" --out id2.json --state id.state --stop-at-step 15 > id2.log 2>&1 || fail "inverse-dynamics stop: $(cat id2.log)"
+  grep -q "stopped after step 15" id2.log && [ -f id.state ] && [ ! -f id2.json ] || fail "no stop at step 15: $(cat id2.log)"
+  "${idc[@]}" --out id2.json --state id.state > id2.log 2>&1 || fail "inverse-dynamics resume: $(cat id2.log)"
+  grep -q "resumed after step 15" id2.log && [ ! -f id.state ] || fail "not resumed, or the state kept: $(cat id2.log)"
+  python3 -c 'import json, sys; a, b = (json.load(open(f)) for f in sys.argv[1:]); sys.exit(a["nmse_per_dim"] != b["nmse_per_dim"])' \
+    id.json id2.json || fail "the resumed fit's NMSE differs from the uninterrupted one's"
+  "${idc[@]}" --out id3.json --state id.state --stop-at-step 15 > /dev/null 2>&1
+  reject "a state of another fit" "id.state: the saved fit state is of another fit" id3.json "${idc[@]}" --out id3.json \
+    --state id.state --set eval.seed=9
+  reject "--stop-at-step without --state" "needs --state" id3.json "${idc[@]}" --out id3.json --stop-at-step 5
   e=("$gdlam" diagnose --log-level warn)
   reject "missing checkpoint" "no-such-run" none "${e[@]}" --checkpoint no-such-run --data data
   reject "missing data" "no-such-data" none "${e[@]}" --checkpoint run --data no-such-data

@@ -5,6 +5,8 @@
 
 #include <torch/torch.h>
 
+#include <filesystem>
+
 #include "eval/inverse_dynamics.h"  // FitInverseDynamics
 
 namespace gdlam::eval {
@@ -87,6 +89,47 @@ TEST(InverseDynamics, TheSeedFixesTheFit) {
   EXPECT_EQ(a.nmse_per_dim, b.nmse_per_dim);
   const auto other = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 12);
   EXPECT_NE(a.nmse_per_dim, other.nmse_per_dim);
+}
+
+// The ceiling trains for hours: a fit stopped part way (at a validation or between two) and run
+// again with its state file ends with the uninterrupted fit's numbers, bit for bit; a state file
+// of another fit is refused by name.
+TEST(InverseDynamics, AStoppedFitGoesOnFromItsStateBitForBit) {
+  torch::set_num_threads(1);
+  const Toy train = MakeToy(100, 3), test = MakeToy(40, 4);
+  const auto episodes = torch::arange(100, torch::kLong).div(10, "floor");
+  auto c = Small();
+  c.set_steps(60), c.set_eval_every(10), c.set_patience(100);
+  const auto straight = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
+                                           episodes);
+  ASSERT_FALSE(straight.stats.stopped);
+  ASSERT_EQ(straight.stats.steps, 60);
+  const auto path = (std::filesystem::path(::testing::TempDir()) / "inverse_dynamics_state.pt").string();
+  for (const int stop : {20, 35}) {  // a validation step, and one between two
+    std::filesystem::remove(path);
+    const auto part = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
+                                         episodes, FitResume{path, "key", stop});
+    EXPECT_TRUE(part.stats.stopped);
+    EXPECT_EQ(part.stats.steps, stop);
+    EXPECT_TRUE(part.nmse_per_dim.empty());
+    ASSERT_TRUE(std::filesystem::exists(path));
+    const auto rest = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
+                                         episodes, FitResume{path, "key", 0});
+    EXPECT_FALSE(rest.stats.stopped);
+    EXPECT_EQ(rest.stats.resumed_at, stop);
+    EXPECT_EQ(rest.nmse_per_dim, straight.nmse_per_dim) << "stopped at " << stop;
+    EXPECT_EQ(rest.nmse, straight.nmse);
+    EXPECT_EQ(rest.stats.best_step, straight.stats.best_step);
+    EXPECT_EQ(rest.stats.best_val, straight.stats.best_val);
+  }
+  try {
+    FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {}, episodes,
+                       FitResume{path, "another fit", 0});
+    FAIL() << "a state file of another fit accepted";
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("another fit"), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace
