@@ -12,7 +12,7 @@
 #include "apps/commands.h"
 #include "common/error.h"             // UserError, GDLAM_CHECK
 #include "common/log.h"               // InitLogging
-#include "coordinator/coordinator.h"  // RunCoordinator
+#include "coordinator/coordinator.h"  // RunCoordinator, InstallSignals
 #include "protocol/protocol.h"          // TrainArgs
 #include "worker/worker_main.h"       // RunWorker
 
@@ -51,6 +51,8 @@ int Train(protocol::TrainArgs args, const ConfigArgs& cfg_args, const std::strin
     MPI_Finalize();
     return 1;
   }
+  // The coordinator catches a stop before anyone can know its pid (scripts/launch.sh reads it).
+  if (args.world_rank == 0) coordinator::InstallSignals();
   {  // every rank's pid, so an operator (or a test) can signal a given rank
     std::error_code ec;
     std::filesystem::create_directories(args.run_dir, ec);

@@ -42,12 +42,6 @@ void OnSignal(int sig) {
   else g_stop_signal = sig;
 }
 
-void InstallSignals() {
-  struct sigaction sa {};
-  sa.sa_handler = &OnSignal;
-  sigemptyset(&sa.sa_mask);
-  for (int s : {SIGTERM, SIGINT, SIGUSR1}) sigaction(s, &sa, nullptr);
-}
 
 // Waits for one report from every worker, sleeping between polls (no spinning). A worker silent
 // past the watchdog timeout is named and the job is aborted instead of hanging.
@@ -157,7 +151,15 @@ void PrepareRunDir(const protocol::TrainArgs& args) {
   WriteFileAtomic(path, text);
 }
 
+void InstallSignals() {
+  struct sigaction sa {};
+  sa.sa_handler = &OnSignal;
+  sigemptyset(&sa.sa_mask);
+  for (int s : {SIGTERM, SIGINT, SIGUSR1}) sigaction(s, &sa, nullptr);
+}
+
 int RunCoordinator(const protocol::TrainArgs& args) {
+  InstallSignals();  // (again: a caller other than `gdlam train` may not have)
   const auto& cfg = args.cfg;
   const int W = args.world_size - 1;
   const int per_worker = cfg.train().batch_size() / W;
@@ -214,7 +216,6 @@ int RunCoordinator(const protocol::TrainArgs& args) {
                                 "(another --weights file or model.tokenizer config)", start.checkpoint_dir()));
   }
 
-  InstallSignals();
   MetricsLog log(args.run_dir);
   // Under scripts/launch.sh --max-restarts: which start of the job this is, counted in every
   // metrics line, and why the one before ended.

@@ -81,21 +81,25 @@ print(sum(1 for n in c.values() if n > 1))' "$dir/metrics.jsonl")
   echo "fault_matrix: $name: restarts $restarts, detected after $detect s, steps twice $twice, equal $equal; $cause"
   table+=("| $name | $detect | ${cause//|/\\|} | $restarts | $twice | $equal | $note |")
   [ "$equal" = yes ] || bad=1
+  last_restarts=$restarts
 }
-bad=0
+# A fault that ends a rank must have made the supervisor restart: equal tensors alone would also
+# come from a fault that never landed.
+restarted() { [ "$last_restarts" -ge 1 ] || { echo "fault_matrix: the fault did not land (no restart)" >&2; bad=1; }; }
+bad=0 last_restarts=0
 
 for r in ${rows//,/ }; do
   echo "fault_matrix: $r"
   case $r in
     kill-worker)
       start kw; t=$(now); kill -9 "$(cat kw/rank-2.pid)"
-      wait $job || true; row "SIGKILL of worker 1 (host 2)" kw "$t" "" ;;
+      wait $job || true; row "SIGKILL of worker 1 (host 2)" kw "$t" ""; restarted ;;
     kill-coordinator)
       start kc; t=$(now); kill -9 "$(cat kc/rank-0.pid)"
-      wait $job || true; row "SIGKILL of the coordinator (host 1)" kc "$t" "" ;;
+      wait $job || true; row "SIGKILL of the coordinator (host 1)" kc "$t" ""; restarted ;;
     host-lost)
       start hl; t=$(now); hosts_kill 2
-      wait $job || true; row "host 2 lost (every process in it killed)" hl "$t" "the restart finds the host again" ;;
+      wait $job || true; row "host 2 lost (every process in it killed)" hl "$t" "the restart finds the host again"; restarted ;;
     link-cut)
       start lc; t=$(now); ip link set "${hosts_prefix}v2" down
       ( sleep 30; ip link set "${hosts_prefix}v2" up ) &

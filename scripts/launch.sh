@@ -13,7 +13,8 @@
 # ("restarts"); after N it stops with the last cause and that attempt's exit status. Exit 3 (more
 # non-finite steps in a row than allowed) is not restarted: the same state would diverge again.
 # Every attempt's output also goes to DIR/launch.log. A stop by signal or --stop-at-step exits 0
-# and is not restarted; INT or TERM to this script is passed to the coordinator as such a stop. --hostfile F is passed to mpirun (a job across hosts, README "Running on
+# and is not restarted; INT or TERM to this script is passed to the coordinator as such a stop
+# (during the back-off between attempts it ends the supervisor, the newest good checkpoint kept). --hostfile F is passed to mpirun (a job across hosts, README "Running on
 # a cluster"); extra mpirun flags go in LAUNCH_MPIRUN_FLAGS; LAUNCH_GDLAM names another binary;
 # LAUNCH_STOPPED_EXIT gives a stop with a checkpoint its own exit status (scripts/slurm/train.sbatch
 # requeues on it).
@@ -77,9 +78,10 @@ cause_of() {
 # INT or TERM to the supervisor (Ctrl-C, a scheduler) stops the job as a signal to the
 # coordinator does: it checkpoints after the current step and every rank exits; no restart.
 # mpirun runs in a session of its own so that a terminal's Ctrl-C reaches only this script.
-stopping=0 mpirun_pid="" out=""
+stopping=0 mpirun_pid="" out="" sleep_pid=""
 on_signal() {
   stopping=1
+  [ -z "$sleep_pid" ] || kill "$sleep_pid" 2> /dev/null || true  # the back-off between attempts
   local coord
   coord=$(cat "$run_dir/rank-0.pid" 2> /dev/null || true)
   if [ -n "$coord" ] && kill -TERM "$coord" 2> /dev/null; then
@@ -109,6 +111,7 @@ while true; do
     kill -0 "$mpirun_pid" 2> /dev/null || break
   done
   wait "$tail_pid" 2> /dev/null || true
+  rm -f "$run_dir/rank-0.pid"  # its process is gone: a signal from now on must not reach the pid's next owner
   cat "$out" >> "$run_dir/launch.log"
   stopped=$(grep -o -E "stopped after step [0-9]+ with a checkpoint|--stop-at-step [0-9]+: stopped with a checkpoint" "$out" | tail -n 1 || true)
   if [ "$rc" -eq 0 ]; then
@@ -123,8 +126,9 @@ while true; do
   cause=$(cause_of "$out")
   rm -f "$out"
   if [ "$stopping" -eq 1 ]; then
-    echo "launch: stopped by a signal; the job ended with exit $rc ($cause): not restarting" >&2
-    exit "$rc"
+    # (A stop that reached mpirun before the coordinator: the newest good checkpoint stands.)
+    echo "launch: stopped by a signal; the job ended with exit $rc ($cause): not restarting; continue with --resume auto" >&2
+    exit "${LAUNCH_STOPPED_EXIT:-$rc}"
   fi
   if [ "$rc" -eq 3 ]; then
     echo "launch: exit 3 ($cause): not restarting, the same state would diverge again" >&2
@@ -138,7 +142,17 @@ while true; do
   echo "launch: restart $attempt of $max_restarts in ${delay} s; the job ended (exit $rc) after $((SECONDS - t0)) s: $cause" >&2
   python3 -c 'import json, sys, time; print(json.dumps({"time": time.time(), "restart": int(sys.argv[1]), "exit": int(sys.argv[2]),
               "seconds": int(sys.argv[3]), "cause": sys.argv[4]}))' "$attempt" "$rc" "$((SECONDS - t0))" "$cause" >> "$run_dir/restarts.jsonl"
-  sleep "$delay"
+  # In the background: a trapped signal interrupts `wait`, not a foreground sleep, and on_signal
+  # ends it; a signal that came before (during the lines above) is seen by the test.
+  sleep "$delay" &
+  sleep_pid=$!
+  [ "$stopping" -eq 1 ] || wait $sleep_pid || true
+  kill $sleep_pid 2> /dev/null || true
+  sleep_pid=""
+  if [ "$stopping" -eq 1 ]; then
+    echo "launch: stopped by a signal during the back-off: not restarting; continue with --resume auto" >&2
+    exit "${LAUNCH_STOPPED_EXIT:-0}"
+  fi
   delay=$((delay * 2 > 60 ? 60 : delay * 2))
   export GDLAM_RESTARTS=$attempt GDLAM_RESTART_CAUSE=$cause
   cmd=("${resumed[@]}")

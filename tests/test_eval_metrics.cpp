@@ -554,7 +554,7 @@ TEST(Ksg, PaperSizeRunsFast) {
   const double analytic = -3.5 * std::log2(0.75);
   std::printf("KSG N = 5000, C = 256, A = 7: %.4f bits (analytic %.4f) in %.2f s\n", r.mi_bits, analytic, secs);
   EXPECT_FALSE(r.inputs.projected);
-  EXPECT_LT(secs, 30.0);
+  EXPECT_LT(secs, 120.0);  // a guard against a hang, not a benchmark: about 8 s here, beside other tests
   EXPECT_GT(r.mi_bits, 0.3 * analytic);
   EXPECT_LT(r.mi_bits, 1.05 * analytic);
 }

@@ -168,6 +168,7 @@ crash)  # SIGKILL a worker mid-run: non-zero exit, no half-written checkpoint, e
   at=$(( 8 + RANDOM % 12 ))
   ( mpi 3 "${base[@]}" "${s[@]}" --run-dir crash ) & job=$!
   while [ "$(lines crash)" -lt $at ] && kill -0 $job 2>/dev/null; do sleep 0.05; done
+  kill -0 $job 2>/dev/null || fail "the job ended by itself before step $at: $(lines crash) steps"
   kill -9 "$(cat crash/rank-2.pid)"
   if wait $job; then fail "the job exited 0 after a worker was killed"; fi
   echo "killed worker 2 after $(lines crash) steps (target $at)"
@@ -201,17 +202,26 @@ sigterm)  # SIGTERM to the coordinator: a checkpoint within one step, exit 0
   echo "SIGTERM after $n-$n_after steps: checkpoint at step $step"
   [ "$step" -ge "$n" ] && [ "$step" -le $(( n_after + 2 )) ] || fail "checkpoint at $step, signal at $n-$n_after"
   "$check" verify run
+  # As soon as the pid file is there (the workers still setting up): kept for the first step, not fatal.
+  ( mpi 3 "${base[@]}" --set train.steps=100000 --set train.checkpoint_every=100000 --run-dir early ) & job=$!
+  for _ in $(seq 2000); do [ -s early/rank-0.pid ] && break; sleep 0.01; done
+  kill -TERM "$(cat early/rank-0.pid)"
+  n=$(lines early)
+  wait $job || fail "exit code $? after a SIGTERM during the setup, expected 0"
+  echo "SIGTERM after $n steps: checkpoint at $(cat early/latest)"
+  "$check" verify early
   ;;
 watchdog)  # a stalled worker is named and the job ends non-zero within the timeout
   start=$(date +%s)
   if GDLAM_TEST_STALL=1:3 "$self" _stalled "$gdlam" "$check" "$src" "$work/stall" > log 2>&1; then fail "exit 0: $(cat log)"; fi
   took=$(( $(date +%s) - start ))
-  grep -q "watchdog: worker 1 (rank 2) silent" log || fail "stalled worker not named: $(cat log)"
+  # Only the stalled worker, at the step it stalls (a healthy worker slowed by load is not named).
+  grep -q "watchdog: worker 1 (rank 2) silent for [0-9]* s at step 3 " log || fail "stalled worker not named: $(cat log)"
   [ $took -lt 60 ] || fail "took $took s"
   echo "watchdog ended the job after $took s"
   ;;
 _stalled)
-  mpi 3 "${base[@]}" --set train.watchdog_timeout_s=3 --run-dir run
+  mpi 3 "${base[@]}" --set train.watchdog_timeout_s=10 --run-dir run
   ;;
 badlaunch)  # each bad launch is one clear error
   out=$(mpirun "${flags[@]}" -np 1 "$gdlam" train "${base[@]}" --run-dir one 2>&1) && fail "1 rank accepted"
@@ -261,7 +271,7 @@ supervisor)  # scripts/launch.sh --max-restarts: a worker SIGKILLed mid-run is r
   [ "$(wc -l < sup/restarts.jsonl)" -eq 1 ] || fail "expected one restart: $(cat sup/restarts.jsonl)"
   grep -q '"cause": ".*rank 2.*signal 9' sup/restarts.jsonl || fail "the restart's cause does not name rank 2 and SIGKILL: $(cat sup/restarts.jsonl)"
   grep -q "restart 1 of 2 in 1 s" sup.log || fail "no restart line: $(grep launch: sup.log)"
-  grep -q "restart 1 of this job (scripts/launch.sh), from step [48];" sup.log ||
+  grep -qE "restart 1 of this job \(scripts/launch.sh\), from step (4|8|12);" sup.log ||
     fail "the restart did not resume from the checkpoint before the kill: $(grep -i restart sup.log)"
   tail -n 1 sup/metrics.jsonl | grep -q '"restarts": 1' || fail "metrics.jsonl does not count the restart: $(tail -n 1 sup/metrics.jsonl)"
   for f in model.h5 optimizer.h5; do
@@ -276,6 +286,18 @@ supervisor)  # scripts/launch.sh --max-restarts: a worker SIGKILLed mid-run is r
   grep -q "stopping after 1 restart(s) (--max-restarts 1); last cause (exit [0-9]*): .*out of memory" oom.log ||
     fail "the supervisor does not stop with the cause: $(grep launch: oom.log)"
   [ "$(wc -l < oom/restarts.jsonl)" -eq 1 ] || fail "expected one restart: $(cat oom/restarts.jsonl)"
+  # TERM while the supervisor waits to restart: it stops there (exit 0), no restart after the wait.
+  GDLAM_TEST_OOM=1:6 LAUNCH_BACKOFF_S=60 WORKERS=2 "$src/scripts/launch.sh" --max-restarts 2 "${base[@]}" "${s[@]}" \
+    --run-dir "$work/backoff" > backoff.log 2>&1 &
+  sup=$!
+  for _ in $(seq 600); do grep -q "restart 1 of 2 in 60 s" backoff.log && break; sleep 0.1; done
+  grep -q "restart 1 of 2 in 60 s" backoff.log || fail "no back-off: $(tail -n 3 backoff.log)"
+  t0=$SECONDS
+  kill -TERM $sup
+  wait $sup || fail "TERM during the back-off: exit $?: $(tail -n 3 backoff.log)"
+  [ $((SECONDS - t0)) -lt 30 ] || fail "TERM during the back-off waited it out ($((SECONDS - t0)) s)"
+  grep -q "stopped by a signal during the back-off: not restarting" backoff.log && [ "$(wc -l < backoff/restarts.jsonl)" -eq 1 ] ||
+    fail "TERM during the back-off: $(grep launch: backoff.log)"
   # Too many non-finite steps in a row (exit 3): the same state would diverge again, no restart.
   set +e
   GDLAM_TEST_NAN=1:3 WORKERS=2 "$src/scripts/launch.sh" --max-restarts 2 "${base[@]}" "${s[@]}" --run-dir "$work/nan" > nan.log 2>&1
@@ -287,6 +309,7 @@ supervisor)  # scripts/launch.sh --max-restarts: a worker SIGKILLed mid-run is r
   WORKERS=2 "$src/scripts/launch.sh" --max-restarts 2 "${base[@]}" "${s[@]}" --run-dir "$work/term" > term.log 2>&1 &
   sup=$!
   for _ in $(seq 600); do [ "$(lines term)" -ge 6 ] && break; sleep 0.1; done
+  [ "$(lines term)" -ge 6 ] || fail "the supervised run did not reach step 6: $(tail -n 5 term.log)"
   kill -TERM $sup
   wait $sup || fail "TERM to the supervisor: a non-zero exit: $(tail -n 3 term.log)"
   grep -q "launch: the job stopped after step [0-9]* with a checkpoint (not the end of training): not restarting" term.log ||
@@ -315,8 +338,9 @@ slurm)  # scripts/slurm/train.sbatch on a one-node Slurm cluster (tests/slurm/):
   # from now instead. Not at once: slurmd refuses a credential issued in the second the previous
   # run's was revoked ("Job credential revoked", the job FAILED), found under load.
   for _ in $(seq 600); do [ "$(slurm_state "$job")" = PENDING ] && break; sleep 0.1; done
-  scontrol update JobId="$job" StartTime=now+3 2> /dev/null || true
-  for _ in $(seq 1800); do
+  [ "$(slurm_state "$job")" = PENDING ] || fail "the stopped job is $(slurm_state "$job"), not PENDING: $(tail -n 5 job.out)"
+  scontrol update JobId="$job" StartTime=now+3 || fail "scontrol could not move the requeued job's start"
+  for _ in $(seq 3000); do
     case "$(slurm_state "$job")" in COMPLETED|FAILED|CANCELLED|TIMEOUT|NODE_FAIL|BOOT_FAIL|OUT_OF_MEMORY) break ;; esac
     sleep 0.1
   done

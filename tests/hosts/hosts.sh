@@ -62,4 +62,4 @@ hosts_down() {
 }
 
 # Host i's processes killed: the host is lost.
-hosts_kill() { ip netns pids "${hosts_prefix}h$1" | xargs -r kill -9; }
+hosts_kill() { ip netns pids "${hosts_prefix}h$1" | xargs -r kill -9 2> /dev/null || true; }  # (one may have just exited)

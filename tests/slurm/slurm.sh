@@ -61,8 +61,8 @@ EOF
   slurm_pids+=($!)
   slurmd -D -f "$SLURM_CONF" > "$dir/log/slurmd.out" 2>&1 &
   slurm_pids+=($!)
-  for _ in $(seq 100); do
-    sinfo -h -o %t 2> /dev/null | grep -q idle && { echo "slurm: 1 node ($node, $cpus CPUs) idle; SLURM_CONF=$SLURM_CONF"; return 0; }
+  for _ in $(seq 300); do  # "idle" exactly: "idle*" is a node that does not respond
+    sinfo -h -o %t 2> /dev/null | grep -qx idle && { echo "slurm: 1 node ($node, $cpus CPUs) idle; SLURM_CONF=$SLURM_CONF"; return 0; }
     sleep 0.2
   done
   echo "slurm_up: the node did not come up: $(tail -n 3 "$dir"/log/*.log "$dir"/log/*.out 2> /dev/null)" >&2
