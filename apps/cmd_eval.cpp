@@ -90,7 +90,8 @@ void AddInverseDynamics(CLI::App* app, int* exit_code) {
   cmd->add_option("--out", a->out, "also write the numbers as JSON to this file");
   cmd->add_option("--state", a->state, "the fit's state file, written at every validation: a rerun with it goes on "
                                        "from there (bit for bit); removed when the fit ends");
-  cmd->add_option("--stop-at-step", a->stop_at_step, "stop after this step with the state written (needs --state)")
+  cmd->add_option("--stop-at-step", a->stop_at_step, "stop after this step with the state written (needs --state; "
+                                                     "a fit that early stopping ends at that step is done instead)")
       ->check(CLI::PositiveNumber);
   cmd->callback([=] {
     a->config_path = cfg->path;

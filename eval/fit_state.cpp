@@ -45,8 +45,9 @@ void SaveFitState(const std::string& path, const std::string& key, const FitStat
   WriteFileAtomic(path, bytes.str());
 }
 
-bool LoadFitState(const std::string& path, const std::string& key, FitState* s, const std::vector<torch::Tensor>& params,
-                  const std::vector<torch::Tensor>& best, torch::optim::Optimizer* opt) {
+bool LoadFitState(const std::string& path, const std::string& key, int64_t n_train, FitState* s,
+                  const std::vector<torch::Tensor>& params, const std::vector<torch::Tensor>& best,
+                  torch::optim::Optimizer* opt, torch::Generator* gen) {
   if (!std::filesystem::exists(path)) return false;
   torch::serialize::InputArchive ar;
   // A new tensor for every read: InputArchive::read into a defined tensor takes its storage (set_).
@@ -65,6 +66,11 @@ bool LoadFitState(const std::string& path, const std::string& key, FitState* s, 
     s->best_step = int(read("best_step").item<int64_t>()), s->bad = int(read("bad").item<int64_t>());
     s->best_val = read("best_val").item<double>(), s->last_val = read("last_val").item<double>();
     s->order = read("order"), s->rng = read("rng");
+    const bool permutation = s->order.scalar_type() == torch::kLong && s->order.dim() == 1 &&
+                             s->order.numel() == n_train &&
+                             std::get<0>(s->order.sort()).equal(torch::arange(n_train, torch::kLong));
+    if (!permutation || s->pos < 0 || s->pos > n_train)
+      throw UserError(fmt::format("{}: the saved fit state's row order is not one of this fit's {} rows", path, n_train));
     const int64_t count = read("count").item<int64_t>();
     if (count != int64_t(params.size()))
       throw UserError(fmt::format("{}: the saved fit state has {} weight tensors, this fit {}", path, count,
@@ -82,6 +88,7 @@ bool LoadFitState(const std::string& path, const std::string& key, FitState* s, 
     torch::serialize::InputArchive adam;
     ar.read("optimizer", adam);
     opt->load(adam);
+    gen->set_state(s->rng);
   } catch (const UserError&) {
     throw;
   } catch (const std::exception& e) {

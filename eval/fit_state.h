@@ -29,10 +29,12 @@ void SaveFitState(const std::string& path, const std::string& key, const FitStat
                   const std::vector<torch::Tensor>& params, const std::vector<torch::Tensor>& best,
                   const torch::optim::Optimizer& opt);
 
-/// False when `path` does not exist. Otherwise reads it into s, copies its weights into params
-/// and best (same count and shapes) and its moments into opt, and returns true; a file of another
-/// fit (key, weights' shapes) or one that cannot be read is a UserError naming the file.
-bool LoadFitState(const std::string& path, const std::string& key, FitState* s, const std::vector<torch::Tensor>& params,
-                  const std::vector<torch::Tensor>& best, torch::optim::Optimizer* opt);
+/// False when `path` does not exist. Otherwise reads it into s (its order a permutation of
+/// n_train rows, 0 <= pos <= n_train), copies its weights into params and best (same count and
+/// shapes), its moments into opt and its generator state into gen, and returns true; a file of
+/// another fit (key, weights' shapes, rows) or one that cannot be read is a UserError naming it.
+bool LoadFitState(const std::string& path, const std::string& key, int64_t n_train, FitState* s,
+                  const std::vector<torch::Tensor>& params, const std::vector<torch::Tensor>& best,
+                  torch::optim::Optimizer* opt, torch::Generator* gen);
 
 }  // namespace gdlam::eval

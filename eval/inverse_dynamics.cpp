@@ -15,6 +15,7 @@
 #include <random>
 
 #include "common/atomic_file.h"  // WriteFileAtomic
+#include "common/crc32c.h"       // Crc32c
 #include "common/error.h"        // GDLAM_CHECK
 #include "common/progress.h"     // Progress
 #include "common/threads.h"      // ChooseThreads
@@ -199,7 +200,8 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   const pb::Config cfg = args.config_path.empty() ? config::LoadFromString("", "(defaults)", args.overrides)
                                                   : config::Load(args.config_path, args.overrides);
   const auto& c = cfg.eval().inverse_dynamics();
-  torch::set_num_threads(ChooseThreads(cfg.eval().threads(), 1).threads);
+  const int threads = ChooseThreads(cfg.eval().threads(), 1).threads;
+  torch::set_num_threads(threads);
   const auto train_store = data::EpisodeStore::Open(args.data);
   const auto test_store = data::EpisodeStore::Open(args.held_out);
   GDLAM_CHECK(train_store->action_dim() > 0, "--data {}: the dataset has no actions; the supervised ceiling needs them",
@@ -212,14 +214,22 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   GDLAM_CHECK(args.stop_at_step == 0 || !args.state.empty(), "--stop-at-step {} needs --state: where the fit is kept",
               args.stop_at_step);
   const uint64_t seed = cfg.eval().seed();
-  // The state file resumes only the same fit: the same configuration (seed and sizes included)
-  // on the same stores.
-  const FitResume resume{args.state, config::ToText(cfg) + "\ndata: " + args.data + "\nheld-out: " + args.held_out,
-                         args.stop_at_step};
   const auto train = ReadPairs(*train_store, train_index, cfg.data(),
                                ShuffledPairs(train_index.size(), c.train_pairs(), seed), "training pairs");
   const auto test = ReadPairs(*test_store, test_index, cfg.data(),
                               ShuffledPairs(test_index.size(), c.test_pairs(), seed ^ 0x5445535421ull), "test pairs");
+  // The state file resumes only the same fit: the same configuration (seed and sizes included),
+  // the same pairs (their bytes' CRC: a store made again under the same path is another fit) and
+  // the same thread count (another one changes the last bits of the sums).
+  uint32_t crc = 0;
+  for (const auto* t : {&train.x_t, &train.x_t1, &train.a, &train.episode, &test.x_t, &test.x_t1, &test.a}) {
+    const auto bytes = t->contiguous();
+    crc = Crc32c(bytes.data_ptr(), size_t(bytes.numel()) * bytes.element_size(), crc);
+  }
+  const FitResume resume{args.state,
+                         fmt::format("{}\ndata: {}\nheld-out: {}\npairs crc32c: {:08x}\nthreads: {}", config::ToText(cfg),
+                                     args.data, args.held_out, crc, threads),
+                         args.stop_at_step};
   auto progress = std::make_shared<Progress>("inverse dynamics", c.steps(), "steps (at most)");
   const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, seed,
                                       [progress](int step, double val) {

@@ -131,10 +131,11 @@ TrainStats TrainWithEarlyStopping(const std::vector<torch::Tensor>& params, int6
     SaveFitState(o.resume.path, o.resume.key, saved, params, best, adam);
   };
   int first = 1;
-  if (!o.resume.path.empty() && LoadFitState(o.resume.path, o.resume.key, &saved, params, best, &adam)) {
-    GDLAM_CHECK(saved.order.numel() == n_train, "{}: the saved fit state shuffles {} rows, this fit has {}",
-                o.resume.path, saved.order.numel(), n_train);
-    pos = saved.pos, order = saved.order, gen.set_state(saved.rng);
+  if (!o.resume.path.empty() && LoadFitState(o.resume.path, o.resume.key, n_train, &saved, params, best, &adam, &gen)) {
+    GDLAM_CHECK(o.resume.stop_at_step == 0 || o.resume.stop_at_step > saved.step,
+                "{}: the saved fit state is at step {}, past the stop asked for (step {})", o.resume.path, saved.step,
+                o.resume.stop_at_step);
+    pos = saved.pos, order = saved.order;
     st.best_val = saved.best_val, st.best_step = saved.best_step, st.steps = saved.step, bad = saved.bad;
     last_val = saved.last_val;
     first = saved.step + 1, st.resumed_at = saved.step;

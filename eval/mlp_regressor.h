@@ -70,7 +70,8 @@ torch::Tensor ForwardInChunks(const std::function<torch::Tensor(const torch::Ten
 /// Optional: the loop's state file (eval/fit_state.h), written at every validation and read at
 /// the start when it exists, so that a killed fit continues bit for bit; `key` names the fit (its
 /// configuration and data). stop_at_step > 0: stop after that step with the state written
-/// (TrainStats::stopped), the weights as they are.
+/// (TrainStats::stopped), the weights as they are; unless early stopping ends the fit at that
+/// very step (then it is done, not stopped). A state already past it is a UserError.
 struct FitResume {
   std::string path, key;
   int stop_at_step = 0;

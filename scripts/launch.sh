@@ -80,6 +80,13 @@ cause_of() {
 # mpirun runs in a session of its own so that a terminal's Ctrl-C reaches only this script.
 stopping=0 mpirun_pid="" out="" sleep_pid=""
 on_signal() {
+  # A second signal ends the job at once (mpirun passes TERM to every rank): a coordinator that
+  # hangs in its setup, waiting on a dead worker, cannot take the stop to its first step.
+  if [ "$stopping" -eq 1 ] && [ -n "$mpirun_pid" ]; then
+    echo "launch: a second signal: ending the job now" >&2
+    kill -TERM "$mpirun_pid" 2> /dev/null || true
+    return
+  fi
   stopping=1
   [ -z "$sleep_pid" ] || kill "$sleep_pid" 2> /dev/null || true  # the back-off between attempts
   local coord
@@ -103,6 +110,8 @@ while true; do
   rm -f "$run_dir/rank-0.pid"  # the previous attempt's
   setsid -w mpirun "${flags[@]}" -np $((1 + workers)) "${cmd[@]}" > "$out" 2>&1 < /dev/null &
   mpirun_pid=$!
+  # A stop that came since the back-off (no job to pass it to then): this attempt ends at once.
+  [ "$stopping" -eq 0 ] || kill -TERM "$mpirun_pid" 2> /dev/null || true
   (trap '' INT TERM; exec tail -n +1 -s 0.2 -f --pid="$mpirun_pid" "$out") &
   tail_pid=$!
   rc=0
@@ -111,7 +120,9 @@ while true; do
     kill -0 "$mpirun_pid" 2> /dev/null || break
   done
   wait "$tail_pid" 2> /dev/null || true
-  rm -f "$run_dir/rank-0.pid"  # its process is gone: a signal from now on must not reach the pid's next owner
+  # Its processes are gone: a signal from now on must not reach their pids' next owners.
+  rm -f "$run_dir/rank-0.pid"
+  mpirun_pid=""
   cat "$out" >> "$run_dir/launch.log"
   stopped=$(grep -o -E "stopped after step [0-9]+ with a checkpoint|--stop-at-step [0-9]+: stopped with a checkpoint" "$out" | tail -n 1 || true)
   if [ "$rc" -eq 0 ]; then
@@ -125,14 +136,14 @@ while true; do
   fi
   cause=$(cause_of "$out")
   rm -f "$out"
+  if [ "$rc" -eq 3 ]; then  # (before a stop: a requeued job would diverge again too)
+    echo "launch: exit 3 ($cause): not restarting, the same state would diverge again" >&2
+    exit 3
+  fi
   if [ "$stopping" -eq 1 ]; then
     # (A stop that reached mpirun before the coordinator: the newest good checkpoint stands.)
     echo "launch: stopped by a signal; the job ended with exit $rc ($cause): not restarting; continue with --resume auto" >&2
     exit "${LAUNCH_STOPPED_EXIT:-$rc}"
-  fi
-  if [ "$rc" -eq 3 ]; then
-    echo "launch: exit 3 ($cause): not restarting, the same state would diverge again" >&2
-    exit 3
   fi
   if [ "$attempt" -ge "$max_restarts" ]; then
     echo "launch: stopping after $attempt restart(s) (--max-restarts $max_restarts); last cause (exit $rc): $cause" >&2
@@ -147,7 +158,7 @@ while true; do
   sleep "$delay" &
   sleep_pid=$!
   [ "$stopping" -eq 1 ] || wait $sleep_pid || true
-  kill $sleep_pid 2> /dev/null || true
+  [ "$stopping" -eq 0 ] || { kill $sleep_pid 2> /dev/null; wait $sleep_pid 2> /dev/null; } || true  # (reaped otherwise)
   sleep_pid=""
   if [ "$stopping" -eq 1 ]; then
     echo "launch: stopped by a signal during the back-off: not restarting; continue with --resume auto" >&2

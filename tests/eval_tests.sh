@@ -320,9 +320,12 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
   python3 -c 'import json, sys; a, b = (json.load(open(f)) for f in sys.argv[1:]); sys.exit(a["nmse_per_dim"] != b["nmse_per_dim"])' \
     id.json id2.json || fail "the resumed fit's NMSE differs from the uninterrupted one's"
   "${idc[@]}" --out id3.json --state id.state --stop-at-step 15 > /dev/null 2>&1
-  reject "a state of another fit" "id.state: the saved fit state is of another fit" id3.json "${idc[@]}" --out id3.json \
+  sum=$(cksum < id.state)
+  reject "a state of another fit" "id.state: the saved fit state is of another fit" none "${idc[@]}" --out id3.json \
     --state id.state --set eval.seed=9
-  reject "--stop-at-step without --state" "needs --state" id3.json "${idc[@]}" --out id3.json --stop-at-step 5
+  [ ! -e id3.json ] && [ "$(cksum < id.state)" = "$sum" ] || fail "a refused state: a report written or the state changed"
+  reject "--stop-at-step without --state" "needs --state" none "${idc[@]}" --out id3.json --stop-at-step 5
+  [ ! -e id3.json ] || fail "--stop-at-step without --state wrote a report"
   e=("$gdlam" diagnose --log-level warn)
   reject "missing checkpoint" "no-such-run" none "${e[@]}" --checkpoint no-such-run --data data
   reject "missing data" "no-such-data" none "${e[@]}" --checkpoint run --data no-such-data

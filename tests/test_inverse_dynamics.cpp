@@ -92,43 +92,55 @@ TEST(InverseDynamics, TheSeedFixesTheFit) {
 }
 
 // The ceiling trains for hours: a fit stopped part way (at a validation or between two) and run
-// again with its state file ends with the uninterrupted fit's numbers, bit for bit; a state file
-// of another fit is refused by name.
+// again with its state file ends with the uninterrupted fit's numbers, bit for bit, also where
+// early stopping ends it (stopped one validation without improvement before the end: the
+// counter must come back too); a state file of another fit is refused by name.
 TEST(InverseDynamics, AStoppedFitGoesOnFromItsStateBitForBit) {
   torch::set_num_threads(1);
   const Toy train = MakeToy(100, 3), test = MakeToy(40, 4);
   const auto episodes = torch::arange(100, torch::kLong).div(10, "floor");
-  auto c = Small();
-  c.set_steps(60), c.set_eval_every(10), c.set_patience(100);
-  const auto straight = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
-                                           episodes);
-  ASSERT_FALSE(straight.stats.stopped);
-  ASSERT_EQ(straight.stats.steps, 60);
   const auto path = (std::filesystem::path(::testing::TempDir()) / "inverse_dynamics_state.pt").string();
-  for (const int stop : {20, 35}) {  // a validation step, and one between two
-    std::filesystem::remove(path);
-    const auto part = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
-                                         episodes, FitResume{path, "key", stop});
-    EXPECT_TRUE(part.stats.stopped);
-    EXPECT_EQ(part.stats.steps, stop);
-    EXPECT_TRUE(part.nmse_per_dim.empty());
-    ASSERT_TRUE(std::filesystem::exists(path));
-    const auto rest = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
-                                         episodes, FitResume{path, "key", 0});
-    EXPECT_FALSE(rest.stats.stopped);
-    EXPECT_EQ(rest.stats.resumed_at, stop);
-    EXPECT_EQ(rest.nmse_per_dim, straight.nmse_per_dim) << "stopped at " << stop;
-    EXPECT_EQ(rest.nmse, straight.nmse);
-    EXPECT_EQ(rest.stats.best_step, straight.stats.best_step);
-    EXPECT_EQ(rest.stats.best_val, straight.stats.best_val);
+  auto c = Small();
+  c.set_steps(60), c.set_eval_every(10);
+  for (const int patience : {100, 2}) {
+    c.set_patience(patience);
+    const auto straight = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
+                                             episodes);
+    ASSERT_FALSE(straight.stats.stopped);
+    std::vector<int> stops = {20, 35};  // a validation step, and one between two
+    if (patience == 2) {
+      ASSERT_LT(straight.stats.steps, 60) << "early stopping did not end the fit";
+      ASSERT_LT(straight.stats.best_step + 10, straight.stats.steps);
+      stops = {straight.stats.best_step + 10};  // one validation without improvement
+    }
+    for (const int stop : stops) {
+      std::filesystem::remove(path);
+      const auto part = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
+                                           episodes, FitResume{path, "key", stop});
+      EXPECT_TRUE(part.stats.stopped);
+      EXPECT_EQ(part.stats.steps, stop);
+      EXPECT_TRUE(part.nmse_per_dim.empty());
+      ASSERT_TRUE(std::filesystem::exists(path));
+      const auto rest = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {},
+                                           episodes, FitResume{path, "key", 0});
+      EXPECT_FALSE(rest.stats.stopped);
+      EXPECT_EQ(rest.stats.resumed_at, stop);
+      EXPECT_EQ(rest.nmse_per_dim, straight.nmse_per_dim) << "patience " << patience << ", stopped at " << stop;
+      EXPECT_EQ(rest.nmse, straight.nmse);
+      EXPECT_EQ(rest.stats.steps, straight.stats.steps);
+      EXPECT_EQ(rest.stats.best_step, straight.stats.best_step);
+      EXPECT_EQ(rest.stats.best_val, straight.stats.best_val);
+    }
   }
-  try {
-    FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {}, episodes,
-                       FitResume{path, "another fit", 0});
-    FAIL() << "a state file of another fit accepted";
-  } catch (const std::exception& e) {
-    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
-    EXPECT_NE(std::string(e.what()).find("another fit"), std::string::npos) << e.what();
+  for (const auto& [resume, message] : {std::pair{FitResume{path, "another fit", 0}, std::string("another fit")},
+                                        std::pair{FitResume{path, "key", 5}, std::string("past the stop")}}) {
+    try {
+      FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {}, episodes, resume);
+      FAIL() << "accepted: " << message;
+    } catch (const std::exception& e) {
+      EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find(message), std::string::npos) << e.what();
+    }
   }
 }
 

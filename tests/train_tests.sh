@@ -205,10 +205,13 @@ sigterm)  # SIGTERM to the coordinator: a checkpoint within one step, exit 0
   # As soon as the pid file is there (the workers still setting up): kept for the first step, not fatal.
   ( mpi 3 "${base[@]}" --set train.steps=100000 --set train.checkpoint_every=100000 --run-dir early ) & job=$!
   for _ in $(seq 2000); do [ -s early/rank-0.pid ] && break; sleep 0.01; done
+  [ -s early/rank-0.pid ] || fail "no rank-0.pid after 20 s"
   kill -TERM "$(cat early/rank-0.pid)"
   n=$(lines early)
   wait $job || fail "exit code $? after a SIGTERM during the setup, expected 0"
-  echo "SIGTERM after $n steps: checkpoint at $(cat early/latest)"
+  step=$(sed 's/step-0*//' early/latest)
+  echo "SIGTERM after $n steps: checkpoint at step $step"
+  [ "$step" -ge 1 ] && [ "$step" -le $(( n + 2 )) ] || fail "checkpoint at $step, signal after $n steps"
   "$check" verify early
   ;;
 watchdog)  # a stalled worker is named and the job ends non-zero within the timeout
