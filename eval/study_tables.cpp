@@ -314,6 +314,20 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
     std::vector<std::pair<std::string, std::string>> dims;
     for (const char* d : {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"}) dims.push_back({d, std::string("nmse_by_dim.") + d});
     Table(&md, r, "Supervised ceiling: test NMSE per action dimension", {kCeiling}, dims, {});
+    // The bar a world that shows every action dimension must clear: the frames alone, read by a
+    // network trained on the true actions, give each dimension's NMSE at most 0.15.
+    std::vector<std::string> over;
+    int seen = 0;
+    for (const auto& [name, key] : dims) {
+      const Stat st = r.Get(kCeiling, key);
+      if (!st.n || !std::isfinite(st.mean)) continue;
+      ++seen;
+      if (st.mean > 0.15) over.push_back(fmt::format("{} {}", name, Cell(st)));
+    }
+    if (seen > 0)
+      md += over.empty() ? fmt::format("Every action dimension at most 0.15 (the frames show each one): holds for all {}.\n\n", seen)
+                         : fmt::format("Every action dimension at most 0.15 (the frames show each one): does not hold for {} of "
+                                       "{}: {}.\n\n", over.size(), seen, fmt::join(over, ", "));
   }
   std::vector<std::string> all;
   std::map<std::string, std::vector<double>> paper;

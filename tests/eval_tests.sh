@@ -341,6 +341,8 @@ study)  # the CI miniature of scripts/study.sh: every model family, a few steps,
   export STUDY_CEILING_SET="--set $id.steps=20 --set $id.train_pairs=64 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 --set $id.eval_every=10 --set $id.patience=2 --set eval.threads=1"
   bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto,lapa,supervised-ceiling > study.log 2>&1 || fail "study.sh: $(cat study.log)"
   grep -q '^| supervised-ceiling | 1 |.*[0-9]' "$STUDY_OUT/tables.md" || fail "no supervised-ceiling row in the tables: $(grep -n ceiling "$STUDY_OUT/tables.md")"
+  grep -qE '^Every action dimension at most 0.15 \(the frames show each one\): (holds for all 7\.|does not hold for [1-7] of 7: [a-z]+ [0-9])' \
+    "$STUDY_OUT/tables.md" || fail "no reading of the ceiling's bar: $(grep -n 'at most 0.15' "$STUDY_OUT/tables.md")"
   for v in n4 univla dreamdojo moto lapa; do
     "$check" stat "$STUDY_OUT/$v/seed1/report.json" information.ksg causal.noise.leakage disentanglement.net_action.dci_d_group
     "$check" has "$STUDY_OUT/$v/seed1/report.json" fidelity.tokenizer_mse
