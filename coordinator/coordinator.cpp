@@ -42,7 +42,6 @@ void OnSignal(int sig) {
   else g_stop_signal = sig;
 }
 
-
 // Waits for one report from every worker, sleeping between polls (no spinning). A worker silent
 // past the watchdog timeout is named and the job is aborted instead of hanging.
 std::vector<pb::StepReport> Collect(int workers, int64_t step, double timeout_s) {
@@ -159,7 +158,6 @@ void InstallSignals() {
 }
 
 int RunCoordinator(const protocol::TrainArgs& args) {
-  InstallSignals();  // (again: a caller other than `gdlam train` may not have)
   const auto& cfg = args.cfg;
   const int W = args.world_size - 1;
   const int per_worker = cfg.train().batch_size() / W;

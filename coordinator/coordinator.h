@@ -8,12 +8,13 @@
 
 namespace gdlam::coordinator {
 
-/// Returns the process exit code (0: finished or stopped by TERM/INT with a checkpoint).
+/// Returns the process exit code (0: finished or stopped by TERM/INT with a checkpoint). Call
+/// InstallSignals first.
 int RunCoordinator(const protocol::TrainArgs& args);
 
 /// Catches TERM / INT (stop after the next step with a checkpoint) and USR1 (checkpoint and go
-/// on). RunCoordinator installs it too; `gdlam train` calls it before rank 0 writes its pid file,
-/// so that a stop sent during the setup is kept for the first step instead of killing the rank.
+/// on). `gdlam train` calls it before rank 0 writes its pid file, so that a stop sent during the
+/// setup is kept for the first step instead of killing the rank.
 void InstallSignals();
 
 /// Checks a run directory against the config: a run dir written by another config is refused
