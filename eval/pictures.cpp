@@ -22,7 +22,8 @@ constexpr int kFont = cv::FONT_HERSHEY_SIMPLEX;
 void Save(const std::string& path, const cv::Mat& img) {
   AtomicFile file(path);
   std::vector<uchar> png;
-  GDLAM_CHECK(cv::imencode(".png", img, png), "{}: PNG encoding failed", path);
+  // zlib's level 9: reports are committed (docs/study*), and OpenCV's default writes 2.4 times the bytes.
+  GDLAM_CHECK(cv::imencode(".png", img, png, {cv::IMWRITE_PNG_COMPRESSION, 9}), "{}: PNG encoding failed", path);
   {
     std::ofstream out(file.temp_path(), std::ios::binary);
     out.write(reinterpret_cast<const char*>(png.data()), std::streamsize(png.size()));

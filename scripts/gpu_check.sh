@@ -6,15 +6,20 @@
 # attention tests, then measures the paper's step in bf16 (`bench step`, batch 1 and the largest of
 # GDLAM_GPU_CHECK_BENCH_BATCHES that fits) and `precompute` at 224 px, and writes
 # $OUT/gpu_check.json (the measurements under "bench") and $OUT/gpu_check.log (OUT defaults to
-# ./gpu-check-out). GDLAM_GPU_CHECK_BENCH=0 skips the measurements.
+# ./gpu-check-out), with bench_batch1.json and bench_step.json beside them: four files, as the
+# device tool brings back at most 8 (everything else, the junit files, the commands' output and
+# the measurements' frames, goes to $build/check). GDLAM_GPU_CHECK_BENCH=0 skips the measurements.
 #
 # It first checks, within seconds, that a build can work at all (a GPU, nvcc, cmake, ninja, g++,
 # the bundle's protoc and mpicc, LibTorch >= 2.11) and stops with one line otherwise. Everything
 # fits in GDLAM_GPU_CHECK_LIMIT_S (480 s): the build of the test binaries and the tests come first,
 # then gdlam and the measurements, then the rest of the build; a phase that would overrun is cut
-# and reported.
+# and reported. The tests decide the check: the rest of the build may run out of time (it is
+# reported as such in build_rest) but not fail to compile.
 #
-#   GDLAM_GPU_CHECK_NO_GPU_OK=1      no GPU needed (a dry run on a CPU machine; CUDA tests skip)
+#   GDLAM_GPU_CHECK_NO_GPU_OK=1      no GPU needed: a dry run on a CPU machine, where the CUDA
+#                                    tests run their "GPU" side on the CPU (GDLAM_CUDA_TESTS_ON_CPU=1)
+#                                    and the measurements use the CPU
 #   GDLAM_GPU_CHECK_CONFIGURE_ONLY=1 stop after the configure
 #   GDLAM_GPU_CHECK_FULL_BUILD=0     build only the test binaries
 #   GDLAM_TORCH_DIR=<.../share/cmake/Torch>  LibTorch to use instead of the one found
@@ -28,6 +33,7 @@ limit=${GDLAM_GPU_CHECK_LIMIT_S:-480}
 prefix=${GDLAM_GPU_CHECK_PREFIX:-/tmp/gdlam-prefix}
 build=$(realpath -m "${GDLAM_GPU_CHECK_BUILD_DIR:-build-gpu}")
 bundle=$(realpath -m "${GDLAM_GPU_BUNDLE:-gpu-bundle}")
+work=$build/check  # what does not come back: junit files, the commands' output, the measurements' frames
 cuda_arch=${GDLAM_GPU_CHECK_ARCH:-9.0}
 # The tests that need the GPU, and the attention tests (fused against math attention on the device).
 test_regex='^(Cuda|CudaTraining|Attention)\.'
@@ -46,7 +52,8 @@ main() {
   local t0=$SECONDS
   [ -d /usr/local/cuda/bin ] && export PATH=$PATH:/usr/local/cuda/bin
   if [ "${GDLAM_GPU_CHECK_NO_GPU_OK:-0}" = 1 ]; then
-    echo "gpu_check: GDLAM_GPU_CHECK_NO_GPU_OK=1: not asking for a GPU"
+    export GDLAM_CUDA_TESTS_ON_CPU=${GDLAM_CUDA_TESTS_ON_CPU:-1}
+    echo "gpu_check: GDLAM_GPU_CHECK_NO_GPU_OK=1: not asking for a GPU (GDLAM_CUDA_TESTS_ON_CPU=$GDLAM_CUDA_TESTS_ON_CPU)"
   else
     command -v nvidia-smi >/dev/null || fail "nvidia-smi not found: no NVIDIA driver on this machine"
     local smi
@@ -149,19 +156,19 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
   phase="test"
   t0=$SECONDS
   export OMP_WAIT_POLICY=PASSIVE # the CPU references: idle OpenMP threads must not spin against the GPU's feeders
-  rm -rf "$OUT/junit" && mkdir -p "$OUT/junit"
+  rm -rf "$work/junit" && mkdir -p "$work/junit"
   local names=() name rc test_rc=0 i=0
   mapfile -t names < <(ctest --test-dir "$build" -N -R "$test_regex" | sed -n 's/^ *Test *#[0-9]*: //p')
   [ ${#names[@]} -gt 0 ] || fail "no tests match $test_regex (test_cuda is built only with GDLAM_CUDA=ON)"
-  printf '%s\n' "${names[@]}" > "$OUT/junit/names.txt"
+  printf '%s\n' "${names[@]}" > "$work/junit/names.txt"
   echo "gpu_check: ${#names[@]} tests: ${names[*]}"
   # One ctest per test: one that runs out of time then costs only its own result.
   for name in "${names[@]}"; do
     i=$((i + 1)) rc=0
     within "$name" 30 ctest --test-dir "$build" --output-on-failure -R "^${name//./\\.}\$" \
-      --output-junit "$OUT/junit/$i.xml" || rc=$?
+      --output-junit "$work/junit/$i.xml" || rc=$?
     [ "$rc" -eq 0 ] || test_rc=$rc
-    if [ "$rc" -eq 124 ]; then echo "$name" > "$OUT/junit/timed-out.txt"; break; fi
+    if [ "$rc" -eq 124 ]; then echo "$name" > "$work/junit/timed-out.txt"; break; fi
   done
   t_test=$((SECONDS - t0))
   echo "gpu_check: tests ran in ${t_test} s (last failing ctest exit status: $test_rc)"
@@ -189,8 +196,7 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
   phase="done"
   if [ "$test_rc" -ne 0 ]; then reason=${reason:-"tests failed or did not run (ctest exit status $test_rc)"}
   elif [ "$build_all" = failed ]; then reason="the tests passed but the rest of the build failed"
-  elif [ "$build_all" = out-of-time ]; then reason="the tests passed but the rest of the build ran out of time"
-  else ok=true
+  else ok=true  # out-of-time: the rest of the build is reported (build_rest), the tests decide
   fi
 }
 
@@ -199,28 +205,28 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
 # the paper tokenizer's precompute rate at 224 px in bf16. Each writes JSON or a line under $OUT;
 # a measurement that fails or runs out of time is reported, not fatal (the tests decide the check).
 measure() {
-  local g=$build/bin/gdlam dev=cuda b tmp=$OUT/bench-work
+  local g=$build/bin/gdlam dev=cuda b tmp=$work/bench
   [ -n "$gpu_name" ] || dev=cpu # the dry run of GDLAM_GPU_CHECK_NO_GPU_OK=1
   rm -rf "$tmp" && mkdir -p "$tmp"
   within "bench step at batch 1" 15 "$g" bench step --config configs/paper.pbtxt --device $dev --precision bf16 \
-    --batch 1 --steps 5 --modes pixels --json "$OUT/bench_batch1.json" > "$OUT/bench_batch1.txt" 2>&1 ||
-    echo "gpu_check: bench step at batch 1 failed: $(tail -n 2 "$OUT/bench_batch1.txt")"
-  cat "$OUT/bench_batch1.txt"
+    --batch 1 --steps 5 --modes pixels --json "$OUT/bench_batch1.json" > "$tmp/bench_batch1.txt" 2>&1 ||
+    echo "gpu_check: bench step at batch 1 failed: $(tail -n 2 "$tmp/bench_batch1.txt")"
+  cat "$tmp/bench_batch1.txt"
   for b in ${GDLAM_GPU_CHECK_BENCH_BATCHES:-128 64 32 16}; do  # the first that fits
     if within "bench step at batch $b" 15 "$g" bench step --config configs/paper.pbtxt --device $dev --precision bf16 \
-         --batch "$b" --steps 3 --modes cache,cache+ckpt,pixels --json "$OUT/bench_step.json" > "$OUT/bench_step.txt" 2>&1; then
-      cat "$OUT/bench_step.txt"
+         --batch "$b" --steps 3 --modes cache,cache+ckpt,pixels --json "$OUT/bench_step.json" > "$tmp/bench_step.txt" 2>&1; then
+      cat "$tmp/bench_step.txt"
       break
     fi
-    echo "gpu_check: bench step at batch $b did not run: $(tail -n 1 "$OUT/bench_step.txt")"
+    echo "gpu_check: bench step at batch $b did not run: $(tail -n 1 "$tmp/bench_step.txt")"
     [ $((limit - SECONDS)) -gt 60 ] || break
   done
   within "synth for precompute" 15 "$g" synth --config configs/paper.pbtxt --out "$tmp/frames" --log-level warn \
     --set synth.num_episodes=${GDLAM_GPU_CHECK_PRECOMPUTE_EPISODES:-16} --set synth.episode_length=64 > /dev/null &&
   within "precompute" 15 "$g" precompute --config configs/paper.pbtxt --data "$tmp/frames" --out "$tmp/cache" \
-    --device $dev --precision bf16 --batch 64 --log-level warn > "$OUT/precompute.txt" 2>&1 ||
-    echo "gpu_check: precompute failed: $(tail -n 2 "$OUT/precompute.txt" 2>/dev/null)"
-  cat "$OUT/precompute.txt" 2>/dev/null || true
+    --device $dev --precision bf16 --batch 64 --log-level warn > "$work/precompute.txt" 2>&1 ||
+    echo "gpu_check: precompute failed: $(tail -n 2 "$work/precompute.txt" 2>/dev/null)"
+  cat "$work/precompute.txt" 2>/dev/null || true
   rm -rf "$tmp"
 }
 
@@ -254,8 +260,8 @@ write_json() {
   OK=$ok REASON=$reason MODE=$mode PHASE=$phase GPU_NAME=$gpu_name GPU_DRIVER=$gpu_driver \
   TORCH_VERSION=$torch_version TORCH_CUDA=$torch_cuda TORCH_DIR=$torch_dir NVCC=$nvcc_version \
   CMAKE=$cmake_version T_CHECKS=$t_checks T_UNPACK=$t_unpack T_CONFIGURE=$t_configure T_BUILD=$t_build \
-  T_TEST=$t_test T_BUILD_ALL=$t_build_all BUILD_ALL=$build_all T_BENCH=$t_bench T_TOTAL=$SECONDS OUT_DIR=$OUT \
-  JUNIT=$OUT/junit LIMIT=$limit NO_GPU_OK=${GDLAM_GPU_CHECK_NO_GPU_OK:-0} \
+  T_TEST=$t_test T_BUILD_ALL=$t_build_all BUILD_ALL=$build_all T_BENCH=$t_bench T_TOTAL=$SECONDS OUT_DIR=$OUT WORK_DIR=$work \
+  JUNIT=$work/junit LIMIT=$limit NO_GPU_OK=${GDLAM_GPU_CHECK_NO_GPU_OK:-0} \
   python3 - "$OUT/gpu_check.json" <<'EOF' || { [ $? -eq 3 ] || echo "gpu_check: could not write $OUT/gpu_check.json" >&2; [ "$rc" -ne 0 ] || rc=1; }
 import datetime, json, os, socket, sys
 import xml.etree.ElementTree as ET
@@ -285,7 +291,7 @@ for key, name in (("step_batch1", "bench_batch1.json"), ("step", "bench_step.jso
     path = os.path.join(e["OUT_DIR"], name)
     if os.path.exists(path):
         bench[key] = json.load(open(path))
-pre = os.path.join(e["OUT_DIR"], "precompute.txt")
+pre = os.path.join(e["WORK_DIR"], "precompute.txt")
 if os.path.exists(pre):
     import re
     m = re.search(r"\(([0-9]+) frames in ([0-9.]+) s, ([0-9.]+) frames/s", open(pre).read())

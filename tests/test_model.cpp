@@ -444,6 +444,15 @@ TEST(Model, CodeDiagnosticsSpreadIsZeroForOneCodeAndNearOneForRandomCodes) {
   EXPECT_NEAR(m["code_spread"], 1.0, 0.01);  // E|mean of n unit vectors|^2 = 1/n
 }
 
+// The attention tests run on the GPU where there is one (scripts/gpu_check.sh runs them there:
+// LibTorch's CUDA kernels are other kernels than its CPU ones), in float32 without TF32.
+torch::Device AttentionDevice() {
+  if (CudaDeviceCount() == 0) return torch::kCPU;
+  at::globalContext().setAllowTF32CuBLAS(false);
+  at::globalContext().setAllowTF32CuDNN(false);
+  return {torch::kCUDA, 0};
+}
+
 TEST(Attention, FusedMatchesMathForwardAndBackward) {
   // model.attention: the fused kernel and matmul-softmax-matmul agree within float32 rounding,
   // output and the three input gradients, at the model's attention shapes [B, H, Lq, Lk, dh]:
@@ -452,10 +461,12 @@ TEST(Attention, FusedMatchesMathForwardAndBackward) {
   // Lq queries, so rounding grows at most like max(Lq, Lk) float roundings (2^-24) of the
   // largest term; the measured differences are far below it.
   const std::vector<std::array<int64_t, 5>> shapes = {{2, 4, 256, 256, 16}, {2, 4, 8, 512, 32}, {3, 2, 256, 2, 32}};
+  const auto dev = AttentionDevice();
+  std::printf("attention on %s\n", dev.str().c_str());
   for (const auto& [B, H, Lq, Lk, dh] : shapes) {
     torch::manual_seed(int(Lq + Lk));
-    const auto q0 = torch::randn({B, H, Lq, dh}), k0 = torch::randn({B, H, Lk, dh}), v0 = torch::randn({B, H, Lk, dh});
-    const auto go = torch::randn({B, H, Lq, dh});
+    const auto q0 = torch::randn({B, H, Lq, dh}).to(dev), k0 = torch::randn({B, H, Lk, dh}).to(dev);
+    const auto v0 = torch::randn({B, H, Lk, dh}).to(dev), go = torch::randn({B, H, Lq, dh}).to(dev);
     std::vector<std::vector<torch::Tensor>> got;
     for (auto kind : {AttentionKind::kFused, AttentionKind::kMath}) {
       auto q = q0.clone().requires_grad_(true), k = k0.clone().requires_grad_(true), v = v0.clone().requires_grad_(true);
@@ -478,14 +489,16 @@ TEST(Attention, FusedMatchesMathForwardAndBackward) {
 TEST(Attention, WholeModelLossIsTheSameWithEitherKind) {
   // Every attention of the model follows model.attention (SetAttentionKind), and the loss and
   // every gradient agree within float32 rounding of the model's sums.
-  const auto x_t = Images(2, 64, 11), x_t1 = Images(2, 64, 12);
+  const auto dev = AttentionDevice();
+  const auto x_t = Images(2, 64, 11).to(dev), x_t1 = Images(2, 64, 12).to(dev);
   torch::manual_seed(4);
-  const StepNoise noise{torch::randn({2, 4, 1, 32}), torch::rand({2}), {}};
+  const StepNoise noise{torch::randn({2, 4, 1, 32}).to(dev), torch::rand({2}).to(dev), {}};
   std::vector<double> loss;
   std::vector<std::map<std::string, torch::Tensor>> grads;
   for (const char* kind : {"FUSED", "MATH"}) {
     torch::manual_seed(7);
     GdlamModel m(Smoke({std::string("model.attention=") + kind}));
+    m->to(dev);  // built on the CPU: the same initial bits for both kinds
     int users = 0;
     for (const auto& sub : m->modules()) {
       if (auto* u = dynamic_cast<AttentionUser*>(sub.get())) {
@@ -500,7 +513,7 @@ TEST(Attention, WholeModelLossIsTheSameWithEitherKind) {
     loss.push_back(Scalar(out.loss.total));
     std::map<std::string, torch::Tensor> g;
     for (const auto& p : m->named_parameters())
-      if (p.value().requires_grad() && p.value().grad().defined()) g[p.key()] = p.value().grad().clone();
+      if (p.value().requires_grad() && p.value().grad().defined()) g[p.key()] = p.value().grad().cpu().clone();
     grads.push_back(std::move(g));
   }
   EXPECT_NEAR(loss[0], loss[1], 1e-5 * std::abs(loss[1]));

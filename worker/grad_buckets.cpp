@@ -15,6 +15,8 @@ GradBuckets::GradBuckets(std::vector<torch::Tensor> params, const Options& optio
   GDLAM_ASSERT(options_.reduce_type == torch::kFloat || (options_.on_device && !options_.shard),
                "gradient buckets in {}: on a device reducer, replicated only", c10::toString(options_.reduce_type));
   prescale_ = 1.0f / float(comm_->size());
+  // train.bucket_mb counts float32 gradients: the same layout whatever train.grad_reduce (bfloat16
+  // buckets then hold half the bytes), so the two reductions group the same parameters.
   const size_t cap = std::max<size_t>(1, size_t(options_.bucket_mb * 1024 * 1024 / sizeof(float)));
   slots_.resize(params_.size());
   seen_.assign(params_.size(), false);

@@ -84,7 +84,10 @@ class NcclReducer final : public DeviceReducer {
     done_cv_.wait(lock, [this] { return issued_ == enqueued_; });
     GDLAM_CHECK(error_.empty(), "{}", error_);
     joined_through_ = issued_;
-    if (step_issued_ == 0) return;
+    if (step_issued_ == 0) {  // nothing this step: no interval to report (not the previous step's)
+      joined_ = false;
+      return;
+    }
     CudaCheck(cudaEventRecord(last_, stream_.stream()), "cudaEventRecord");
     CudaCheck(cudaStreamWaitEvent(c10::cuda::getCurrentCUDAStream(device_.index()).stream(), last_, 0),
               "cudaStreamWaitEvent");

@@ -130,6 +130,7 @@ void Trainer::SyncParameters() {
   GDLAM_CHECK(comm_->AllreduceMin(crc) == comm_->AllreduceMax(crc), "workers hold different parameters after the broadcast");
   GDLAM_CHECK(comm_->AllreduceMin(tok) == comm_->AllreduceMax(tok),
               "workers loaded different tokenizer weights (is model.tokenizer.weights the same file on every node?)");
+  synced_ = true;
 }
 
 model::StepNoise Trainer::Noise(const data::Batch& b) const {
@@ -159,6 +160,8 @@ model::StepNoise Trainer::Noise(const data::Batch& b) const {
 }
 
 pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
+  GDLAM_CHECK(synced_, "Trainer::Step (step {}) before SyncParameters: the workers' parameters are not synced{}", plan.step(),
+              device_.is_cuda() && cfg_.train().nccl() ? " and the NCCL gradient buckets not started" : "");
   pb::StepReport r;
   r.set_rank(comm_->rank());
   r.set_step(plan.step());

@@ -32,6 +32,8 @@ class Trainer {
   /// CUDA workers start their NCCL communicator here first (train.nccl): collective, so it comes
   /// after every worker has built its trainer (worker_main.cpp's all-or-none start).
   void SyncParameters();
+  /// One training step; refused before SyncParameters (on every device, so that a CPU run
+  /// catches what a GPU worker, whose NCCL buckets start there, would need).
   pb::StepReport Step(const pb::StepPlan& plan);
   /// model.h5 (trainable parameters and the family's StepState) and optimizer.h5 (moments and step count) into `dir`, by
   /// the worker with `write`. Called on every worker: with optimizer sharding the moments are
@@ -63,6 +65,7 @@ class Trainer {
   std::unique_ptr<data::PairLoader> loader_;
   std::unique_ptr<model::StepTimer> timer_;  // forward and backward seconds of a step
   uint32_t tokenizer_crc_ = 0;
+  bool synced_ = false;  // SyncParameters ran
 };
 
 }  // namespace gdlam::worker
