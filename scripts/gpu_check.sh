@@ -202,7 +202,7 @@ t.extractall(sys.argv[2], **({"filter": "fully_trusted"} if hasattr(tarfile, "da
 
 # The GPU measurements (DESIGN 2; docs/gpu.md): the paper's step in bf16 at batch 1 (the forward of
 # one pair) and at the largest batch of GDLAM_GPU_CHECK_BENCH_BATCHES that fits, in each mode, and
-# the paper tokenizer's precompute rate at 224 px in bf16. Each writes JSON or a line under $OUT;
+# the paper tokenizer's precompute rate at 224 px in bf16. Each writes its JSON under $OUT, its output to the log;
 # a measurement that fails or runs out of time is reported, not fatal (the tests decide the check).
 measure() {
   local g=$build/bin/gdlam dev=cuda b tmp=$work/bench
