@@ -6,6 +6,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -31,44 +32,84 @@ namespace F = torch::nn::functional;
 
 // CoordConv (Liu et al. 2018): the pixel's x and y in [-1, 1] join the channels before each
 // stage, so a convolution can weigh a colour by where it is and the pooled features hold
-// positions (a centroid is a mean of x times a colour's mask; an extreme, a max). Five 3x3
-// convolutions, GELU after each: (9 + 2 -> w) and (w -> w) at full resolution, (w + 2 -> 2w)
-// stride 2, (2w -> 2w), (2w + 2 -> 4w) stride 2; then the mean and the max over the map
-// [B, 8w] -> hidden -> hidden -> A. It replaced a plain CNN flattened into a linear layer, which
-// read less of the translation and none of the rotations (docs/results.md, the supervised
-// ceiling). Initialised as LibTorch's Conv2d / Linear are (U(+-1/sqrt(fan_in))) but from the
-// fit's own generator.
+// positions (a centroid is a mean of x times a colour's mask; an extreme, a max). 3x3
+// convolutions, GELU after each: a full-resolution stage (9 + 2 -> w, w -> w), then `stages`
+// stride-2 stages doubling the channels, two convolutions each but the last, which has one
+// (stages = 2: 2w then 4w channels, five convolutions); then the mean and the max over the map
+// [B, 2 * w * 2^stages] -> hidden -> hidden -> A. More stages see more of the frame at once: a
+// turn of the gripper about its own axis moves parts 20 px apart in opposite directions, which
+// two stages (a 15 px receptive field) cannot relate before the pooling. It replaced a plain CNN
+// flattened into a linear layer, which read less of the translation and none of the rotations
+// (docs/results.md, the supervised ceiling). `group_norm` normalises each convolution's output
+// over 8 channel groups per pair (Wu & He 2018; no running statistics, so training and scoring
+// compute the same function). `keypoints` adds each channel's spatial soft-argmax (the expected
+// x and y under a softmax over its map; Levine et al. 2016's feature points): a channel that
+// finds one part of the gripper gives that part's position to sub-pixel precision, and a turn
+// is a function of two parts' positions. Initialised as LibTorch's Conv2d / Linear are (U(+-1/sqrt(fan_in)))
+// but from the fit's own generator.
 class InverseDynamicsNetImpl : public torch::nn::Module {
  public:
   InverseDynamicsNetImpl(const pb::InverseDynamicsConfig& c, int64_t height, int64_t width, int64_t actions,
                          torch::Generator& gen) {
-    GDLAM_CHECK(height >= 4 && width >= 4, "inverse dynamics: {}x{} frames are too small for two stride-2 stages",
-                height, width);
+    const int64_t least = int64_t(1) << c.stages();
+    GDLAM_CHECK(height >= least && width >= least,
+                "eval.inverse_dynamics.stages {}: {}x{} frames are too small for that many stride-2 stages (at least {} px)",
+                c.stages(), height, width, least);
     const int64_t w = c.width();
-    const int64_t in[5] = {9 + 2, w, w + 2, 2 * w, 2 * w + 2}, out[5] = {w, w, 2 * w, 2 * w, 4 * w};
-    for (int i = 0; i < 5; ++i) {
-      conv_w.push_back(Param("conv" + std::to_string(i) + ".weight", {out[i], in[i], 3, 3}, in[i] * 9, gen));
-      conv_b.push_back(Param("conv" + std::to_string(i) + ".bias", {out[i]}, in[i] * 9, gen));
+    // (in, out, stride) of each convolution; a stage that changes the channels reads the coordinates.
+    std::vector<std::array<int64_t, 3>> convs = {{9 + 2, w, 1}, {w, w, 1}};
+    int64_t ch = w;
+    for (int s = 0; s < c.stages(); ++s) {
+      convs.push_back({ch + 2, 2 * ch, 2});
+      ch *= 2;
+      if (s + 1 < c.stages()) convs.push_back({ch, ch, 1});
     }
-    const int64_t feat = 2 * 4 * w, h = c.hidden();
+    for (size_t i = 0; i < convs.size(); ++i) {
+      const int64_t in = convs[i][0], out = convs[i][1];
+      conv_w.push_back(Param("conv" + std::to_string(i) + ".weight", {out, in, 3, 3}, in * 9, gen));
+      conv_b.push_back(Param("conv" + std::to_string(i) + ".bias", {out}, in * 9, gen));
+      stride.push_back(convs[i][2]);
+    }
+    keypoints_ = c.keypoints();
+    const int64_t feat = (keypoints_ ? 4 : 2) * ch, h = c.hidden();
     fc_w = {Param("fc0.weight", {h, feat}, feat, gen), Param("fc1.weight", {h, h}, h, gen),
             Param("head.weight", {actions, h}, h, gen)};
     fc_b = {Param("fc0.bias", {h}, feat, gen), Param("fc1.bias", {h}, h, gen), Param("head.bias", {actions}, h, gen)};
+    if (c.group_norm()) {  // after the rest, so the weights above are drawn as without it
+      for (size_t i = 0; i < convs.size(); ++i) {
+        const int64_t out = convs[i][1];
+        norm_groups.push_back(std::gcd<int64_t>(out, 8));
+        norm_w.push_back(register_parameter("norm" + std::to_string(i) + "_weight", torch::ones({out})));
+        norm_b.push_back(register_parameter("norm" + std::to_string(i) + "_bias", torch::zeros({out})));
+      }
+    }
   }
 
   torch::Tensor forward(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
     auto x = torch::cat({x_t, x_t1, x_t1 - x_t}, 1);  // [B, 9, H, W]
     for (size_t i = 0; i < conv_w.size(); ++i) {
-      if (i % 2 == 0) x = WithCoordinates(x);  // before every stage that changes the channels
-      const int64_t stride = i == 2 || i == 4 ? 2 : 1;
-      x = F::gelu(F::conv2d(x, conv_w[i], F::Conv2dFuncOptions().bias(conv_b[i]).stride(stride).padding(1)));
+      if (i % 2 == 0) x = WithCoordinates(x);  // before every stage's first convolution
+      x = F::conv2d(x, conv_w[i], F::Conv2dFuncOptions().bias(conv_b[i]).stride(stride[i]).padding(1));
+      if (!norm_w.empty()) x = torch::group_norm(x, norm_groups[i], norm_w[i], norm_b[i]);
+      x = F::gelu(x);
     }
-    x = torch::cat({x.mean({2, 3}), x.amax({2, 3})}, 1);  // [B, 8w]
+    std::vector<torch::Tensor> pooled = {x.mean({2, 3}), x.amax({2, 3})};  // [B, C] each
+    if (keypoints_) {  // each channel's expected position under the softmax over its map
+      const int64_t H = x.size(2), W = x.size(3);
+      const auto p = torch::softmax(x.flatten(2), 2).view_as(x);  // [B, C, H, W]
+      pooled.push_back((p.sum(2) * torch::linspace(-1, 1, W, x.options())).sum(-1));
+      pooled.push_back((p.sum(3) * torch::linspace(-1, 1, H, x.options())).sum(-1));
+    }
+    x = torch::cat(pooled, 1);  // [B, 2C] or [B, 4C]
     for (size_t i = 0; i + 1 < fc_w.size(); ++i) x = F::gelu(F::linear(x, fc_w[i], fc_b[i]));
     return F::linear(x, fc_w.back(), fc_b.back());  // [B, A]
   }
 
   std::vector<torch::Tensor> conv_w, conv_b, fc_w, fc_b;
+  std::vector<int64_t> stride;
+  std::vector<torch::Tensor> norm_w, norm_b;  // group_norm: GroupNorm (8 groups) of each convolution's output
+  std::vector<int64_t> norm_groups;
+  bool keypoints_ = false;
 
  private:
   static torch::Tensor WithCoordinates(const torch::Tensor& x) {
@@ -167,7 +208,7 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
   InverseDynamicsNet net(c, x_t.size(2), x_t.size(3), A, gen);
   TrainOptions o;
   o.what = "inverse dynamics", o.steps = c.steps(), o.batch_size = c.batch_size(), o.eval_every = c.eval_every();
-  o.patience = c.patience(), o.lr = c.lr(), o.progress = progress, o.resume = resume;
+  o.patience = c.patience(), o.lr = c.lr(), o.cosine_lr = c.cosine_lr(), o.progress = progress, o.resume = resume;
   const auto val_xt = x_t.index_select(0, val_idx), val_xt1 = x_t1.index_select(0, val_idx);
   const auto val_y = target.index_select(0, val_idx);
   InverseDynamicsFit fit;

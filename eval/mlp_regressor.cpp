@@ -144,6 +144,9 @@ TrainStats TrainWithEarlyStopping(const std::vector<torch::Tensor>& params, int6
     if (pos + B > n_train) order = torch::randperm(n_train, gen, torch::kLong), pos = 0;
     const auto idx = order.slice(0, pos, pos + B);
     pos += B;
+    if (o.cosine_lr)  // a function of the step alone, so a resumed fit trains at the same rates
+      static_cast<torch::optim::AdamOptions&>(adam.param_groups()[0].options())
+          .lr(o.lr * 0.5 * (1 + std::cos(M_PI * double(step - 1) / double(o.steps))));
     adam.zero_grad();
     auto loss = batch_loss(idx);
     const double l = loss.item<double>();

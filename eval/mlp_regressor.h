@@ -82,6 +82,7 @@ struct TrainOptions {
   std::string what;  // estimator named in errors ("MINE")
   int steps = 1, batch_size = 1, eval_every = 1, patience = 1;
   double lr = 1e-3, weight_decay = 0, grad_clip = 0;  // grad_clip 0: no clipping
+  bool cosine_lr = false;  // step s of S trains at lr * (1 + cos(pi * (s - 1) / S)) / 2; false: lr throughout
   ProgressFn progress;                                // optional
   FitResume resume;                                   // optional
 };
@@ -97,8 +98,9 @@ struct TrainStats {
 };
 
 /// Maximises validate() by minimising batch_loss over minibatches of the n_train training rows:
-/// Adam(lr, weight_decay) on `params`, global-norm clipping, rows visited in epochs of a seeded
-/// shuffle (batch = min(batch_size, n_train); an epoch's incomplete last batch is skipped).
+/// Adam(lr, weight_decay) on `params` (lr along a half cosine to 0 with cosine_lr), global-norm
+/// clipping, rows visited in epochs of a seeded shuffle (batch = min(batch_size, n_train); an
+/// epoch's incomplete last batch is skipped).
 /// validate() runs every eval_every steps and at the last step; after `patience` validations
 /// without a strict improvement training stops, and the best-validated weights are restored.
 /// A non-finite loss, gradient norm or validation value is a UserError naming `what`.

@@ -1,13 +1,16 @@
 // The supervised ceiling (eval/inverse_dynamics.h) on a toy world whose answer is known: a square
 // moves by (dx, dy) between the frames, and a third action dimension is noise the frames never
 // show. The network must read the first two and not the third.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <torch/torch.h>
 
+#include <cmath>
 #include <filesystem>
 
 #include "eval/inverse_dynamics.h"  // FitInverseDynamics
+#include "eval/mlp_regressor.h"     // TrainWithEarlyStopping
 
 namespace gdlam::eval {
 namespace {
@@ -55,6 +58,35 @@ TEST(InverseDynamics, ReadsTheVisibleMotionAndNotTheHiddenNoise) {
   double num = 0, den = 0;
   for (int k = 0; k < 3; ++k) num += fit.nmse_per_dim[size_t(k)] * var[k].item<double>(), den += var[k].item<double>();
   EXPECT_NEAR(fit.nmse, num / den, 1e-12);
+}
+
+// Deeper networks (more stride-2 stages), with GroupNorm and with keypoints, read the same
+// motion; frames too small for their stages are refused by the field's name, before training.
+TEST(InverseDynamics, EveryNetworkReadsTheMotionAndTooSmallFramesAreRefused) {
+  torch::set_num_threads(1);
+  const Toy train = MakeToy(600, 1), test = MakeToy(200, 2);
+  auto c = Small();
+  struct Variant {
+    int stages;
+    bool norm, keypoints;
+  };
+  for (const Variant v : {Variant{3, false, false}, Variant{3, true, false}, Variant{2, true, true}}) {
+    c.set_stages(v.stages), c.set_group_norm(v.norm), c.set_keypoints(v.keypoints);  // 3 stages: a 2x2 map
+    const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 7);
+    const std::string what = fmt::format("{} stages, group norm {}, keypoints {}", v.stages, v.norm, v.keypoints);
+    std::printf("%s: NMSE dx %.3f dy %.3f noise %.3f\n", what.c_str(), fit.nmse_per_dim[0], fit.nmse_per_dim[1],
+                fit.nmse_per_dim[2]);
+    EXPECT_LT(fit.nmse_per_dim[0], 0.25) << what;
+    EXPECT_LT(fit.nmse_per_dim[1], 0.25) << what;
+    EXPECT_GT(fit.nmse_per_dim[2], 0.8) << what;
+  }
+  c.set_stages(5);  // would need 32 px
+  try {
+    FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 7);
+    FAIL() << "5 stride-2 stages accepted on 16 px frames";
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find("eval.inverse_dynamics.stages 5"), std::string::npos) << e.what();
+  }
 }
 
 // Validation by whole episodes (what `gdlam inverse-dynamics` passes): the fit still reads the
@@ -142,6 +174,33 @@ TEST(InverseDynamics, AStoppedFitGoesOnFromItsStateBitForBit) {
       EXPECT_NE(std::string(e.what()).find(message), std::string::npos) << e.what();
     }
   }
+}
+
+// cosine_lr: a parameter whose loss is itself has gradient 1 at every step, so each of Adam's
+// steps moves it by that step's rate (m_hat / sqrt(v_hat) = 1). Four steps at 0.1 along the half
+// cosine: 0.1 * (1 + 0.853553 + 0.5 + 0.146447) = 0.25; at a constant rate, 0.4. The rate is the
+// step's alone: stopped at step 2 and resumed, the fit ends in the same place.
+TEST(InverseDynamics, CosineLearningRateFallsWithTheStepAndResumes) {
+  const auto path = (std::filesystem::path(::testing::TempDir()) / "cosine_lr_state.pt").string();
+  const auto fit = [&](bool cosine, FitResume resume) {
+    auto p = torch::zeros({1}).requires_grad_(true);
+    torch::Generator gen = at::make_generator<at::CPUGeneratorImpl>(1);
+    TrainOptions o;
+    o.what = "cosine test", o.steps = 4, o.batch_size = 1, o.eval_every = 1, o.patience = 10, o.lr = 0.1;
+    o.cosine_lr = cosine, o.resume = std::move(resume);
+    const auto st = TrainWithEarlyStopping(
+        {p}, 1, o, gen, [&](const torch::Tensor&) { return p.sum(); }, [&] { return -p.item<double>(); });
+    return std::pair{p.item<double>(), st};
+  };
+  EXPECT_NEAR(fit(false, {}).first, -0.4, 1e-6);
+  EXPECT_NEAR(fit(true, {}).first, -0.25, 1e-6);
+  std::filesystem::remove(path);
+  const auto [part, part_stats] = fit(true, FitResume{path, "key", 2});
+  EXPECT_TRUE(part_stats.stopped);
+  EXPECT_NEAR(part, -0.1 * (1 + 0.5 * (1 + std::sqrt(0.5))), 1e-6);
+  const auto [rest, rest_stats] = fit(true, FitResume{path, "key", 0});
+  EXPECT_EQ(rest_stats.resumed_at, 2);
+  EXPECT_EQ(rest, fit(true, {}).first);
 }
 
 }  // namespace
