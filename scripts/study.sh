@@ -82,8 +82,11 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
 # The supervised ceiling trains on a world of its own: the same causes and look as the training
 # data (seed 4), 2,048 short episodes, so 28,672 pairs of many scenes (on the study's 192
 # episodes it learns the episodes, docs/results.md); it is scored on the same held-out data.
+# Keypoints and GroupNorm: the network that read most of every dimension at 6,000 steps
+# (docs/results.md, "The supervised ceiling's network, varied").
 CEILING=(--set eval.inverse_dynamics.train_pairs=28672 --set eval.inverse_dynamics.steps=6000
-         --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=6)
+         --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=6
+         --set eval.inverse_dynamics.keypoints=true --set eval.inverse_dynamics.group_norm=true)
 ceiling() {  # SEED: the supervised ceiling on the ceiling data, scored on the held-out data
   local k=$1 out=$OUT/supervised-ceiling/seed$1
   [ -f "$out/report.json" ] && { echo "study: supervised-ceiling seed $k: done, skipped"; return 0; }
