@@ -41,12 +41,12 @@ namespace F = torch::nn::functional;
 // two stages (a 15 px receptive field) cannot relate before the pooling. It replaced a plain CNN
 // flattened into a linear layer, which read less of the translation and none of the rotations
 // (docs/results.md, the supervised ceiling). `group_norm` normalises each convolution's output
-// over 8 channel groups per pair (Wu & He 2018; no running statistics, so training and scoring
-// compute the same function). `keypoints` adds each channel's spatial soft-argmax (the expected
-// x and y under a softmax over its map; Levine et al. 2016's feature points): a channel that
-// finds one part of the gripper gives that part's position to sub-pixel precision, and a turn
-// is a function of two parts' positions. Initialised as LibTorch's Conv2d / Linear are (U(+-1/sqrt(fan_in)))
-// but from the fit's own generator.
+// over gcd(channels, 8) channel groups per pair (Wu & He 2018; no running statistics, so
+// training and scoring compute the same function). `keypoints` adds each channel's spatial
+// soft-argmax (the expected x and y under a softmax over its map; Levine et al. 2016's feature
+// points): a channel that finds one part of the gripper gives that part's position to sub-pixel
+// precision, and a turn is a function of two parts' positions. Initialised as LibTorch's Conv2d /
+// Linear are (U(+-1/sqrt(fan_in))) but from the fit's own generator.
 class InverseDynamicsNetImpl : public torch::nn::Module {
  public:
   InverseDynamicsNetImpl(const pb::InverseDynamicsConfig& c, int64_t height, int64_t width, int64_t actions,
@@ -107,7 +107,7 @@ class InverseDynamicsNetImpl : public torch::nn::Module {
 
   std::vector<torch::Tensor> conv_w, conv_b, fc_w, fc_b;
   std::vector<int64_t> stride;
-  std::vector<torch::Tensor> norm_w, norm_b;  // group_norm: GroupNorm (8 groups) of each convolution's output
+  std::vector<torch::Tensor> norm_w, norm_b;  // group_norm: GroupNorm of each convolution's output
   std::vector<int64_t> norm_groups;
   bool keypoints_ = false;
 

@@ -309,7 +309,8 @@ int WriteStudyTables(const std::string& dir, const std::string& out) {
         "predicts the tokens themselves. The paper's numbers are on real DINOv2 features, ours on the study's small random tokenizer: "
         "compare the rows, not the scales.\n\n";
   md += "supervised-ceiling: a CNN trained on the frame pairs with the true actions (`gdlam inverse-dynamics`), its "
-        "test NMSE in the probe ID column: how much of the action the frames show at all (not a paper row).\n\n";
+        "test NMSE in the probe ID column: how much of the action a network trained for it reads from the frames (not a paper "
+        "row).\n\n";
   {
     std::vector<std::pair<std::string, std::string>> dims;
     for (const char* d : {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"}) dims.push_back({d, std::string("nmse_by_dim.") + d});
