@@ -82,7 +82,7 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
 # The supervised ceiling trains on a world of its own: the same causes and look as the training
 # data (seed 4), 2,048 short episodes, so 28,672 pairs of many scenes (on the study's 192
 # episodes it learns the episodes, docs/results.md); it is scored on the same held-out data.
-# Keypoints and GroupNorm: the network that read most of every dimension at 6,000 steps
+# Keypoints and GroupNorm: the network that read the most overall at 6,000 steps
 # (docs/results.md, "The supervised ceiling's network, varied").
 CEILING=(--set eval.inverse_dynamics.train_pairs=28672 --set eval.inverse_dynamics.steps=6000
          --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=6
