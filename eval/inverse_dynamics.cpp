@@ -26,6 +26,20 @@
 
 namespace gdlam::eval {
 
+torch::Tensor SegmentMotion(const torch::Tensor& k0, const torch::Tensor& k1) {
+  GDLAM_CHECK(k0.dim() == 3 && k0.size(2) == 2 && k0.sizes() == k1.sizes(), "SegmentMotion: points [B, C, 2] twice");
+  const int64_t C = k0.size(1);
+  const auto ij = torch::triu_indices(C, C, 1, torch::TensorOptions().dtype(torch::kLong));  // [2, P], i < j
+  const auto i = ij[0], j = ij[1];
+  const auto s0 = k0.index_select(1, j) - k0.index_select(1, i), s1 = k1.index_select(1, j) - k1.index_select(1, i);
+  // Lengths kept off 0 by eps (a twentieth of a pixel at 64 px): bounded values and a finite
+  // gradient where two points meet.
+  constexpr double kEps = 1e-3;
+  const auto len0 = (s0.square().sum(-1) + kEps * kEps).sqrt(), len1 = (s1.square().sum(-1) + kEps * kEps).sqrt();
+  const auto cross = s0.select(2, 0) * s1.select(2, 1) - s0.select(2, 1) * s1.select(2, 0);
+  return torch::cat({cross / (len0 * len1), (len1 / len0).log()}, 1);  // [B, 2P]
+}
+
 namespace {
 
 namespace F = torch::nn::functional;
@@ -45,7 +59,11 @@ namespace F = torch::nn::functional;
 // training and scoring compute the same function). `keypoints` adds each channel's spatial
 // soft-argmax (the expected x and y under a softmax over its map; Levine et al. 2016's feature
 // points): a channel that finds one part of the gripper gives that part's position to sub-pixel
-// precision, and a turn is a function of two parts' positions. Initialised as LibTorch's Conv2d /
+// precision, and a turn is a function of two parts' positions. `keypoint_motion` finds the points
+// in each frame on its own and gives the head what a turn or a change of size is, for every pair
+// of points (SegmentMotion): through the pair's joint features a turn of a part about the
+// gripper's axis is a product of where a point is and how it moved, which the head would have to
+// learn to multiply. Initialised as LibTorch's Conv2d /
 // Linear are (U(+-1/sqrt(fan_in))) but from the fit's own generator.
 class InverseDynamicsNetImpl : public torch::nn::Module {
  public:
@@ -56,8 +74,9 @@ class InverseDynamicsNetImpl : public torch::nn::Module {
                 "eval.inverse_dynamics.stages {}: {}x{} frames are too small for that many stride-2 stages (at least {} px)",
                 c.stages(), height, width, least);
     const int64_t w = c.width();
+    motion_ = c.keypoint_motion();
     // (in, out, stride) of each convolution; a stage that changes the channels reads the coordinates.
-    std::vector<std::array<int64_t, 3>> convs = {{9 + 2, w, 1}, {w, w, 1}};
+    std::vector<std::array<int64_t, 3>> convs = {{(motion_ ? 3 : 9) + 2, w, 1}, {w, w, 1}};
     int64_t ch = w;
     for (int s = 0; s < c.stages(); ++s) {
       convs.push_back({ch + 2, 2 * ch, 2});
@@ -71,7 +90,9 @@ class InverseDynamicsNetImpl : public torch::nn::Module {
       stride.push_back(convs[i][2]);
     }
     keypoints_ = c.keypoints();
-    const int64_t feat = (keypoints_ ? 4 : 2) * ch, h = c.hidden();
+    // keypoint_motion: mean and max of f1 and of f1 - f0, the points of frame 0, their
+    // displacements (2C each) and two numbers per pair of channels.
+    const int64_t feat = motion_ ? 8 * ch + ch * (ch - 1) : (keypoints_ ? 4 : 2) * ch, h = c.hidden();
     fc_w = {Param("fc0.weight", {h, feat}, feat, gen), Param("fc1.weight", {h, h}, h, gen),
             Param("head.weight", {actions, h}, h, gen)};
     fc_b = {Param("fc0.bias", {h}, feat, gen), Param("fc1.bias", {h}, h, gen), Param("head.bias", {actions}, h, gen)};
@@ -86,21 +107,24 @@ class InverseDynamicsNetImpl : public torch::nn::Module {
   }
 
   torch::Tensor forward(const torch::Tensor& x_t, const torch::Tensor& x_t1) {
-    auto x = torch::cat({x_t, x_t1, x_t1 - x_t}, 1);  // [B, 9, H, W]
-    for (size_t i = 0; i < conv_w.size(); ++i) {
-      if (i % 2 == 0) x = WithCoordinates(x);  // before every stage's first convolution
-      x = F::conv2d(x, conv_w[i], F::Conv2dFuncOptions().bias(conv_b[i]).stride(stride[i]).padding(1));
-      if (!norm_w.empty()) x = torch::group_norm(x, norm_groups[i], norm_w[i], norm_b[i]);
-      x = F::gelu(x);
+    std::vector<torch::Tensor> pooled;
+    if (motion_) {  // both frames through the same convolutions, as one batch
+      const int64_t B = x_t.size(0);
+      const auto f = Convolutions(torch::cat({x_t, x_t1}, 0));  // [2B, C, h, w]
+      const auto k = Keypoints(f);                              // [2B, C, 2]
+      const auto f0 = f.slice(0, 0, B), f1 = f.slice(0, B), k0 = k.slice(0, 0, B), k1 = k.slice(0, B);
+      const auto df = f1 - f0;
+      pooled = {f1.mean({2, 3}), f1.amax({2, 3}), df.mean({2, 3}), df.amax({2, 3}), k0.flatten(1),
+                (k1 - k0).flatten(1), SegmentMotion(k0, k1)};
+    } else {
+      const auto x = Convolutions(torch::cat({x_t, x_t1, x_t1 - x_t}, 1));  // from [B, 9, H, W]
+      pooled = {x.mean({2, 3}), x.amax({2, 3})};                           // [B, C] each
+      if (keypoints_) {  // every channel's x, then every channel's y
+        const auto k = Keypoints(x);
+        pooled.push_back(k.select(2, 0)), pooled.push_back(k.select(2, 1));
+      }
     }
-    std::vector<torch::Tensor> pooled = {x.mean({2, 3}), x.amax({2, 3})};  // [B, C] each
-    if (keypoints_) {  // each channel's expected position under the softmax over its map
-      const int64_t H = x.size(2), W = x.size(3);
-      const auto p = torch::softmax(x.flatten(2), 2).view_as(x);  // [B, C, H, W]
-      pooled.push_back((p.sum(2) * torch::linspace(-1, 1, W, x.options())).sum(-1));
-      pooled.push_back((p.sum(3) * torch::linspace(-1, 1, H, x.options())).sum(-1));
-    }
-    x = torch::cat(pooled, 1);  // [B, 2C] or [B, 4C]
+    auto x = torch::cat(pooled, 1);
     for (size_t i = 0; i + 1 < fc_w.size(); ++i) x = F::gelu(F::linear(x, fc_w[i], fc_b[i]));
     return F::linear(x, fc_w.back(), fc_b.back());  // [B, A]
   }
@@ -109,9 +133,26 @@ class InverseDynamicsNetImpl : public torch::nn::Module {
   std::vector<int64_t> stride;
   std::vector<torch::Tensor> norm_w, norm_b;  // group_norm: GroupNorm of each convolution's output
   std::vector<int64_t> norm_groups;
-  bool keypoints_ = false;
+  bool keypoints_ = false, motion_ = false;
 
  private:
+  torch::Tensor Convolutions(torch::Tensor x) const {
+    for (size_t i = 0; i < conv_w.size(); ++i) {
+      if (i % 2 == 0) x = WithCoordinates(x);  // before every stage's first convolution
+      x = F::conv2d(x, conv_w[i], F::Conv2dFuncOptions().bias(conv_b[i]).stride(stride[i]).padding(1));
+      if (!norm_w.empty()) x = torch::group_norm(x, norm_groups[i], norm_w[i], norm_b[i]);
+      x = F::gelu(x);
+    }
+    return x;
+  }
+  // Each channel's expected position (x, y in [-1, 1]) under the softmax over its map: [B, C, 2].
+  static torch::Tensor Keypoints(const torch::Tensor& x) {
+    const int64_t H = x.size(2), W = x.size(3);
+    const auto p = torch::softmax(x.flatten(2), 2).view_as(x);  // [B, C, H, W]
+    return torch::stack({(p.sum(2) * torch::linspace(-1, 1, W, x.options())).sum(-1),
+                         (p.sum(3) * torch::linspace(-1, 1, H, x.options())).sum(-1)},
+                        -1);
+  }
   static torch::Tensor WithCoordinates(const torch::Tensor& x) {
     const int64_t B = x.size(0), H = x.size(2), W = x.size(3);
     const auto o = x.options();

@@ -35,6 +35,12 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
                                       const ProgressFn& progress = {}, const torch::Tensor& groups = {},
                                       const FitResume& resume = {});
 
+/// For points k0 and k1 [B, C, 2] (channel c's point in two frames), every segment between two of
+/// them (i < j, row-major): the sine of the angle it turns through, then the log of its length's
+/// ratio, [B, C (C - 1)]. A rigid part turned by t and scaled by r gives sin t and log r for every
+/// segment on it, wherever it is and however it moved.
+torch::Tensor SegmentMotion(const torch::Tensor& k0, const torch::Tensor& k1);
+
 struct InverseDynamicsArgs {
   std::string data, held_out;  // training and held-out episode stores (with actions)
   std::string config_path;     // data.* (image size, stride, normalisation) and eval.inverse_dynamics

@@ -68,12 +68,15 @@ TEST(InverseDynamics, EveryNetworkReadsTheMotionAndTooSmallFramesAreRefused) {
   auto c = Small();
   struct Variant {
     int stages;
-    bool norm, keypoints;
+    bool norm, keypoints, motion;
   };
-  for (const Variant v : {Variant{3, false, false}, Variant{3, true, false}, Variant{2, true, true}}) {
+  for (const Variant v : {Variant{3, false, false, false}, Variant{3, true, false, false},
+                          Variant{2, true, true, false}, Variant{2, true, false, true}}) {
     c.set_stages(v.stages), c.set_group_norm(v.norm), c.set_keypoints(v.keypoints);  // 3 stages: a 2x2 map
+    c.set_keypoint_motion(v.motion);
     const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 7);
-    const std::string what = fmt::format("{} stages, group norm {}, keypoints {}", v.stages, v.norm, v.keypoints);
+    const std::string what = fmt::format("{} stages, group norm {}, keypoints {}, keypoint motion {}", v.stages,
+                                         v.norm, v.keypoints, v.motion);
     std::printf("%s: NMSE dx %.3f dy %.3f noise %.3f\n", what.c_str(), fit.nmse_per_dim[0], fit.nmse_per_dim[1],
                 fit.nmse_per_dim[2]);
     EXPECT_LT(fit.nmse_per_dim[0], 0.25) << what;
@@ -87,6 +90,30 @@ TEST(InverseDynamics, EveryNetworkReadsTheMotionAndTooSmallFramesAreRefused) {
   } catch (const std::exception& e) {
     EXPECT_NE(std::string(e.what()).find("eval.inverse_dynamics.stages 5"), std::string::npos) << e.what();
   }
+}
+
+// keypoint_motion's pair features on hand-computed points: three points turned by 0.3 rad,
+// scaled by 1.5 and moved give every segment sin 0.3 and log 1.5; one segment (1, 0) -> (0, 2)
+// gives sin 90 deg = 1 and log 2; a segment that does not move gives 0 and 0.
+TEST(InverseDynamics, SegmentMotionIsEachSegmentsTurnAndChangeOfLength) {
+  const double t = 0.3, r = 1.5;
+  const auto k0 = torch::tensor({0.0, 0.0, 0.5, 0.0, 0.0, 0.25}, torch::kDouble).view({1, 3, 2});
+  const auto turn = torch::tensor({std::cos(t), std::sin(t), -std::sin(t), std::cos(t)}, torch::kDouble).view({2, 2});
+  const auto k1 = torch::matmul(k0, turn) * r + torch::tensor({0.2, -0.1}, torch::kDouble);  // row vectors: p R^T
+  const auto m = SegmentMotion(k0, k1);
+  ASSERT_EQ(m.sizes(), (std::vector<int64_t>{1, 6}));
+  for (int p = 0; p < 3; ++p) {  // the eps (1e-3) moves these by less than 1e-5
+    EXPECT_NEAR(m[0][p].item<double>(), std::sin(t), 1e-5) << "segment " << p;
+    EXPECT_NEAR(m[0][3 + p].item<double>(), std::log(r), 1e-4) << "segment " << p;
+  }
+  const auto a0 = torch::tensor({0.0, 0.0, 1.0, 0.0}, torch::kDouble).view({1, 2, 2});
+  const auto a1 = torch::tensor({0.3, 0.3, 0.3, 2.3}, torch::kDouble).view({1, 2, 2});
+  const auto q = SegmentMotion(a0, a1);
+  EXPECT_NEAR(q[0][0].item<double>(), 1.0, 1e-6);
+  EXPECT_NEAR(q[0][1].item<double>(), std::log(2.0), 1e-6);
+  const auto still = SegmentMotion(a0, a0 + 0.1);
+  EXPECT_NEAR(still[0][0].item<double>(), 0.0, 1e-12);
+  EXPECT_NEAR(still[0][1].item<double>(), 0.0, 1e-12);
 }
 
 // Validation by whole episodes (what `gdlam inverse-dynamics` passes): the fit still reads the
