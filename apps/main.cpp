@@ -8,9 +8,11 @@
 
 #include "apps/commands.h"  // AddSynth, AddIngest, AddInspect, AddTokenize, AddModelInfo, AddPrecompute, AddTrain, AddEval, AddEncode, AddDiagnose, AddInverseDynamics, AddStudyTables, AddBench
 #include "common/error.h"   // UserError
+#include "common/host_allocator.h"  // TuneHostAllocator
 #include "common/log.h"     // InitLogging
 
 int main(int argc, char** argv) {
+  gdlam::TuneHostAllocator();  // before any tensor is allocated
   CLI::App app{"gdlam: train, evaluate and export GDLAM latent action models"};
   app.require_subcommand(1);
   app.fallthrough();  // --log-level also after the subcommand
