@@ -1,6 +1,7 @@
 gdlam_test(test_config SOURCES test_config.cpp DEPS gdlam_config)
 target_compile_definitions(test_config PRIVATE GDLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gdlam_test(test_npy SOURCES test_npy.cpp DEPS gdlam_common)
+gdlam_test(test_host_allocator SOURCES test_host_allocator.cpp DEPS gdlam_common)
 gdlam_test(test_episode_store SOURCES test_episode_store.cpp DEPS gdlam_data)
 gdlam_test(test_synth_world SOURCES test_synth_world.cpp DEPS gdlam_data gdlam_config)
 gdlam_test(test_sharding SOURCES test_sharding.cpp DEPS gdlam_sharding)
