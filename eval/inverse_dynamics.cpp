@@ -32,7 +32,7 @@ torch::Tensor SegmentMotion(const torch::Tensor& k0, const torch::Tensor& k1) {
   const auto ij = torch::triu_indices(C, C, 1, torch::TensorOptions().dtype(torch::kLong));  // [2, P], i < j
   const auto i = ij[0], j = ij[1];
   const auto s0 = k0.index_select(1, j) - k0.index_select(1, i), s1 = k1.index_select(1, j) - k1.index_select(1, i);
-  // Lengths kept off 0 by eps (a twentieth of a pixel at 64 px): bounded values and a finite
+  // Lengths kept off 0 by eps (a thirtieth of a pixel at 64 px): bounded values and a finite
   // gradient where two points meet.
   constexpr double kEps = 1e-3;
   const auto len0 = (s0.square().sum(-1) + kEps * kEps).sqrt(), len1 = (s1.square().sum(-1) + kEps * kEps).sqrt();
