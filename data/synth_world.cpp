@@ -214,14 +214,15 @@ Scene MakeScene(const pb::SynthConfig& cfg, int size, SynthSplit split, Streams*
   return sc;
 }
 
-World StartWorld(const Layout& l, Streams* r) {
+World StartWorld(const Layout& l, double yaw_limit, Streams* r) {
   World w;
   w.x = r->ee.Uniform(l.ee_init.x_lo, l.ee_init.x_hi);
   w.y = r->ee.Uniform(l.ee_init.y_lo, l.ee_init.y_hi);
   w.z = r->ee.Uniform(0.2, 0.8);
   w.roll = r->rot.Uniform(-0.4, 0.4);
   w.pitch = r->rot.Uniform(-0.4, 0.4);
-  w.yaw = r->rot.Uniform(-kPi, kPi);
+  // One draw either way: every other cause's stream stays as it was.
+  w.yaw = yaw_limit > 0 ? r->rot.Uniform(-yaw_limit / 2, yaw_limit / 2) : r->rot.Uniform(-kPi, kPi);
   w.gripper_cmd = r->grip.Uniform() < 0.5 ? 1 : 0;
   w.opening = w.gripper_cmd;
   w.ox = r->obj.Uniform(l.object_init.x_lo, l.object_init.x_hi);
@@ -394,7 +395,7 @@ Episode GenerateSynthEpisode(const pb::SynthConfig& cfg, int size, SynthSplit sp
   Ou vpx(tau * 2, cfg.pan_speed()), vpy(tau * 2, cfg.pan_speed());
   Ou vdx(tau / 2, cfg.distractor_speed()), vdy(tau / 2, cfg.distractor_speed());
   Ou vl(tau * 4, cfg.drift_speed()), vh(tau * 4, cfg.drift_speed());
-  World w = StartWorld(lay, &r);
+  World w = StartWorld(lay, cfg.yaw_limit(), &r);
 
   Episode out;
   const int64_t T = cfg.episode_length();
@@ -430,8 +431,8 @@ Episode GenerateSynthEpisode(const pb::SynthConfig& cfg, int size, SynthSplit sp
     vr.Step(r.rot), vp.Step(r.rot), vyaw.Step(r.rot);
     const double droll = Bounded(&w.roll, &vr, -0.8, 0.8);
     const double dpitch = Bounded(&w.pitch, &vp, -0.8, 0.8);
-    const double dyaw = vyaw.v;
-    w.yaw += dyaw;
+    const double dyaw = cfg.yaw_limit() > 0 ? Bounded(&w.yaw, &vyaw, -cfg.yaw_limit(), cfg.yaw_limit()) : vyaw.v;
+    if (cfg.yaw_limit() <= 0) w.yaw += dyaw;
     if (r.grip.Uniform() < cfg.gripper_toggle_p()) w.gripper_cmd = 1 - w.gripper_cmd;
     const double grip = w.gripper_cmd;
     w.opening += 0.5 * (w.gripper_cmd - w.opening);
@@ -473,7 +474,7 @@ SynthFrame RenderSynthPose(const pb::SynthConfig& cfg, int size, SynthSplit spli
   GDLAM_ASSERT(size >= 8, "image size {}", size);
   Streams r = MakeStreams(cfg, split, index);
   const Scene sc = MakeScene(cfg, size, split, &r);
-  World w = StartWorld(sc.lay, &r);
+  World w = StartWorld(sc.lay, cfg.yaw_limit(), &r);
   w.x = pose.x, w.y = pose.y, w.z = pose.z;
   w.roll = pose.roll, w.pitch = pose.pitch, w.yaw = pose.yaw;
   w.opening = pose.opening;

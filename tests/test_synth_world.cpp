@@ -267,5 +267,40 @@ TEST(SynthWorld, FixedRegionsKeepEachCauseInItsRegion) {
     }
 }
 
+// synth.yaw_limit: the turn stays within the limit (it starts within half of it), the other
+// causes draw from their streams as before, and only yaw's steps differ (from its first reflection on).
+TEST(SynthWorld, YawLimitKeepsTheTurnInItsRange) {
+  for (const int version : {1, 2}) {
+    pb::SynthConfig limited = Synth(5, 400, version);
+    limited.set_yaw_limit(0.8);
+    const auto free = GenerateSynthEpisode(Synth(5, 400, version), 64, SynthSplit::kId, 1);
+    const auto ep = GenerateSynthEpisode(limited, 64, SynthSplit::kId, 1);
+    const size_t K = ep.factor_names.size();
+    // The turn relative to the start: within [-0.8 - yaw0, 0.8 - yaw0] with |yaw0| <= 0.4.
+    double turn = 0, lo = 0, hi = 0, free_turn = 0, free_lo = 0, free_hi = 0;
+    int reflected = 0;
+    for (int64_t t = 0; t < ep.num_frames; ++t) {
+      for (int a = 0; a < kSynthActionDim; ++a)
+        if (a != 5) ASSERT_EQ(ep.actions[size_t(t) * kSynthActionDim + a], free.actions[size_t(t) * kSynthActionDim + a]);
+      for (size_t k = 0; k < K; ++k)
+        if (k != 5) ASSERT_EQ(ep.factors[size_t(t) * K + k], free.factors[size_t(t) * K + k]);
+      const float dyaw = ep.actions[size_t(t) * kSynthActionDim + 5];
+      const float free_dyaw = free.actions[size_t(t) * kSynthActionDim + 5];
+      ASSERT_EQ(ep.factors[size_t(t) * K + 5], dyaw);
+      reflected += dyaw != free_dyaw;
+      turn += dyaw, lo = std::min(lo, turn), hi = std::max(hi, turn);
+      free_turn += free_dyaw, free_lo = std::min(free_lo, free_turn), free_hi = std::max(free_hi, free_turn);
+    }
+    std::printf("version %d: turn range %.3f rad limited, %.3f free; %d of 400 steps differ\n", version, hi - lo,
+                free_hi - free_lo, reflected);
+    EXPECT_LE(hi, 0.8 + 0.4 + 1e-5);
+    EXPECT_GE(lo, -0.8 - 0.4 - 1e-5);
+    EXPECT_LE(hi - lo, 1.6 + 1e-5);
+    EXPECT_GT(free_hi - free_lo, 1.6) << "the free turn never left the range: the test shows nothing";
+    EXPECT_GT(reflected, 0);
+    EXPECT_NE(ep.frames, free.frames);
+  }
+}
+
 }  // namespace
 }  // namespace gdlam::data
