@@ -431,8 +431,8 @@ Episode GenerateSynthEpisode(const pb::SynthConfig& cfg, int size, SynthSplit sp
     vr.Step(r.rot), vp.Step(r.rot), vyaw.Step(r.rot);
     const double droll = Bounded(&w.roll, &vr, -0.8, 0.8);
     const double dpitch = Bounded(&w.pitch, &vp, -0.8, 0.8);
-    const double dyaw = cfg.yaw_limit() > 0 ? Bounded(&w.yaw, &vyaw, -cfg.yaw_limit(), cfg.yaw_limit()) : vyaw.v;
-    if (cfg.yaw_limit() <= 0) w.yaw += dyaw;
+    const double yaw_wall = cfg.yaw_limit() > 0 ? cfg.yaw_limit() : HUGE_VAL;  // 0: no wall, the whole circle
+    const double dyaw = Bounded(&w.yaw, &vyaw, -yaw_wall, yaw_wall);
     if (r.grip.Uniform() < cfg.gripper_toggle_p()) w.gripper_cmd = 1 - w.gripper_cmd;
     const double grip = w.gripper_cmd;
     w.opening += 0.5 * (w.gripper_cmd - w.opening);
