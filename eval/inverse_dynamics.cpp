@@ -249,9 +249,21 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
   InverseDynamicsNet net(c, x_t.size(2), x_t.size(3), A, gen);
   TrainOptions o;
   o.what = "inverse dynamics", o.steps = c.steps(), o.batch_size = c.batch_size(), o.eval_every = c.eval_every();
-  o.patience = c.patience(), o.lr = c.lr(), o.cosine_lr = c.cosine_lr(), o.progress = progress, o.resume = resume;
+  o.patience = c.patience(), o.lr = c.lr(), o.cosine_lr = c.cosine_lr(), o.resume = resume;
   const auto val_xt = x_t.index_select(0, val_idx), val_xt1 = x_t1.index_select(0, val_idx);
   const auto val_y = target.index_select(0, val_idx);
+  // Training pairs scored as the validation pairs are: the first of the training rows (a seeded
+  // shuffle of the store's pairs), as many as validate. Read only; the fit's numbers do not change.
+  const auto seen_idx = train_idx.narrow(0, 0, std::min(n_train, val_idx.numel()));
+  const auto seen_xt = x_t.index_select(0, seen_idx), seen_xt1 = x_t1.index_select(0, seen_idx);
+  const auto seen_y = target.index_select(0, seen_idx);
+  double seen_mse = std::nan("");
+  o.progress = [&](int step, double val) {
+    if (step % o.eval_every == 0 || step == o.steps)  // a validation step (TrainWithEarlyStopping)
+      spdlog::info("inverse dynamics: step {}: training MSE {:.4f} ({} pairs), validation MSE {:.4f} ({} pairs)", step,
+                   seen_mse, seen_idx.numel(), -val, val_idx.numel());
+    if (progress) progress(step, val);
+  };
   InverseDynamicsFit fit;
   fit.stats = TrainWithEarlyStopping(
       net->parameters(), n_train, o, gen,
@@ -261,19 +273,30 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
             .pow(2)
             .mean();
       },
-      [&] { return -(PredictAll(net, val_xt, val_xt1) - val_y).pow(2).mean().item<double>(); });
+      [&] {
+        seen_mse = (PredictAll(net, seen_xt, seen_xt1) - seen_y).pow(2).mean().item<double>();
+        return -(PredictAll(net, val_xt, val_xt1) - val_y).pow(2).mean().item<double>();
+      });
   if (fit.stats.stopped) return fit;
 
-  const auto pred = PredictAll(net, test_x_t, test_x_t1) * scale + mean;  // the action's own units
-  const auto err = (pred - test_a).to(torch::kDouble).pow(2).mean(0);      // [A]
-  const auto var = test_a.to(torch::kDouble).var(0, /*unbiased=*/false);   // [A]
-  GDLAM_CHECK(var.sum().item<double>() > 0, "inverse dynamics: the {} test actions are all equal; NMSE is undefined",
-              test_a.size(0));
-  for (int64_t k = 0; k < A; ++k) {
-    const double v = var[k].item<double>();
-    fit.nmse_per_dim.push_back(v > 0 ? err[k].item<double>() / v : 0.0);  // a constant dimension: 0, as the probe's
-  }
-  fit.nmse = err.sum().item<double>() / var.sum().item<double>();
+  GDLAM_CHECK(test_a.to(torch::kDouble).var(0, /*unbiased=*/false).sum().item<double>() > 0,
+              "inverse dynamics: the {} test actions are all equal; NMSE is undefined", test_a.size(0));
+  // Error over each dimension's variance in the action's own units; a constant dimension: 0, as the probe's.
+  auto score = [&](const torch::Tensor& xt, const torch::Tensor& xt1, const torch::Tensor& truth,
+                   std::vector<double>* per_dim, double* total) {
+    const auto pred = PredictAll(net, xt, xt1) * scale + mean;
+    const auto err = (pred - truth).to(torch::kDouble).pow(2).mean(0);     // [A]
+    const auto var = truth.to(torch::kDouble).var(0, /*unbiased=*/false);  // [A]
+    for (int64_t k = 0; k < A; ++k) {
+      const double v = var[k].item<double>();
+      per_dim->push_back(v > 0 ? err[k].item<double>() / v : 0.0);
+    }
+    const double all = var.sum().item<double>();
+    *total = all > 0 ? err.sum().item<double>() / all : 0.0;
+  };
+  score(test_x_t, test_x_t1, test_a, &fit.nmse_per_dim, &fit.nmse);
+  score(seen_xt, seen_xt1, a.index_select(0, seen_idx), &fit.train_nmse_per_dim, &fit.train_nmse);
+  fit.train_scored = seen_idx.numel();
   return fit;
 }
 
@@ -339,6 +362,8 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   j["stride"] = stride, j["image_size"] = cfg.data().image_size();
   j["train_pairs"] = train.x_t.size(0), j["test_pairs"] = test.x_t.size(0);
   j["dims"] = dims, j["nmse_per_dim"] = fit.nmse_per_dim, j["nmse"] = fit.nmse;
+  j["train_nmse_per_dim"] = fit.train_nmse_per_dim, j["train_nmse"] = fit.train_nmse;
+  j["train_scored_pairs"] = fit.train_scored;
   for (int k = 0; k < A; ++k) j["nmse_by_dim"][dims[size_t(k)]] = fit.nmse_per_dim[size_t(k)];
   // The study's information tables read it in the linear probe's column (eval/study_tables.cpp).
   j["information"]["probe_nmse_id"] = fit.nmse;
@@ -350,6 +375,9 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
               args.held_out.c_str(), fit.stats.steps, fit.stats.best_step, seconds);
   std::printf("  test NMSE %.3f; per dimension:", fit.nmse);
   for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), fit.nmse_per_dim[size_t(k)]);
+  std::printf("\n  training pairs' NMSE %.3f (%lld pairs); per dimension:", fit.train_nmse,
+              (long long)fit.train_scored);
+  for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), fit.train_nmse_per_dim[size_t(k)]);
   std::printf("\n");
   if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
   if (!args.state.empty()) std::filesystem::remove(args.state);  // done: nothing left to resume

@@ -58,6 +58,15 @@ TEST(InverseDynamics, ReadsTheVisibleMotionAndNotTheHiddenNoise) {
   double num = 0, den = 0;
   for (int k = 0; k < 3; ++k) num += fit.nmse_per_dim[size_t(k)] * var[k].item<double>(), den += var[k].item<double>();
   EXPECT_NEAR(fit.nmse, num / den, 1e-12);
+  // Training pairs, as many as validate (a tenth of 600), scored the same way: the motion is read
+  // there too.
+  EXPECT_EQ(fit.train_scored, 60);
+  ASSERT_EQ(fit.train_nmse_per_dim.size(), 3u);
+  std::printf("training pairs: NMSE dx %.3f dy %.3f noise %.3f (all %.3f)\n", fit.train_nmse_per_dim[0],
+              fit.train_nmse_per_dim[1], fit.train_nmse_per_dim[2], fit.train_nmse);
+  EXPECT_LT(fit.train_nmse_per_dim[0], 0.25);
+  EXPECT_LT(fit.train_nmse_per_dim[1], 0.25);
+  EXPECT_GT(fit.train_nmse, 0.0);
 }
 
 // Deeper networks (more stride-2 stages), with GroupNorm and with keypoints, read the same
