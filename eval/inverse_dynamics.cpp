@@ -40,6 +40,40 @@ torch::Tensor SegmentMotion(const torch::Tensor& k0, const torch::Tensor& k1) {
   return torch::cat({cross / (len0 * len1), (len1 / len0).log()}, 1);  // [B, 2P]
 }
 
+Frames::Frames(torch::Tensor floats) : data_(std::move(floats)) {
+  GDLAM_CHECK(data_.scalar_type() == torch::kFloat, "inverse dynamics: frames are floats or coded pixels");
+}
+
+Frames Frames::Coded(torch::Tensor codes, torch::Tensor table) {
+  GDLAM_CHECK(codes.scalar_type() == torch::kByte && codes.dim() == 4 && codes.size(1) == 3 &&
+                  table.sizes() == torch::IntArrayRef({3, 256}),
+              "inverse dynamics: coded frames are uint8 [n, 3, H, W] with a [3, 256] table");
+  Frames f;
+  f.data_ = std::move(codes), f.table_ = table.contiguous();
+  return f;
+}
+
+torch::Tensor Frames::Decode(const torch::Tensor& codes) const {
+  const auto channel = torch::arange(3, torch::kLong).mul(256).view({1, 3, 1, 1});
+  return table_.take(codes.to(torch::kLong) + channel);  // [k, 3, H, W]: table_[c][code]
+}
+
+torch::Tensor Frames::Rows(const torch::Tensor& idx) const {
+  const auto rows = data_.index_select(0, idx);
+  return coded() ? Decode(rows) : rows;
+}
+
+torch::Tensor Frames::Slice(int64_t start, int64_t n) const {
+  const auto rows = data_.narrow(0, start, n);
+  return coded() ? Decode(rows) : rows;
+}
+
+Frames Frames::Select(const torch::Tensor& idx) const {
+  Frames f;
+  f.data_ = data_.index_select(0, idx), f.table_ = table_;
+  return f;
+}
+
 namespace {
 
 namespace F = torch::nn::functional;
@@ -169,23 +203,57 @@ class InverseDynamicsNetImpl : public torch::nn::Module {
 };
 TORCH_MODULE(InverseDynamicsNet);
 
-torch::Tensor PredictAll(InverseDynamicsNet& net, const torch::Tensor& x_t, const torch::Tensor& x_t1) {
+torch::Tensor PredictAll(InverseDynamicsNet& net, const Frames& x_t, const Frames& x_t1) {
   torch::NoGradGuard no_grad;
   std::vector<torch::Tensor> parts;
   for (int64_t s = 0; s < x_t.size(0); s += 256) {
     const int64_t n = std::min<int64_t>(256, x_t.size(0) - s);
-    parts.push_back(net->forward(x_t.narrow(0, s, n), x_t1.narrow(0, s, n)));
+    parts.push_back(net->forward(x_t.Slice(s, n), x_t1.Slice(s, n)));
   }
   return torch::cat(parts);
 }
 
-// The pairs `ids` of a store as tensors, read in chunks.
+// Channel c's value of each 8-bit pixel p, [3, 256]: NormalizeFrame itself on a ramp of pixels,
+// so the table holds the loader's floats bit for bit.
+torch::Tensor PixelTable(pb::DataConfig::Normalize normalize) {
+  std::vector<uint8_t> ramp(256 * 3);
+  for (int p = 0; p < 256; ++p)
+    for (int c = 0; c < 3; ++c) ramp[size_t(p) * 3 + size_t(c)] = uint8_t(p);
+  auto table = torch::empty({3, 256});
+  data::NormalizeFrame(ramp.data(), 1, 256, normalize, table.data_ptr<float>());
+  return table;
+}
+
+// The pixels x [B, 3, H, W] came from, or an undefined tensor if some value of x is not its
+// pixel's in `table` (then the frames are kept as floats).
+torch::Tensor Encode(const torch::Tensor& x, const torch::Tensor& table) {
+  const auto lo = table.select(1, 0).view({1, 3, 1, 1}), hi = table.select(1, 255).view({1, 3, 1, 1});
+  const auto codes = ((x - lo) / (hi - lo) * 255).round().clamp(0, 255).to(torch::kByte);
+  if (!torch::equal(Frames::Coded(codes, table).Slice(0, x.size(0)), x)) return {};
+  return codes;
+}
+
+// The pairs `ids` of a store as tensors, read in chunks; the frames coded as their pixels.
 struct Pairs {
-  torch::Tensor x_t, x_t1, a, episode;  // episode: [n] long, the store's episode of each pair
+  Frames x_t, x_t1;
+  torch::Tensor a, episode;  // episode: [n] long, the store's episode of each pair
 };
 Pairs ReadPairs(const data::EpisodeStore& store, const data::PairIndex& index, const pb::DataConfig& data,
                 const std::vector<uint64_t>& ids, const std::string& what) {
+  const auto table = PixelTable(data.normalize());
   std::vector<torch::Tensor> xt, xt1, a;
+  bool coded = true;
+  auto keep = [&](const torch::Tensor& x, std::vector<torch::Tensor>* to) {
+    if (coded) {
+      auto codes = Encode(x, table);
+      if (codes.defined()) return to->push_back(std::move(codes));
+      coded = false;  // some value is not a pixel's: every chunk as floats from here on
+      spdlog::warn("inverse dynamics: {} are not 8-bit pixels in the loader's normalisation; kept as floats", what);
+      for (auto* v : {&xt, &xt1})
+        for (auto& t : *v) t = Frames::Coded(t, table).Slice(0, t.size(0));
+    }
+    to->push_back(x.clone());
+  };
   std::vector<int64_t> episode;
   for (const uint64_t id : ids) episode.push_back(index.At(id).episode);
   data::Batch b;
@@ -194,12 +262,17 @@ Pairs ReadPairs(const data::EpisodeStore& store, const data::PairIndex& index, c
     std::vector<uint64_t> part(ids.begin() + long(s), ids.begin() + long(std::min(ids.size(), s + 256)));
     data::FillPairs(store, index, data, part, &b);
     const int64_t B = b.size;
-    xt.push_back(torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat).clone());
-    xt1.push_back(torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat).clone());
+    keep(torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat), &xt);
+    keep(torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat), &xt1);
     a.push_back(torch::from_blob(b.net_action.data(), {B, int64_t(b.net_action.size()) / B}, torch::kFloat).clone());
     progress.Update(double(s + part.size()));
   }
-  return {torch::cat(xt), torch::cat(xt1), torch::cat(a), torch::tensor(episode, torch::kLong)};
+  auto frames = [&](std::vector<torch::Tensor>& v) {
+    auto all = torch::cat(v);
+    v.clear();
+    return coded ? Frames::Coded(all, table) : Frames(all);
+  };
+  return {frames(xt), frames(xt1), torch::cat(a), torch::tensor(episode, torch::kLong)};
 }
 
 // The first `count` pairs of a seeded shuffle of every pair of the store.
@@ -214,8 +287,8 @@ std::vector<uint64_t> ShuffledPairs(uint64_t n, int count, uint64_t seed) {
 
 }  // namespace
 
-InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
-                                      const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
+InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, const torch::Tensor& a,
+                                      const Frames& test_x_t, const Frames& test_x_t1,
                                       const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
                                       const ProgressFn& progress, const torch::Tensor& groups,
                                       const FitResume& resume) {
@@ -250,12 +323,12 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
   TrainOptions o;
   o.what = "inverse dynamics", o.steps = c.steps(), o.batch_size = c.batch_size(), o.eval_every = c.eval_every();
   o.patience = c.patience(), o.lr = c.lr(), o.cosine_lr = c.cosine_lr(), o.resume = resume;
-  const auto val_xt = x_t.index_select(0, val_idx), val_xt1 = x_t1.index_select(0, val_idx);
+  const auto val_xt = x_t.Select(val_idx), val_xt1 = x_t1.Select(val_idx);
   const auto val_y = target.index_select(0, val_idx);
   // Training pairs scored as the validation pairs are: the first of the training rows (a seeded
   // shuffle of the store's pairs), as many as validate. Read only; the fit's numbers do not change.
   const auto seen_idx = train_idx.narrow(0, 0, std::min(n_train, val_idx.numel()));
-  const auto seen_xt = x_t.index_select(0, seen_idx), seen_xt1 = x_t1.index_select(0, seen_idx);
+  const auto seen_xt = x_t.Select(seen_idx), seen_xt1 = x_t1.Select(seen_idx);
   const auto seen_y = target.index_select(0, seen_idx);
   double seen_mse = std::nan("");
   o.progress = [&](int step, double val) {
@@ -269,7 +342,7 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
       net->parameters(), n_train, o, gen,
       [&](const torch::Tensor& idx) {
         const auto rows = train_idx.index_select(0, idx);
-        return (net->forward(x_t.index_select(0, rows), x_t1.index_select(0, rows)) - target.index_select(0, rows))
+        return (net->forward(x_t.Rows(rows), x_t1.Rows(rows)) - target.index_select(0, rows))
             .pow(2)
             .mean();
       },
@@ -282,7 +355,7 @@ InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Ten
   GDLAM_CHECK(test_a.to(torch::kDouble).var(0, /*unbiased=*/false).sum().item<double>() > 0,
               "inverse dynamics: the {} test actions are all equal; NMSE is undefined", test_a.size(0));
   // Error over each dimension's variance in the action's own units; a constant dimension: 0, as the probe's.
-  auto score = [&](const torch::Tensor& xt, const torch::Tensor& xt1, const torch::Tensor& truth,
+  auto score = [&](const Frames& xt, const Frames& xt1, const torch::Tensor& truth,
                    std::vector<double>* per_dim, double* total) {
     const auto pred = PredictAll(net, xt, xt1) * scale + mean;
     const auto err = (pred - truth).to(torch::kDouble).pow(2).mean(0);     // [A]
@@ -327,10 +400,15 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   // the same pairs (their bytes' CRC: a store made again under the same path is another fit) and
   // the same thread count (another one changes the last bits of the sums).
   uint32_t crc = 0;
-  for (const auto* t : {&train.x_t, &train.x_t1, &train.a, &train.episode, &test.x_t, &test.x_t1, &test.a}) {
-    const auto bytes = t->contiguous();
+  auto add = [&crc](const torch::Tensor& t) {
+    const auto bytes = t.contiguous();
     crc = Crc32c(bytes.data_ptr(), size_t(bytes.numel()) * bytes.element_size(), crc);
-  }
+  };
+  auto add_frames = [&add](const Frames& f) {  // the floats, as stored before frames were coded
+    for (int64_t s = 0; s < f.size(0); s += 256) add(f.Slice(s, std::min<int64_t>(256, f.size(0) - s)));
+  };
+  add_frames(train.x_t), add_frames(train.x_t1), add(train.a), add(train.episode);
+  add_frames(test.x_t), add_frames(test.x_t1), add(test.a);
   const FitResume resume{args.state,
                          fmt::format("{}\ndata: {}\nheld-out: {}\npairs crc32c: {:08x}\nthreads: {}", config::ToText(cfg),
                                      args.data, args.held_out, crc, threads),

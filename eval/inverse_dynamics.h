@@ -28,14 +28,34 @@ struct InverseDynamicsFit {
   TrainStats stats;                  // early stopping on a tenth of the training pairs (or episodes)
 };
 
+/// Frames [n, 3, H, W] in the loader's normalisation: floats as given, or (Coded) each value as
+/// its 8-bit pixel, an index into its channel's 256 floats: a quarter of the memory, and the same
+/// floats back, so a fit computes the same numbers either way.
+class Frames {
+ public:
+  Frames(torch::Tensor floats);  // NOLINT(google-explicit-constructor): a float tensor is kept as it is
+  /// codes: uint8 [n, 3, H, W]; table: float [3, 256], channel c's value of pixel p at [c][p].
+  static Frames Coded(torch::Tensor codes, torch::Tensor table);
+  int64_t size(int64_t dim) const { return data_.size(dim); }
+  torch::Tensor Rows(const torch::Tensor& idx) const;     // float [idx.numel(), 3, H, W]
+  torch::Tensor Slice(int64_t start, int64_t n) const;    // float, rows start .. start + n - 1
+  Frames Select(const torch::Tensor& idx) const;          // those rows, kept as they are stored
+  bool coded() const { return table_.defined(); }
+
+ private:
+  Frames() = default;
+  torch::Tensor Decode(const torch::Tensor& codes) const;
+  torch::Tensor data_, table_;  // data_: floats, or codes with table_
+};
+
 /// Trains on (x_t, x_t1) [n, 3, H, W] (the loader's normalisation) with actions a [n, A], and
 /// scores the test pairs. `groups` [n] (optional): each pair's episode; validation then holds
 /// out a tenth of the episodes, whole, instead of a tenth of the pairs. Weights, the validation
 /// slice and the minibatch order come from `seed`; the global torch generator is not used.
 /// `resume` (optional): the training loop's state file; a fit stopped at resume.stop_at_step
 /// returns stats.stopped and no NMSE.
-InverseDynamicsFit FitInverseDynamics(const torch::Tensor& x_t, const torch::Tensor& x_t1, const torch::Tensor& a,
-                                      const torch::Tensor& test_x_t, const torch::Tensor& test_x_t1,
+InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, const torch::Tensor& a,
+                                      const Frames& test_x_t, const Frames& test_x_t1,
                                       const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
                                       const ProgressFn& progress = {}, const torch::Tensor& groups = {},
                                       const FitResume& resume = {});

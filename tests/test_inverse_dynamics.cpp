@@ -159,6 +159,34 @@ TEST(InverseDynamics, TheSeedFixesTheFit) {
   EXPECT_NE(a.nmse_per_dim, other.nmse_per_dim);
 }
 
+// Frames kept as 8-bit codes into a table give back the table's floats, by row and by slice,
+// and a fit on them computes what the same fit on the floats does, bit for bit.
+TEST(InverseDynamics, CodedFramesAreTheirFloats) {
+  auto table = torch::zeros({3, 256});
+  table[0][1] = 1.0, table[1][1] = 1.0, table[2][1] = 1.0;  // pixel 1 is 1.0 in every channel
+  table[1][7] = -0.25;
+  auto codes = torch::zeros({2, 3, 2, 2}, torch::kByte);
+  codes[0][1][0][1] = 7, codes[1][2][1][0] = 1;
+  const auto f = Frames::Coded(codes, table);
+  ASSERT_TRUE(f.coded());
+  auto want = torch::zeros({2, 3, 2, 2});
+  want[0][1][0][1] = -0.25, want[1][2][1][0] = 1.0;
+  EXPECT_TRUE(torch::equal(f.Slice(0, 2), want));
+  EXPECT_TRUE(torch::equal(f.Rows(torch::tensor({1, 0}, torch::kLong)), want.index({torch::tensor({1, 0})})));
+  EXPECT_TRUE(torch::equal(f.Select(torch::tensor({1}, torch::kLong)).Slice(0, 1), want.narrow(0, 1, 1)));
+
+  torch::set_num_threads(1);
+  const Toy train = MakeToy(100, 3), test = MakeToy(40, 4);  // frames of 0 and 1: pixels 0 and 1
+  auto c = Small();
+  c.set_steps(60);
+  auto coded = [&](const torch::Tensor& x) { return Frames::Coded(x.to(torch::kByte), table); };
+  const auto plain = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11);
+  const auto small = FitInverseDynamics(coded(train.x_t), coded(train.x_t1), train.a, coded(test.x_t),
+                                        coded(test.x_t1), test.a, c, 11);
+  EXPECT_EQ(plain.nmse_per_dim, small.nmse_per_dim);
+  EXPECT_EQ(plain.train_nmse_per_dim, small.train_nmse_per_dim);
+}
+
 // The ceiling trains for hours: a fit stopped part way (at a validation or between two) and run
 // again with its state file ends with the uninterrupted fit's numbers, bit for bit, also where
 // early stopping ends it (stopped one validation without improvement before the end: the
