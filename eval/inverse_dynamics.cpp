@@ -326,8 +326,9 @@ InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, con
   const auto val_xt = x_t.Select(val_idx), val_xt1 = x_t1.Select(val_idx);
   const auto val_y = target.index_select(0, val_idx);
   // Training pairs scored as the validation pairs are: the first of the training rows (a seeded
-  // shuffle of the store's pairs), as many as validate. Read only; the fit's numbers do not change.
-  const auto seen_idx = train_idx.narrow(0, 0, std::min(n_train, val_idx.numel()));
+  // shuffle of the store's pairs), as many as validate, at most 4,096 (enough for a mean, and a
+  // validation's cost at most doubled). Read only; the fit's numbers do not change.
+  const auto seen_idx = train_idx.narrow(0, 0, std::min({n_train, val_idx.numel(), int64_t(4096)}));
   const auto seen_xt = x_t.Select(seen_idx), seen_xt1 = x_t1.Select(seen_idx);
   const auto seen_y = target.index_select(0, seen_idx);
   double seen_mse = std::nan("");

@@ -20,7 +20,7 @@ namespace gdlam::eval {
 struct InverseDynamicsFit {
   std::vector<double> nmse_per_dim;  // [A] test MSE of dimension k over the test split's variance of k
   double nmse = 0;                   // total squared error over total variance (the linear probe's NMSE)
-  // The same two on training pairs (as many as validate, at most): beside the test's, whether the
+  // The same two on training pairs (as many as validate, 4,096 at most): beside the test's, whether the
   // fit is short of data (train far below test) or of learning (the two alike).
   std::vector<double> train_nmse_per_dim;
   double train_nmse = 0;
