@@ -452,12 +452,13 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   std::printf("inverse dynamics (supervised ceiling): %lld training pairs of %s, %lld test pairs of %s, %d steps "
               "(best %d), %.1f s\n", (long long)train.x_t.size(0), args.data.c_str(), (long long)test.x_t.size(0),
               args.held_out.c_str(), fit.stats.steps, fit.stats.best_step, seconds);
-  std::printf("  test NMSE %.3f; per dimension:", fit.nmse);
-  for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), fit.nmse_per_dim[size_t(k)]);
-  std::printf("\n  training pairs' NMSE %.3f (%lld pairs); per dimension:", fit.train_nmse,
-              (long long)fit.train_scored);
-  for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), fit.train_nmse_per_dim[size_t(k)]);
-  std::printf("\n");
+  auto print = [&](const std::string& what, double total, const std::vector<double>& per_dim) {
+    std::printf("  %s NMSE %.3f; per dimension:", what.c_str(), total);
+    for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), per_dim[size_t(k)]);
+    std::printf("\n");
+  };
+  print("test", fit.nmse, fit.nmse_per_dim);
+  print(fmt::format("training pairs' ({})", fit.train_scored), fit.train_nmse, fit.train_nmse_per_dim);
   if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
   if (!args.state.empty()) std::filesystem::remove(args.state);  // done: nothing left to resume
   return 0;
