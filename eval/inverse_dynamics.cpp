@@ -74,6 +74,54 @@ Frames Frames::Select(const torch::Tensor& idx) const {
   return f;
 }
 
+// NormalizeFrame itself on a ramp of pixels, so the table holds the loader's floats bit for bit.
+torch::Tensor PixelTable(pb::DataConfig::Normalize normalize) {
+  std::vector<uint8_t> ramp(256 * 3);
+  for (int p = 0; p < 256; ++p)
+    for (int c = 0; c < 3; ++c) ramp[size_t(p) * 3 + size_t(c)] = uint8_t(p);
+  auto table = torch::empty({3, 256});
+  data::NormalizeFrame(ramp.data(), 1, 256, normalize, table.data_ptr<float>());
+  return table;
+}
+
+namespace {
+// The pixels x [B, 3, H, W] came from, or an undefined tensor if some value of x is not its
+// pixel's in `table`.
+torch::Tensor Encode(const torch::Tensor& x, const torch::Tensor& table) {
+  const auto lo = table.select(1, 0).view({1, 3, 1, 1}), hi = table.select(1, 255).view({1, 3, 1, 1});
+  const auto codes = ((x - lo) / (hi - lo) * 255).round().clamp(0, 255).to(torch::kByte);
+  if (!torch::equal(Frames::Coded(codes, table).Slice(0, x.size(0)), x)) return {};
+  return codes;
+}
+}  // namespace
+
+FrameColumn::FrameColumn(int64_t n, torch::Tensor table) : n_(n), table_(std::move(table)) {}
+
+void FrameColumn::Put(int64_t at, const torch::Tensor& x) {
+  GDLAM_CHECK(x.dim() == 4 && at + x.size(0) <= n_, "inverse dynamics: rows {} .. {} of a column of {} frames", at,
+              at + x.size(0) - 1, n_);
+  if (!data_.defined()) data_ = torch::empty({n_, x.size(1), x.size(2), x.size(3)}, torch::kByte);
+  if (coded_) {
+    if (const auto codes = Encode(x, table_); codes.defined()) {
+      data_.narrow(0, at, x.size(0)).copy_(codes);
+      filled_ = std::max(filled_, at + x.size(0));
+      return;
+    }
+    coded_ = false;  // some value is not a pixel's: floats from here on
+    auto floats = torch::empty(data_.sizes(), torch::kFloat);
+    floats.narrow(0, 0, filled_).copy_(Frames::Coded(data_.narrow(0, 0, filled_), table_).Slice(0, filled_));
+    data_ = std::move(floats);
+  }
+  data_.narrow(0, at, x.size(0)).copy_(x);
+  filled_ = std::max(filled_, at + x.size(0));
+}
+
+Frames FrameColumn::Take() {
+  GDLAM_CHECK(data_.defined(), "inverse dynamics: a column of {} frames with none read", n_);
+  auto data = std::move(data_);
+  return coded_ ? Frames::Coded(std::move(data), table_) : Frames(std::move(data));
+}
+
 namespace {
 
 namespace F = torch::nn::functional;
@@ -213,26 +261,6 @@ torch::Tensor PredictAll(InverseDynamicsNet& net, const Frames& x_t, const Frame
   return torch::cat(parts);
 }
 
-// Channel c's value of each 8-bit pixel p, [3, 256]: NormalizeFrame itself on a ramp of pixels,
-// so the table holds the loader's floats bit for bit.
-torch::Tensor PixelTable(pb::DataConfig::Normalize normalize) {
-  std::vector<uint8_t> ramp(256 * 3);
-  for (int p = 0; p < 256; ++p)
-    for (int c = 0; c < 3; ++c) ramp[size_t(p) * 3 + size_t(c)] = uint8_t(p);
-  auto table = torch::empty({3, 256});
-  data::NormalizeFrame(ramp.data(), 1, 256, normalize, table.data_ptr<float>());
-  return table;
-}
-
-// The pixels x [B, 3, H, W] came from, or an undefined tensor if some value of x is not its
-// pixel's in `table` (then the frames are kept as floats).
-torch::Tensor Encode(const torch::Tensor& x, const torch::Tensor& table) {
-  const auto lo = table.select(1, 0).view({1, 3, 1, 1}), hi = table.select(1, 255).view({1, 3, 1, 1});
-  const auto codes = ((x - lo) / (hi - lo) * 255).round().clamp(0, 255).to(torch::kByte);
-  if (!torch::equal(Frames::Coded(codes, table).Slice(0, x.size(0)), x)) return {};
-  return codes;
-}
-
 // The pairs `ids` of a store as tensors, read in chunks; the frames coded as their pixels.
 struct Pairs {
   Frames x_t, x_t1;
@@ -240,39 +268,26 @@ struct Pairs {
 };
 Pairs ReadPairs(const data::EpisodeStore& store, const data::PairIndex& index, const pb::DataConfig& data,
                 const std::vector<uint64_t>& ids, const std::string& what) {
+  const auto n = int64_t(ids.size());
   const auto table = PixelTable(data.normalize());
-  std::vector<torch::Tensor> xt, xt1, a;
-  bool coded = true;
-  auto keep = [&](const torch::Tensor& x, std::vector<torch::Tensor>* to) {
-    if (coded) {
-      auto codes = Encode(x, table);
-      if (codes.defined()) return to->push_back(std::move(codes));
-      coded = false;  // some value is not a pixel's: every chunk as floats from here on
-      spdlog::warn("inverse dynamics: {} are not 8-bit pixels in the loader's normalisation; kept as floats", what);
-      for (auto* v : {&xt, &xt1})
-        for (auto& t : *v) t = Frames::Coded(t, table).Slice(0, t.size(0));
-    }
-    to->push_back(x.clone());
-  };
+  FrameColumn x_t(n, table), x_t1(n, table);
+  auto a = torch::empty({n, int64_t(store.action_dim())});
   std::vector<int64_t> episode;
   for (const uint64_t id : ids) episode.push_back(index.At(id).episode);
   data::Batch b;
-  Progress progress("inverse dynamics: reading " + what, double(ids.size()), "pairs");
+  Progress progress("inverse dynamics: reading " + what, double(n), "pairs");
   for (size_t s = 0; s < ids.size(); s += 256) {
     std::vector<uint64_t> part(ids.begin() + long(s), ids.begin() + long(std::min(ids.size(), s + 256)));
     data::FillPairs(store, index, data, part, &b);
-    const int64_t B = b.size;
-    keep(torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat), &xt);
-    keep(torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat), &xt1);
-    a.push_back(torch::from_blob(b.net_action.data(), {B, int64_t(b.net_action.size()) / B}, torch::kFloat).clone());
+    const int64_t B = b.size, at = int64_t(s);
+    x_t.Put(at, torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat));
+    x_t1.Put(at, torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat));
+    a.narrow(0, at, B).copy_(torch::from_blob(b.net_action.data(), {B, a.size(1)}, torch::kFloat));
     progress.Update(double(s + part.size()));
   }
-  auto frames = [&](std::vector<torch::Tensor>& v) {
-    auto all = torch::cat(v);
-    v.clear();
-    return coded ? Frames::Coded(all, table) : Frames(all);
-  };
-  return {frames(xt), frames(xt1), torch::cat(a), torch::tensor(episode, torch::kLong)};
+  if (!x_t.coded() || !x_t1.coded())
+    spdlog::warn("inverse dynamics: {} are not 8-bit pixels in the loader's normalisation; kept as floats", what);
+  return {x_t.Take(), x_t1.Take(), a, torch::tensor(episode, torch::kLong)};
 }
 
 // The first `count` pairs of a seeded shuffle of every pair of the store.

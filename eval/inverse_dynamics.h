@@ -48,6 +48,25 @@ class Frames {
   torch::Tensor data_, table_;  // data_: floats, or codes with table_
 };
 
+/// n frames read in chunks into one tensor sized once (a list of chunks and their cat would hold
+/// them twice): codes while every chunk is its pixels in `table` (as PixelTable writes it), floats
+/// from the first chunk that is not, the rows before it decoded.
+class FrameColumn {
+ public:
+  FrameColumn(int64_t n, torch::Tensor table);
+  void Put(int64_t at, const torch::Tensor& x);  // float [B, 3, H, W], rows at .. at + B - 1
+  bool coded() const { return coded_; }
+  Frames Take();  // the n rows (each Put once); the column is empty after
+
+ private:
+  int64_t n_, filled_ = 0;  // filled_: one past the last row Put
+  torch::Tensor table_, data_;
+  bool coded_ = true;
+};
+
+/// Channel c's float of 8-bit pixel p in the loader's normalisation, [3, 256].
+torch::Tensor PixelTable(pb::DataConfig::Normalize normalize);
+
 /// Trains on (x_t, x_t1) [n, 3, H, W] (the loader's normalisation) with actions a [n, A], and
 /// scores the test pairs. `groups` [n] (optional): each pair's episode; validation then holds
 /// out a tenth of the episodes, whole, instead of a tenth of the pairs. Weights, the validation
