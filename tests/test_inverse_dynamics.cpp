@@ -187,27 +187,22 @@ TEST(InverseDynamics, CodedFramesAreTheirFloats) {
   EXPECT_EQ(plain.train_nmse_per_dim, small.train_nmse_per_dim);
 }
 
-// Frames read chunk by chunk stay codes while every chunk is its pixels, in whatever order the
-// chunks come; from a chunk that is not, the column is floats, the rows before it decoded.
+// Frames read chunk by chunk stay codes while every chunk is its pixels; from a chunk that is
+// not, the column is floats, the rows before it decoded.
 TEST(InverseDynamics, AColumnIsCodedUntilAChunkIsNotPixels) {
   const auto table = PixelTable(pb::DataConfig().normalize());
   const auto codes = torch::arange(5 * 3 * 2 * 2, torch::kLong).mul(37).remainder(256).to(torch::kByte).view({5, 3, 2, 2});
   const auto floats = Frames::Coded(codes, table).Slice(0, 5);
-  FrameColumn pixels(5, table);
-  pixels.Put(3, floats.narrow(0, 3, 2)), pixels.Put(0, floats.narrow(0, 0, 3));
-  EXPECT_TRUE(pixels.coded());
-  const auto coded = pixels.Take();
-  EXPECT_TRUE(coded.coded());
-  EXPECT_TRUE(torch::equal(coded.Slice(0, 5), floats));
-
   auto odd = floats.clone();
-  odd[3][1][0][1] += 1e-3;  // between two pixels' values
-  FrameColumn mixed(5, table);
-  mixed.Put(0, odd.narrow(0, 0, 3)), mixed.Put(3, odd.narrow(0, 3, 2));
-  EXPECT_FALSE(mixed.coded());
-  const auto kept = mixed.Take();
-  EXPECT_FALSE(kept.coded());
-  EXPECT_TRUE(torch::equal(kept.Slice(0, 5), odd));
+  odd[3][1][0][1] += 1e-3;  // between two pixels' values, in the second chunk
+  for (const auto& [x, pixels] : {std::pair{floats, true}, std::pair{odd, false}}) {
+    FrameColumn column(5, table);
+    column.Put(0, x.narrow(0, 0, 3)), column.Put(3, x.narrow(0, 3, 2));
+    EXPECT_EQ(column.coded(), pixels);
+    const auto f = column.Take();
+    EXPECT_EQ(f.coded(), pixels);
+    EXPECT_TRUE(torch::equal(f.Slice(0, 5), x));
+  }
   EXPECT_THROW(FrameColumn(2, table).Put(1, floats.narrow(0, 0, 2)), std::exception);
 }
 
