@@ -408,6 +408,14 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   GDLAM_CHECK(args.stop_at_step == 0 || !args.state.empty(), "--stop-at-step {} needs --state: where the fit is kept",
               args.stop_at_step);
   const uint64_t seed = cfg.eval().seed();
+  // A store made for a smaller fit (a study's data kept from before) would train on less than asked, silently.
+  auto fewer = [&](const std::string& path, uint64_t have, int want, const char* field) {
+    if (have < uint64_t(want))
+      spdlog::warn("{}: {} pairs at stride {}, fewer than eval.inverse_dynamics.{} ({}): the fit uses all {}", path,
+                   have, stride, field, want, have);
+  };
+  fewer(args.data, train_index.size(), c.train_pairs(), "train_pairs");
+  fewer(args.held_out, test_index.size(), c.test_pairs(), "test_pairs");
   const auto train = ReadPairs(*train_store, train_index, cfg.data(),
                                ShuffledPairs(train_index.size(), c.train_pairs(), seed), "training pairs");
   const auto test = ReadPairs(*test_store, test_index, cfg.data(),
