@@ -80,13 +80,13 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
 }
 
 # The supervised ceiling trains on a world of its own: the same causes and look as the training
-# data (seed 4), 2,048 short episodes, so 28,672 pairs of many scenes (on the study's 192
-# episodes it learns the episodes, docs/results.md); it is scored on the same held-out data.
-# Keypoints and GroupNorm: the network that read the most overall at 6,000 steps
-# (docs/results.md, "The supervised ceiling's network, varied").
-CEILING=(--set eval.inverse_dynamics.train_pairs=28672 --set eval.inverse_dynamics.steps=6000
+# data (seed 4), 8,192 short episodes, so 114,688 pairs of many scenes (on the study's 192
+# episodes it learns the episodes; on 2,048 it is still short of pairs, docs/results.md); it is
+# scored on the same held-out data. The keypoint-motion network with GroupNorm: the one that read
+# the most (docs/results.md, "The ceiling on the limited wrist").
+CEILING=(--set eval.inverse_dynamics.train_pairs=114688 --set eval.inverse_dynamics.steps=6000
          --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=6
-         --set eval.inverse_dynamics.keypoints=true --set eval.inverse_dynamics.group_norm=true)
+         --set eval.inverse_dynamics.keypoint_motion=true --set eval.inverse_dynamics.group_norm=true)
 ceiling() {  # SEED: the supervised ceiling on the ceiling data, scored on the held-out data
   local k=$1 out=$OUT/supervised-ceiling/seed$1
   [ -f "$out/report.json" ] && { echo "study: supervised-ceiling seed $k: done, skipped"; return 0; }
@@ -138,7 +138,7 @@ if [ $tables_only -eq 0 ]; then
   [ -d "$RUNS/data/train" ] || $G synth "${base[@]}" --out "$RUNS/data/train" >/dev/null
   [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2 >/dev/null
   [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null
-  [ -d "$RUNS/data/ceiling" ] || $G synth "${base[@]}" --out "$RUNS/data/ceiling" --set synth.num_episodes=2048 \
+  [ -d "$RUNS/data/ceiling" ] || $G synth "${base[@]}" --out "$RUNS/data/ceiling" --set synth.num_episodes=8192 \
     --set synth.episode_length=16 --set synth.seed=4 "${CEILING_SYNTH_EXTRA[@]}" >/dev/null
   for v in "${VARIANTS[@]}"; do
     for k in $(seeds "$v"); do
