@@ -101,18 +101,14 @@ void FrameColumn::Put(int64_t at, const torch::Tensor& x) {
   GDLAM_CHECK(x.dim() == 4 && at + x.size(0) <= n_, "inverse dynamics: rows {} .. {} of a column of {} frames", at,
               at + x.size(0) - 1, n_);
   if (!data_.defined()) data_ = torch::empty({n_, x.size(1), x.size(2), x.size(3)}, torch::kByte);
-  if (coded_) {
-    if (const auto codes = Encode(x, table_); codes.defined()) {
-      data_.narrow(0, at, x.size(0)).copy_(codes);
-      filled_ = std::max(filled_, at + x.size(0));
-      return;
-    }
-    coded_ = false;  // some value is not a pixel's: floats from here on
+  const auto codes = coded_ ? Encode(x, table_) : torch::Tensor();
+  if (coded_ && !codes.defined()) {  // some value is not a pixel's: floats from here on
+    coded_ = false;
     auto floats = torch::empty(data_.sizes(), torch::kFloat);
     floats.narrow(0, 0, filled_).copy_(Frames::Coded(data_.narrow(0, 0, filled_), table_).Slice(0, filled_));
     data_ = std::move(floats);
   }
-  data_.narrow(0, at, x.size(0)).copy_(x);
+  data_.narrow(0, at, x.size(0)).copy_(coded_ ? codes : x);
   filled_ = std::max(filled_, at + x.size(0));
 }
 
