@@ -11,7 +11,8 @@ set_target_properties(bench_data PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BIN
 
 add_executable(bench_synth_view bench_synth_view.cpp)
 target_compile_options(bench_synth_view PRIVATE ${GDLAM_WARNINGS})
-target_link_libraries(bench_synth_view PRIVATE gdlam_data)
+find_package(Eigen3 REQUIRED NO_MODULE)
+target_link_libraries(bench_synth_view PRIVATE gdlam_data Eigen3::Eigen)
 set_target_properties(bench_synth_view PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
 add_executable(bench_matmul bench_matmul.cpp)

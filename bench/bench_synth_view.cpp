@@ -6,8 +6,17 @@
 //   changed: 64-px pixels whose colour changes by more than 8 levels in some channel
 //   sign:    64-px pixels that differ by more than 8 levels between the +step and -step frames
 //            (0: the sign of the step cannot be seen; not for the gripper, a toggle)
+//   own:     the share of the step's change (its squared colour difference, all 64-px pixels)
+//            that no combination of the other six dimensions' steps at the same pose explains
+//            (least squares): 1 when nothing else changes the frame that way, 0 when the step
+//            looks like a mix of others. A linear reader of dimension k from the change has
+//            error variance noise / (own * |change|^2), so a small share hides a dimension
+//            behind the others even when it moves many pixels.
 // and the share of poses where the outline moves by a pixel or more.
-// Usage: bench_synth_view [--poses 200] [--png view.png]
+// Usage: bench_synth_view [--poses 200] [--png view.png] [--yaw-limit 0.8]
+// --yaw-limit L draws the poses' yaw within +-L, the range of a world with synth.yaw_limit L, as
+// roll and pitch are drawn within their +-0.8 (0: the whole circle, the default).
+#include <Eigen/Dense>            // the least squares of `own`
 #include <opencv2/core.hpp>       // cv::Mat
 #include <opencv2/imgcodecs.hpp>  // cv::imwrite
 #include <opencv2/imgproc.hpp>    // cv::distanceTransform, cv::resize
@@ -60,17 +69,30 @@ double Directed(const cv::Mat& a, const cv::Mat& b) {
 double Hausdorff(const cv::Mat& a, const cv::Mat& b) { return std::max(Directed(a, b), Directed(b, a)); }
 
 struct Stats {
-  double moved = 0, changed = 0, sign = 0, pixel_or_more = 0;
+  double moved = 0, changed = 0, sign = 0, pixel_or_more = 0, own = 0;
 };
+
+// Column k of `changes` less its least-squares fit by the other columns, as a share of its energy.
+double OwnShare(const Eigen::MatrixXd& changes, int k) {
+  const double energy = changes.col(k).squaredNorm();
+  if (energy == 0) return 0;  // the step changes nothing: none of it is its own
+  Eigen::MatrixXd others(changes.rows(), changes.cols() - 1);
+  for (int j = 0, c = 0; j < changes.cols(); ++j)
+    if (j != k) others.col(c++) = changes.col(j);
+  const Eigen::VectorXd fit = others.completeOrthogonalDecomposition().solve(changes.col(k));
+  return (changes.col(k) - others * fit).squaredNorm() / energy;
+}
 
 }  // namespace
 
 int main(int argc, char** argv) {
   int poses = 200;
   std::string png;
+  double yaw_limit = 0;
   for (int i = 1; i + 1 < argc; i += 2) {
     if (!std::strcmp(argv[i], "--poses")) poses = std::atoi(argv[i + 1]);
     if (!std::strcmp(argv[i], "--png")) png = argv[i + 1];
+    if (!std::strcmp(argv[i], "--yaw-limit")) yaw_limit = std::atof(argv[i + 1]);
   }
   cv::setNumThreads(1);
   pb::SynthConfig cfg;
@@ -92,13 +114,15 @@ int main(int argc, char** argv) {
   for (int p = 0; p < poses; ++p) {
     SynthPose pose;
     pose.x = rng.Uniform(0.3, 0.7), pose.y = rng.Uniform(0.3, 0.7), pose.z = rng.Uniform(0.2, 0.8);
-    pose.roll = rng.Uniform(-0.8, 0.8), pose.pitch = rng.Uniform(-0.8, 0.8), pose.yaw = rng.Uniform(-3.14159, 3.14159);
+    pose.roll = rng.Uniform(-0.8, 0.8), pose.pitch = rng.Uniform(-0.8, 0.8);
+    pose.yaw = yaw_limit > 0 ? rng.Uniform(-yaw_limit, yaw_limit) : rng.Uniform(-3.14159, 3.14159);
     pose.opening = rng.Uniform() < 0.5 ? 1 : 0;
     for (int version = 1; version <= 2; ++version) {
       cfg.set_world_version(version);
       auto render = [&](const SynthPose& q, int size) { return data::RenderSynthPose(cfg, size, data::SynthSplit::kId, p, q); };
       const auto base = render(pose, kSize);
       const cv::Mat base_fine = EeMask(render(pose, kSize * kFine), kSize * kFine);
+      Eigen::MatrixXd changes(Eigen::Index(base.rgb.size()), 7);  // per dimension, plus - base
       for (int k = 0; k < 7; ++k) {
         const double step = k < 6 ? sd[size_t(k)] : 1;
         const auto plus = render(Stepped(pose, k, step), kSize), minus = render(Stepped(pose, k, -step), kSize);
@@ -108,19 +132,23 @@ int main(int argc, char** argv) {
         s.changed += double(data::ChangedPixels(base, plus, 8)) / poses;
         if (k < 6) s.sign += double(data::ChangedPixels(plus, minus, 8)) / poses;
         s.pixel_or_more += (moved >= 1 ? 1.0 : 0.0) / poses;
+        for (size_t i = 0; i < base.rgb.size(); ++i)
+          changes(Eigen::Index(i), k) = double(plus.rgb[i]) - double(base.rgb[i]);
       }
+      for (int k = 0; k < 7; ++k) stats[size_t(version - 1)][size_t(k)].own += OwnShare(changes, k) / poses;
     }
   }
 
   std::printf("one-std action steps at %d px, %d poses (moved: outline displacement in px; changed, sign: pixels)\n",
               kSize, poses);
-  std::printf("%-10s %9s | %8s %7s %7s %6s | %8s %7s %7s %6s\n", "dimension", "step", "v1 moved", "changed", "sign",
-              ">=1px", "v2 moved", "changed", "sign", ">=1px");
+  std::printf("%-10s %9s | %8s %7s %7s %6s %5s | %8s %7s %7s %6s %5s\n", "dimension", "step", "v1 moved", "changed",
+              "sign", ">=1px", "own", "v2 moved", "changed", "sign", ">=1px", "own");
   for (int k = 0; k < 7; ++k) {
     const Stats &a = stats[0][size_t(k)], &b = stats[1][size_t(k)];
     const std::string step = k < 6 ? std::to_string(sd[size_t(k)]).substr(0, 7) : "toggle";
-    std::printf("%-10s %9s | %8.2f %7.1f %7.1f %5.0f%% | %8.2f %7.1f %7.1f %5.0f%%\n", kDims[k], step.c_str(), a.moved,
-                a.changed, a.sign, 100 * a.pixel_or_more, b.moved, b.changed, b.sign, 100 * b.pixel_or_more);
+    std::printf("%-10s %9s | %8.2f %7.1f %7.1f %5.0f%% %5.2f | %8.2f %7.1f %7.1f %5.0f%% %5.2f\n", kDims[k], step.c_str(),
+                a.moved, a.changed, a.sign, 100 * a.pixel_or_more, a.own, b.moved, b.changed, b.sign, 100 * b.pixel_or_more,
+                b.own);
   }
 
   // A picture of the same: per dimension, v1 at -3, 0, +3 steps, then v2, each 64 px shown x3.
