@@ -3,6 +3,7 @@
 // show. The network must read the first two and not the third.
 #include <fmt/format.h>
 #include <gtest/gtest.h>
+#include <spdlog/spdlog.h>  // spdlog::set_level
 
 #include <torch/torch.h>
 
@@ -14,6 +15,14 @@
 
 namespace gdlam::eval {
 namespace {
+
+// Warnings only: a fit logs its training and validation MSE at every validation, which is a
+// user's progress, not a test's result.
+class QuietFits : public ::testing::Environment {
+ public:
+  void SetUp() override { spdlog::set_level(spdlog::level::warn); }
+};
+const auto* const kQuietFits = ::testing::AddGlobalTestEnvironment(new QuietFits);
 
 struct Toy {
   torch::Tensor x_t, x_t1, a;  // [n, 3, 16, 16] x2, [n, 3]
