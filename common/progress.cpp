@@ -39,13 +39,19 @@ Progress::Callback Progress::Counter(std::string what, std::string unit) {
 void Progress::Update(double done, const std::string& detail) {
   if (!spdlog::should_log(spdlog::level::info)) return;
   const auto now = Clock::now();
+  if (!updated_) {
+    updated_ = true;
+    first_ = now;
+    first_done_ = done;
+  }
   const double elapsed = Seconds(now - start_), since = Seconds(now - last_);
   if (elapsed < kQuietS) return;
   if (started_ && since < (tty_ ? 0.25 : log_every_s_)) return;
   started_ = true;
   last_ = now;
   const double frac = total_ > 0 ? std::min(1.0, done / total_) : 0;
-  const std::string eta = done > 0 ? Hms(elapsed / done * std::max(0.0, total_ - done)) : "?";
+  const double rate_done = done - first_done_, rate_s = Seconds(now - first_);
+  const std::string eta = rate_done > 0 ? Hms(rate_s / rate_done * std::max(0.0, total_ - done)) : "?";
   const std::string line = fmt::format("{}: {:.0f}/{:.0f} {} ({:.0f}%), {} elapsed, ETA {}{}{}", what_, done, total_,
                                        unit_, 100 * frac, Hms(elapsed), eta, detail.empty() ? "" : ", ", detail);
   if (tty_) {

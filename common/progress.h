@@ -23,7 +23,8 @@ class Progress {
   Progress(const Progress&) = delete;
   Progress& operator=(const Progress&) = delete;
 
-  /// `done` of `total` finished; `detail` is appended ("validation 0.41 bits").
+  /// `done` of `total` finished; `detail` is appended ("validation 0.41 bits"). The ETA is the
+  /// rate since the first update, so work resumed at step 2,750 is not counted as done here.
   void Update(double done, const std::string& detail = "");
   void set_total(double total) { total_ = total; }
 
@@ -36,8 +37,9 @@ class Progress {
   using Clock = std::chrono::steady_clock;
   std::string what_, unit_;
   double total_ = 0, log_every_s_ = 5;
-  Clock::time_point start_, last_;
-  bool tty_ = false, drawn_ = false, started_ = false;
+  Clock::time_point start_, last_, first_;
+  double first_done_ = 0;  // `done` at the first update: the rate counts what was done since
+  bool tty_ = false, drawn_ = false, started_ = false, updated_ = false;
 };
 
 }  // namespace gdlam
