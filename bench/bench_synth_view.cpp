@@ -13,9 +13,11 @@
 //            error variance noise / (own * |change|^2), so a small share hides a dimension
 //            behind the others even when it moves many pixels.
 // and the share of poses where the outline moves by a pixel or more.
-// Usage: bench_synth_view [--poses 200] [--png view.png] [--yaw-limit 0.8]
+// Usage: bench_synth_view [--poses 200] [--png view.png] [--yaw-limit 0.8] [--tilt 0.5,0.8]
 // --yaw-limit L draws the poses' yaw within +-L, the range of a world with synth.yaw_limit L, as
-// roll and pitch are drawn within their +-0.8 (0: the whole circle, the default).
+// roll and pitch are drawn within their +-0.8 (0: the whole circle, the default). --tilt LO,HI
+// draws |roll| and |pitch| within [LO, HI] instead (each sign at random): poses near the walls
+// against poses near the middle.
 #include <Eigen/Dense>            // the least squares of `own`
 #include <opencv2/core.hpp>       // cv::Mat
 #include <opencv2/imgcodecs.hpp>  // cv::imwrite
@@ -88,11 +90,15 @@ double OwnShare(const Eigen::MatrixXd& changes, int k) {
 int main(int argc, char** argv) {
   int poses = 200;
   std::string png;
-  double yaw_limit = 0;
+  double yaw_limit = 0, tilt_lo = 0, tilt_hi = 0.8;
   for (int i = 1; i + 1 < argc; i += 2) {
     if (!std::strcmp(argv[i], "--poses")) poses = std::atoi(argv[i + 1]);
     if (!std::strcmp(argv[i], "--png")) png = argv[i + 1];
     if (!std::strcmp(argv[i], "--yaw-limit")) yaw_limit = std::atof(argv[i + 1]);
+    if (!std::strcmp(argv[i], "--tilt") && std::sscanf(argv[i + 1], "%lf,%lf", &tilt_lo, &tilt_hi) != 2) {
+      std::fprintf(stderr, "bench_synth_view: --tilt %s: expected LO,HI (radians, e.g. 0.5,0.8)\n", argv[i + 1]);
+      return 2;
+    }
   }
   cv::setNumThreads(1);
   pb::SynthConfig cfg;
@@ -114,7 +120,11 @@ int main(int argc, char** argv) {
   for (int p = 0; p < poses; ++p) {
     SynthPose pose;
     pose.x = rng.Uniform(0.3, 0.7), pose.y = rng.Uniform(0.3, 0.7), pose.z = rng.Uniform(0.2, 0.8);
-    pose.roll = rng.Uniform(-0.8, 0.8), pose.pitch = rng.Uniform(-0.8, 0.8);
+    auto tilt = [&] {  // uniform in [-HI, -LO] u [LO, HI]; the default [-0.8, 0.8] draws as before
+      const double v = rng.Uniform(-tilt_hi, tilt_hi);
+      return tilt_lo == 0 ? v : std::copysign(tilt_lo + std::abs(v) * (tilt_hi - tilt_lo) / tilt_hi, v);
+    };
+    pose.roll = tilt(), pose.pitch = tilt();
     pose.yaw = yaw_limit > 0 ? rng.Uniform(-yaw_limit, yaw_limit) : rng.Uniform(-3.14159, 3.14159);
     pose.opening = rng.Uniform() < 0.5 ? 1 : 0;
     for (int version = 1; version <= 2; ++version) {
