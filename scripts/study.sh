@@ -80,10 +80,11 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
 }
 
 # The supervised ceiling trains on a world of its own: the same causes and look as the training
-# data (seed 4), 8,192 short episodes, so 114,688 pairs of many scenes (on the study's 192
-# episodes it learns the episodes; on 2,048 it is still short of pairs, docs/results.md); it is
-# scored on the same held-out data. The keypoint-motion network with GroupNorm: the one that read
-# the most (docs/results.md, "The ceiling on the limited wrist").
+# data (seed 4), 2,500 episodes of the held-out length (48 frames), so 114,688 of their 117,500
+# pairs, of many scenes (on the study's 192 episodes it learns the episodes; on 2,048 it is still
+# short of pairs; 16-frame episodes miss the poses of long ones: docs/results.md); it is scored on
+# the same held-out data. The keypoint-motion network with GroupNorm: the one that read the most
+# (docs/results.md, "The ceiling on the limited wrist").
 CEILING=(--set eval.inverse_dynamics.train_pairs=114688 --set eval.inverse_dynamics.steps=6000
          --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=6
          --set eval.inverse_dynamics.keypoint_motion=true --set eval.inverse_dynamics.group_norm=true)
@@ -135,11 +136,24 @@ fi
 if [ $tables_only -eq 0 ]; then
   mkdir -p "$RUNS/data"
   base=(--config configs/study/base.pbtxt --log-level warn "${SYNTH_EXTRA[@]}")
-  [ -d "$RUNS/data/train" ] || $G synth "${base[@]}" --out "$RUNS/data/train" >/dev/null
-  [ -d "$RUNS/data/held" ] || $G synth "${base[@]}" --out "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2 >/dev/null
-  [ -d "$RUNS/data/ood" ] || $G synth "${base[@]}" --out "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3 >/dev/null
-  [ -d "$RUNS/data/ceiling" ] || $G synth "${base[@]}" --out "$RUNS/data/ceiling" --set synth.num_episodes=8192 \
-    --set synth.episode_length=16 --set synth.seed=4 "${CEILING_SYNTH_EXTRA[@]}" >/dev/null
+  # Each data set is made once, and its `gdlam synth` arguments kept beside it (DIR.args): a set
+  # made with other arguments (another STUDY_SYNTH_SET, the ceiling's new size) is made again; a
+  # set with no DIR.args is kept as it is (one study.sh did not make: the CI miniature's small
+  # data, or a study of before; a ceiling set from before its size changed must be removed by
+  # hand). The world is deterministic: the same arguments make the same set byte for byte.
+  synth_once() {  # DIR ARGS...
+    local dir=$1; shift
+    local args="${base[*]} $*"
+    if [ -d "$dir" ] && { [ ! -e "$dir.args" ] || [ "$(cat "$dir.args")" = "$args" ]; }; then return 0; fi
+    rm -rf "$dir" "$dir.args"
+    $G synth "${base[@]}" "$@" --out "$dir" >/dev/null
+    echo "$args" > "$dir.args"
+  }
+  synth_once "$RUNS/data/train"
+  synth_once "$RUNS/data/held" --set synth.num_episodes=64 --set synth.seed=2
+  synth_once "$RUNS/data/ood" --split ood --set synth.num_episodes=32 --set synth.seed=3
+  synth_once "$RUNS/data/ceiling" --set synth.num_episodes=2500 --set synth.episode_length=48 --set synth.seed=4 \
+    "${CEILING_SYNTH_EXTRA[@]}"
   for v in "${VARIANTS[@]}"; do
     for k in $(seeds "$v"); do
       if [ "$v" = supervised-ceiling ]; then spawn ceiling "$k"; else spawn one "$v" "$k"; fi
