@@ -338,9 +338,10 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
 study)  # the CI miniature of scripts/study.sh: every model family, a few steps, tables from the reports
   export GDLAM=$gdlam STUDY_OUT=$work/study STUDY_RUNS=$work/runs STUDY_SEEDS=1 STUDY_EVAL_SET="${small[*]}"
   export STUDY_SET="--set train.steps=6 --set train.checkpoint_every=3"
-  for d in train held ood ceiling; do  # small data in place of the study's (study.sh keeps what exists)
+  for d in train held ood; do  # small data in place of the study's (study.sh keeps a set it did not make)
     synth "$STUDY_RUNS/data/$d" $([ $d = ood ] && echo --split ood) --set synth.seed=$([ $d = held ] && echo 2 || echo 1)
   done
+  export STUDY_CEILING_SYNTH_SET="--set synth.num_episodes=6 --set synth.episode_length=16"  # study.sh makes this one, small
   id=eval.inverse_dynamics  # the supervised ceiling, small: one line (study.sh reads the first only)
   export STUDY_CEILING_SET="--set $id.steps=20 --set $id.train_pairs=64 --set $id.test_pairs=32 --set $id.width=4 --set $id.hidden=16 --set $id.eval_every=10 --set $id.patience=2 --set eval.threads=1"
   bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto,lapa,supervised-ceiling > study.log 2>&1 || fail "study.sh: $(cat study.log)"
@@ -359,6 +360,16 @@ study)  # the CI miniature of scripts/study.sh: every model family, a few steps,
   # Resumable: a second call skips the finished runs; the tables come from the reports alone.
   bash "$src/scripts/study.sh" --only n4,univla,dreamdojo,moto,lapa > study2.log 2>&1 || fail "study.sh again: $(cat study2.log)"
   [ "$(grep -c 'done, skipped' study2.log)" = 5 ] || fail "finished runs were not skipped: $(cat study2.log)"
+  # A data set is kept with its synth arguments: one made with others is made again, one given is kept.
+  [ -f "$STUDY_RUNS/data/ceiling.args" ] && [ ! -e "$STUDY_RUNS/data/train.args" ] ||
+    fail "the sets' arguments: $(ls "$STUDY_RUNS/data")"
+  train_sum=$(cat "$STUDY_RUNS"/data/train/* | cksum)
+  rm -rf "$STUDY_OUT/supervised-ceiling"
+  STUDY_CEILING_SYNTH_SET="$STUDY_CEILING_SYNTH_SET --set synth.seed=5" bash "$src/scripts/study.sh" --only supervised-ceiling \
+    > study-ceiling.log 2>&1 || fail "study.sh with the ceiling's data changed: $(cat study-ceiling.log)"
+  grep -q "synth.seed=5" "$STUDY_RUNS/data/ceiling.args" || fail "the ceiling's set was not made again: $(cat "$STUDY_RUNS/data/ceiling.args")"
+  [ "$(cat "$STUDY_RUNS"/data/train/* | cksum)" = "$train_sum" ] || fail "the given training set was made again"
+  "$check" has "$STUDY_OUT/supervised-ceiling/seed1/report.json" nmse
   # One run's learning over its kept checkpoints (steps 3 and 6): a report each, a table, a picture.
   bash "$src/scripts/study.sh" --over-training n4 > study-over.log 2>&1 || fail "study.sh --over-training: $(cat study-over.log)"
   for c in 3 6; do
