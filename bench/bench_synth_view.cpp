@@ -120,9 +120,9 @@ int main(int argc, char** argv) {
   for (int p = 0; p < poses; ++p) {
     SynthPose pose;
     pose.x = rng.Uniform(0.3, 0.7), pose.y = rng.Uniform(0.3, 0.7), pose.z = rng.Uniform(0.2, 0.8);
-    auto tilt = [&] {  // uniform in [-HI, -LO] u [LO, HI]; the default [-0.8, 0.8] draws as before
+    auto tilt = [&] {  // uniform in [-HI, -LO] u [LO, HI]; with LO = 0 exactly the draw of before
       const double v = rng.Uniform(-tilt_hi, tilt_hi);
-      return tilt_lo == 0 ? v : std::copysign(tilt_lo + std::abs(v) * (tilt_hi - tilt_lo) / tilt_hi, v);
+      return std::copysign(tilt_lo + std::abs(v) * (1 - tilt_lo / tilt_hi), v);
     };
     pose.roll = tilt(), pose.pitch = tilt();
     pose.yaw = yaw_limit > 0 ? rng.Uniform(-yaw_limit, yaw_limit) : rng.Uniform(-3.14159, 3.14159);
