@@ -382,6 +382,8 @@ InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, con
   score(test_x_t, test_x_t1, test_a, &fit.nmse_per_dim, &fit.nmse);
   score(seen_xt, seen_xt1, a.index_select(0, seen_idx), &fit.train_nmse_per_dim, &fit.train_nmse);
   fit.train_scored = seen_idx.numel();
+  score(val_xt, val_xt1, a.index_select(0, val_idx), &fit.val_nmse_per_dim, &fit.val_nmse);
+  fit.val_scored = val_idx.numel();
   return fit;
 }
 
@@ -462,6 +464,8 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   j["dims"] = dims, j["nmse_per_dim"] = fit.nmse_per_dim, j["nmse"] = fit.nmse;
   j["train_nmse_per_dim"] = fit.train_nmse_per_dim, j["train_nmse"] = fit.train_nmse;
   j["train_scored_pairs"] = fit.train_scored;
+  j["validation_nmse_per_dim"] = fit.val_nmse_per_dim, j["validation_nmse"] = fit.val_nmse;
+  j["validation_pairs"] = fit.val_scored;
   for (int k = 0; k < A; ++k) j["nmse_by_dim"][dims[size_t(k)]] = fit.nmse_per_dim[size_t(k)];
   // The study's information tables read it in the linear probe's column (eval/study_tables.cpp).
   j["information"]["probe_nmse_id"] = fit.nmse;
@@ -478,6 +482,7 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   };
   print("test", fit.nmse, fit.nmse_per_dim);
   print(fmt::format("training pairs' ({})", fit.train_scored), fit.train_nmse, fit.train_nmse_per_dim);
+  print(fmt::format("validation pairs' ({})", fit.val_scored), fit.val_nmse, fit.val_nmse_per_dim);
   if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
   if (!args.state.empty()) std::filesystem::remove(args.state);  // done: nothing left to resume
   return 0;

@@ -25,6 +25,11 @@ struct InverseDynamicsFit {
   std::vector<double> train_nmse_per_dim;
   double train_nmse = 0;
   int64_t train_scored = 0;  // how many training pairs those two are over
+  // The same on the validation pairs (unseen episodes of the training data, when grouped): beside
+  // the test's, whether a dimension's gap comes from the held-out set or from any unseen episode.
+  std::vector<double> val_nmse_per_dim;
+  double val_nmse = 0;
+  int64_t val_scored = 0;
   TrainStats stats;                  // early stopping on a tenth of the training pairs (or episodes)
 };
 

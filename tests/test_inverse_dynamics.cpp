@@ -76,6 +76,13 @@ TEST(InverseDynamics, ReadsTheVisibleMotionAndNotTheHiddenNoise) {
   EXPECT_LT(fit.train_nmse_per_dim[0], 0.25);
   EXPECT_LT(fit.train_nmse_per_dim[1], 0.25);
   EXPECT_GT(fit.train_nmse, 0.0);
+  // The validation pairs (the tenth that stops the fit, never trained on): the motion is read, the
+  // noise is not (a fit that memorised its training pairs' noise cannot read it on these).
+  EXPECT_EQ(fit.val_scored, 60);
+  ASSERT_EQ(fit.val_nmse_per_dim.size(), 3u);
+  EXPECT_LT(fit.val_nmse_per_dim[0], 0.25);
+  EXPECT_LT(fit.val_nmse_per_dim[1], 0.25);
+  EXPECT_GT(fit.val_nmse_per_dim[2], 0.8);
 }
 
 // Deeper networks (more stride-2 stages), with GroupNorm and with keypoints, read the same
