@@ -26,6 +26,45 @@
 
 namespace gdlam::eval {
 
+NmseSpread GroupBootstrapNmse(const torch::Tensor& pred, const torch::Tensor& truth, const torch::Tensor& groups,
+                              int resamples, uint64_t seed) {
+  GDLAM_CHECK(pred.dim() == 2 && pred.sizes() == truth.sizes(), "bootstrap: predictions ({} values) and truth ({}) differ in shape",
+              pred.numel(), truth.numel());
+  GDLAM_CHECK(groups.dim() == 1 && groups.size(0) == pred.size(0), "bootstrap: {} groups for {} pairs",
+              groups.numel(), pred.size(0));
+  GDLAM_CHECK(resamples >= 2, "bootstrap: {} resamples are too few (need at least 2)", resamples);
+  const int64_t A = pred.size(1);
+  // Each group's pair count and sums (squared error, truth, truth squared) per dimension: a draw's
+  // NMSE is a function of its groups' sums weighted by how often each was drawn.
+  const auto [ids, inverse] = torch::_unique(groups.to(torch::kLong), /*sorted=*/true, /*return_inverse=*/true);
+  const int64_t G = ids.numel();
+  const auto opts = torch::TensorOptions().dtype(torch::kDouble);
+  const auto y = truth.to(torch::kDouble);
+  const auto stats = torch::zeros({G, 1 + 3 * A}, opts);
+  stats.index_add_(0, inverse, torch::cat({torch::ones({pred.size(0), 1}, opts), (pred - truth).to(torch::kDouble).pow(2),
+                                           y, y.pow(2)}, 1));
+  std::mt19937_64 rng(seed);
+  std::uniform_int_distribution<int64_t> pick(0, G - 1);
+  const auto w = torch::zeros({resamples, G}, opts);
+  auto wa = w.accessor<double, 2>();
+  for (int r = 0; r < resamples; ++r)
+    for (int64_t g = 0; g < G; ++g) wa[r][pick(rng)] += 1;
+  const auto sums = w.matmul(stats);  // [R, 1 + 3A]
+  const auto n = sums.slice(1, 0, 1);
+  const auto mse = sums.slice(1, 1, 1 + A) / n;
+  const auto m = sums.slice(1, 1 + A, 1 + 2 * A) / n;
+  const auto var = (sums.slice(1, 1 + 2 * A, 1 + 3 * A) / n - m.pow(2)).clamp_min(0);  // [R, A]
+  const auto nmse = torch::where(var > 0, mse / var, torch::zeros_like(var));
+  const auto all_var = var.sum(1);
+  const auto all = torch::where(all_var > 0, mse.sum(1) / all_var, torch::zeros_like(all_var));
+  NmseSpread out;
+  const auto sd = nmse.std(0, /*unbiased=*/false);
+  for (int64_t k = 0; k < A; ++k) out.se_per_dim.push_back(sd[k].item<double>());
+  out.se = all.std(0, /*unbiased=*/false).item<double>();
+  out.groups = G;
+  return out;
+}
+
 torch::Tensor SegmentMotion(const torch::Tensor& k0, const torch::Tensor& k1) {
   GDLAM_CHECK(k0.dim() == 3 && k0.size(2) == 2 && k0.sizes() == k1.sizes(), "SegmentMotion: points [B, C, 2] twice");
   const int64_t C = k0.size(1);
@@ -368,8 +407,9 @@ InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, con
               "inverse dynamics: the {} test actions are all equal; NMSE is undefined", test_a.size(0));
   // Error over each dimension's variance in the action's own units; a constant dimension: 0, as the probe's.
   auto score = [&](const Frames& xt, const Frames& xt1, const torch::Tensor& truth,
-                   std::vector<double>* per_dim, double* total) {
+                   std::vector<double>* per_dim, double* total, torch::Tensor* kept = nullptr) {
     const auto pred = PredictAll(net, xt, xt1) * scale + mean;
+    if (kept) *kept = pred;
     const auto err = (pred - truth).to(torch::kDouble).pow(2).mean(0);     // [A]
     const auto var = truth.to(torch::kDouble).var(0, /*unbiased=*/false);  // [A]
     for (int64_t k = 0; k < A; ++k) {
@@ -379,7 +419,7 @@ InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, con
     const double all = var.sum().item<double>();
     *total = all > 0 ? err.sum().item<double>() / all : 0.0;
   };
-  score(test_x_t, test_x_t1, test_a, &fit.nmse_per_dim, &fit.nmse);
+  score(test_x_t, test_x_t1, test_a, &fit.nmse_per_dim, &fit.nmse, &fit.test_pred);
   score(seen_xt, seen_xt1, a.index_select(0, seen_idx), &fit.train_nmse_per_dim, &fit.train_nmse);
   fit.train_scored = seen_idx.numel();
   score(val_xt, val_xt1, a.index_select(0, val_idx), &fit.val_nmse_per_dim, &fit.val_nmse);
@@ -467,6 +507,13 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   j["validation_nmse_per_dim"] = fit.val_nmse_per_dim, j["validation_nmse"] = fit.val_nmse;
   j["validation_pairs"] = fit.val_scored;
   for (int k = 0; k < A; ++k) j["nmse_by_dim"][dims[size_t(k)]] = fit.nmse_per_dim[size_t(k)];
+  // How far another draw of as many held-out episodes would move the test NMSE (the episodes,
+  // not the pairs, are the independent draws): docs/results.md found a dimension 0.027 apart
+  // between a held-out set of 64 episodes and one of 512.
+  constexpr int kBootstrapResamples = 1000;
+  const auto spread = GroupBootstrapNmse(fit.test_pred, test.a, test.episode, kBootstrapResamples, seed ^ 0x424f4f54ull);
+  j["nmse_per_dim_se"] = spread.se_per_dim, j["nmse_se"] = spread.se;
+  j["test_episodes"] = spread.groups, j["bootstrap_resamples"] = kBootstrapResamples;
   // The study's information tables read it in the linear probe's column (eval/study_tables.cpp).
   j["information"]["probe_nmse_id"] = fit.nmse;
   j["steps"] = fit.stats.steps, j["best_step"] = fit.stats.best_step, j["seconds"] = seconds;
@@ -476,13 +523,15 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
               "(best %d), %.1f s\n", (long long)train.x_t.size(0), args.data.c_str(), (long long)test.x_t.size(0),
               args.held_out.c_str(), fit.stats.steps, fit.stats.best_step, seconds);
   auto print = [&](const std::string& what, double total, const std::vector<double>& per_dim) {
-    std::printf("  %s NMSE %.3f; per dimension:", what.c_str(), total);
+    std::printf("  %s %.3f; per dimension:", what.c_str(), total);
     for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), per_dim[size_t(k)]);
     std::printf("\n");
   };
-  print("test", fit.nmse, fit.nmse_per_dim);
-  print(fmt::format("training pairs' ({})", fit.train_scored), fit.train_nmse, fit.train_nmse_per_dim);
-  print(fmt::format("validation pairs' ({})", fit.val_scored), fit.val_nmse, fit.val_nmse_per_dim);
+  print("test NMSE", fit.nmse, fit.nmse_per_dim);
+  print(fmt::format("its standard error over the {} test episodes ({} resamples)", spread.groups, kBootstrapResamples),
+        spread.se, spread.se_per_dim);
+  print(fmt::format("training pairs' ({}) NMSE", fit.train_scored), fit.train_nmse, fit.train_nmse_per_dim);
+  print(fmt::format("validation pairs' ({}) NMSE", fit.val_scored), fit.val_nmse, fit.val_nmse_per_dim);
   if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
   if (!args.state.empty()) std::filesystem::remove(args.state);  // done: nothing left to resume
   return 0;

@@ -30,6 +30,7 @@ struct InverseDynamicsFit {
   std::vector<double> val_nmse_per_dim;
   double val_nmse = 0;
   int64_t val_scored = 0;
+  torch::Tensor test_pred;           // [n_test, A] float: the predictions the test NMSE is of, in the action's units
   TrainStats stats;                  // early stopping on a tenth of the training pairs (or episodes)
 };
 
@@ -83,6 +84,19 @@ InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, con
                                       const torch::Tensor& test_a, const pb::InverseDynamicsConfig& c, uint64_t seed,
                                       const ProgressFn& progress = {}, const torch::Tensor& groups = {},
                                       const FitResume& resume = {});
+
+/// The spread of an NMSE over the held-out episodes: `resamples` draws of the groups (episodes)
+/// with replacement, each draw's pairs scored as the whole set is (each dimension's MSE over its
+/// variance in the draw; 0 where that variance is 0; overall: summed over summed), and the
+/// standard deviation of the draws' values. Pairs of one episode are not independent, so the
+/// groups, not the pairs, are drawn. pred, truth [n, A]; groups [n] long; draws from `seed`.
+struct NmseSpread {
+  std::vector<double> se_per_dim;  // [A]
+  double se = 0;                   // of the overall NMSE
+  int64_t groups = 0;              // distinct groups drawn from
+};
+NmseSpread GroupBootstrapNmse(const torch::Tensor& pred, const torch::Tensor& truth, const torch::Tensor& groups,
+                              int resamples, uint64_t seed);
 
 /// For points k0 and k1 [B, C, 2] (channel c's point in two frames), every segment between two of
 /// them (i < j, row-major): the sine of the angle it turns through, then the log of its length's

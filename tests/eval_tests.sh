@@ -309,13 +309,16 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
        --set $id.steps=30 --set $id.eval_every=10 --set $id.train_pairs=96 --set $id.test_pairs=32 --set $id.width=4
        --set $id.hidden=16 --set eval.threads=1)
   "${idc[@]}" --out id.json > id.log 2>&1 || fail "inverse-dynamics: $(cat id.log)"
-  grep -q "test NMSE" id.log && grep -q "validation pairs. (" id.log || fail "inverse-dynamics printed no test or validation NMSE: $(cat id.log)"
+  grep -q "test NMSE" id.log && grep -q "validation pairs. (" id.log && grep -q "standard error over the [0-9]* test episodes" id.log ||
+    fail "inverse-dynamics printed no test or validation NMSE, or no standard error: $(cat id.log)"
   # Asked for more pairs than the store has: it says so, naming the store, and uses them all.
   "${idc[@]}" --set $id.train_pairs=100000 --set $id.steps=2 --out id4.json > id4.log 2>&1 || fail "inverse-dynamics: $(cat id4.log)"
   grep -q "data: [0-9]* pairs at stride [0-9]*, fewer than eval.inverse_dynamics.train_pairs (100000)" id4.log ||
     fail "no warning of a store with fewer pairs than asked: $(cat id4.log)"
-  "$check" has id.json nmse_per_dim nmse_by_dim.dx nmse_by_dim.gripper information.probe_nmse_id validation_nmse_per_dim validation_nmse
+  "$check" has id.json nmse_per_dim nmse_by_dim.dx nmse_by_dim.gripper information.probe_nmse_id validation_nmse_per_dim validation_nmse \
+    nmse_per_dim_se nmse_se test_episodes
   "$check" range id.json nmse 1e-6 100
+  "$check" range id.json nmse_se 0 100
   # Stopped after step 15 with its state, run again: the uninterrupted fit's numbers, the state removed.
   "${idc[@]}" --out id2.json --state id.state --stop-at-step 15 > id2.log 2>&1 || fail "inverse-dynamics stop: $(cat id2.log)"
   grep -q "stopped after step 15" id2.log && [ -f id.state ] && [ ! -f id2.json ] || fail "no stop at step 15: $(cat id2.log)"

@@ -141,6 +141,32 @@ TEST(InverseDynamics, SegmentMotionIsEachSegmentsTurnAndChangeOfLength) {
   EXPECT_NEAR(still[0][1].item<double>(), 0.0, 1e-12);
 }
 
+// The test NMSE's spread over episodes, by hand: episode 7's truth {0, 2} read as {1, 2}, episode
+// 3's {4, 6} read exactly. Drawing two episodes with replacement: 7 and 7 (1/4) give MSE 0.5 over
+// variance 1, NMSE 0.5; 3 and 3 (1/4) give 0; one of each (1/2) gives MSE 1/4 over variance 5,
+// 0.05. Mean 0.15, variance 0.06375 - 0.0225 = 0.04125: std 0.2031. The second dimension is
+// constant and read exactly: NMSE 0 in every draw, and the overall NMSE is the first's.
+TEST(InverseDynamics, TheBootstrapOverEpisodesHasTheHandComputedSpread) {
+  const auto truth = torch::tensor({0.f, 5.f, 2.f, 5.f, 4.f, 5.f, 6.f, 5.f}).view({4, 2});
+  const auto pred = torch::tensor({1.f, 5.f, 2.f, 5.f, 4.f, 5.f, 6.f, 5.f}).view({4, 2});
+  const auto groups = torch::tensor({7, 7, 3, 3}, torch::kLong);
+  const auto s = GroupBootstrapNmse(pred, truth, groups, 20000, 1);
+  EXPECT_EQ(s.groups, 2);
+  ASSERT_EQ(s.se_per_dim.size(), 2u);
+  // 20,000 draws estimate a std to 0.4% (kurtosis 2.3); the tolerance is six times that.
+  EXPECT_NEAR(s.se_per_dim[0], std::sqrt(0.04125), 0.005);
+  EXPECT_EQ(s.se_per_dim[1], 0.0);
+  EXPECT_NEAR(s.se, std::sqrt(0.04125), 0.005);
+  // Every episode alike: every draw is the whole set's NMSE, no spread at all.
+  const auto same_truth = torch::tensor({0.f, 5.f, 2.f, 5.f, 0.f, 5.f, 2.f, 5.f}).view({4, 2});
+  const auto same_pred = torch::tensor({1.f, 5.f, 2.f, 5.f, 1.f, 5.f, 2.f, 5.f}).view({4, 2});
+  const auto none = GroupBootstrapNmse(same_pred, same_truth, groups, 500, 2);
+  EXPECT_NEAR(none.se_per_dim[0], 0.0, 1e-12);
+  EXPECT_NEAR(none.se, 0.0, 1e-12);
+  EXPECT_THROW(GroupBootstrapNmse(pred, truth, groups.slice(0, 0, 3), 100, 1), std::exception);
+  EXPECT_THROW(GroupBootstrapNmse(pred, truth, groups, 1, 1), std::exception);
+}
+
 // Validation by whole episodes (what `gdlam inverse-dynamics` passes): the fit still reads the
 // motion, and pairs of a single episode leave nothing to validate on.
 TEST(InverseDynamics, ValidatesOnWholeEpisodesWhenGiven) {
