@@ -36,7 +36,7 @@ NmseSpread GroupBootstrapNmse(const torch::Tensor& pred, const torch::Tensor& tr
   const int64_t A = pred.size(1);
   // Each group's pair count and sums (squared error, truth, truth squared) per dimension: a draw's
   // NMSE is a function of its groups' sums weighted by how often each was drawn.
-  const auto [ids, inverse] = torch::_unique(groups.to(torch::kLong), /*sorted=*/true, /*return_inverse=*/true);
+  const auto [ids, inverse, counts] = torch::unique_dim(groups.to(torch::kLong), 0, /*sorted=*/true, /*return_inverse=*/true);
   const int64_t G = ids.numel();
   const auto opts = torch::TensorOptions().dtype(torch::kDouble);
   const auto y = truth.to(torch::kDouble);
