@@ -85,7 +85,7 @@ void AddInverseDynamics(CLI::App* app, int* exit_code) {
   auto a = std::make_shared<eval::InverseDynamicsArgs>();
   auto cfg = std::make_shared<ConfigArgs>();
   cfg->Add(cmd, false);
-  cmd->add_option("--data", a->data, "training episodes (with actions)")->required();
+  auto* data = cmd->add_option("--data", a->data, "training episodes (with actions)");
   cmd->add_option("--held-out", a->held_out, "held-out episodes it is scored on (with actions)")->required();
   cmd->add_option("--out", a->out, "also write the numbers as JSON to this file");
   cmd->add_option("--state", a->state, "the fit's state file, written at every validation: a rerun with it goes on "
@@ -93,9 +93,16 @@ void AddInverseDynamics(CLI::App* app, int* exit_code) {
   cmd->add_option("--stop-at-step", a->stop_at_step, "stop after this step with the state written (needs --state; "
                                                      "a fit that early stopping ends at that step is done instead)")
       ->check(CLI::PositiveNumber);
+  cmd->add_option("--save-net", a->save_net, "also write the fitted network to this file, to score other held-out "
+                                             "episodes with --net later");
+  auto* net = cmd->add_option("--net", a->net, "score this saved network (--save-net) on --held-out instead of "
+                                               "fitting one; --set may change eval.seed, eval.threads and "
+                                               "eval.inverse_dynamics.test_pairs");
+  net->excludes(data);
   cmd->callback([=] {
     a->config_path = cfg->path;
     a->overrides = cfg->overrides;
+    if (a->net.empty() && a->data.empty()) throw CLI::RequiredError("--data (or --net)");
     *exit_code = eval::RunInverseDynamics(*a);
   });
 }

@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <random>
+#include <sstream>
 
 #include "common/atomic_file.h"  // WriteFileAtomic
 #include "common/crc32c.h"       // Crc32c
@@ -296,6 +297,25 @@ torch::Tensor PredictAll(InverseDynamicsNet& net, const Frames& x_t, const Frame
   return torch::cat(parts);
 }
 
+// Each dimension's error over its variance in the action's own units (a constant dimension: 0, as
+// the probe's), and the total squared error over the total variance (the linear probe's NMSE).
+struct Scored {
+  std::vector<double> per_dim;
+  double total = 0;
+};
+Scored ScorePredictions(const torch::Tensor& pred, const torch::Tensor& truth) {
+  const auto err = (pred - truth).to(torch::kDouble).pow(2).mean(0);     // [A]
+  const auto var = truth.to(torch::kDouble).var(0, /*unbiased=*/false);  // [A]
+  Scored s;
+  for (int64_t k = 0; k < var.size(0); ++k) {
+    const double v = var[k].item<double>();
+    s.per_dim.push_back(v > 0 ? err[k].item<double>() / v : 0.0);
+  }
+  const double all = var.sum().item<double>();
+  s.total = all > 0 ? err.sum().item<double>() / all : 0.0;
+  return s;
+}
+
 // The pairs `ids` of a store as tensors, read in chunks; the frames coded as their pixels.
 struct Pairs {
   Frames x_t, x_t1;
@@ -405,30 +425,230 @@ InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, con
 
   GDLAM_CHECK(test_a.to(torch::kDouble).var(0, /*unbiased=*/false).sum().item<double>() > 0,
               "inverse dynamics: the {} test actions are all equal; NMSE is undefined", test_a.size(0));
-  // Error over each dimension's variance in the action's own units; a constant dimension: 0, as the probe's.
   auto score = [&](const Frames& xt, const Frames& xt1, const torch::Tensor& truth,
                    std::vector<double>* per_dim, double* total, torch::Tensor* kept = nullptr) {
     const auto pred = PredictAll(net, xt, xt1) * scale + mean;
     if (kept) *kept = pred;
-    const auto err = (pred - truth).to(torch::kDouble).pow(2).mean(0);     // [A]
-    const auto var = truth.to(torch::kDouble).var(0, /*unbiased=*/false);  // [A]
-    for (int64_t k = 0; k < A; ++k) {
-      const double v = var[k].item<double>();
-      per_dim->push_back(v > 0 ? err[k].item<double>() / v : 0.0);
-    }
-    const double all = var.sum().item<double>();
-    *total = all > 0 ? err.sum().item<double>() / all : 0.0;
+    auto scored = ScorePredictions(pred, truth);
+    *per_dim = std::move(scored.per_dim), *total = scored.total;
   };
   score(test_x_t, test_x_t1, test_a, &fit.nmse_per_dim, &fit.nmse, &fit.test_pred);
   score(seen_xt, seen_xt1, a.index_select(0, seen_idx), &fit.train_nmse_per_dim, &fit.train_nmse);
   fit.train_scored = seen_idx.numel();
   score(val_xt, val_xt1, a.index_select(0, val_idx), &fit.val_nmse_per_dim, &fit.val_nmse);
   fit.val_scored = val_idx.numel();
+  for (const auto& p : net->named_parameters()) fit.weights.insert(p.key(), p.value().detach().clone());
+  fit.mean = mean, fit.scale = scale;
   return fit;
 }
 
-int RunInverseDynamics(const InverseDynamicsArgs& args) {
+struct SavedInverseDynamicsNet::Net {
+  InverseDynamicsNet net = nullptr;
+  torch::Tensor mean, scale;  // [A]: a prediction is the output * scale + mean
+};
+
+namespace {
+constexpr const char* kNetFormat = "gdlam inverse-dynamics network 1";
+}
+
+void SavedInverseDynamicsNet::Save(const std::string& path, const pb::Config& cfg, const std::string& data,
+                                   int64_t height, int64_t width, const InverseDynamicsFit& fit) {
+  GDLAM_CHECK(!fit.weights.is_empty() && fit.mean.defined(), "--save-net {}: the fit has no network (it was stopped)",
+              path);
+  torch::serialize::OutputArchive ar;
+  ar.write("format", c10::IValue(std::string(kNetFormat)));
+  ar.write("config", c10::IValue(config::ToText(cfg))), ar.write("data", c10::IValue(data));
+  ar.write("height", c10::IValue(height)), ar.write("width", c10::IValue(width));
+  ar.write("mean", fit.mean), ar.write("scale", fit.scale);
+  ar.write("count", c10::IValue(int64_t(fit.weights.size())));
+  for (const auto& w : fit.weights) ar.write("weight_" + w.key(), w.value());
+  std::ostringstream bytes;
+  ar.save_to(bytes);
+  WriteFileAtomic(path, bytes.str());
+}
+
+SavedInverseDynamicsNet SavedInverseDynamicsNet::Load(const std::string& path) {
+  std::error_code ec;
+  GDLAM_CHECK(std::filesystem::is_regular_file(path, ec), "--net {}: no such file", path);
+  torch::serialize::InputArchive ar;
+  SavedInverseDynamicsNet saved;
+  auto net = std::make_shared<Net>();
+  std::string text;
+  int64_t count = 0;
+  try {
+    ar.load_from(path);
+    c10::IValue v;
+    GDLAM_CHECK(ar.try_read("format", v) && v.isString() && v.toStringRef() == kNetFormat,
+                "--net {}: not a network saved by gdlam inverse-dynamics --save-net", path);
+    ar.read("config", v), text = v.toStringRef();
+    ar.read("data", v), saved.data_ = v.toStringRef();
+    ar.read("height", v), saved.height_ = v.toInt();
+    ar.read("width", v), saved.width_ = v.toInt();
+    ar.read("count", v), count = v.toInt();
+    ar.read("mean", net->mean), ar.read("scale", net->scale);
+  } catch (const UserError&) {
+    throw;
+  } catch (const std::exception& e) {
+    // LibTorch's message, without the backtrace it carries from its second line on.
+    const std::string what = e.what();
+    throw UserError(fmt::format("--net {}: not a network saved by --save-net, or damaged ({})", path,
+                                what.substr(0, std::min<size_t>(what.find('\n'), 160))));
+  }
+  saved.cfg_ = config::LoadFromString(text, path + " (the saved fit's configuration)", {});
+  GDLAM_CHECK(net->mean.dim() == 1 && net->scale.sizes() == net->mean.sizes() && net->mean.numel() > 0 &&
+                  net->mean.scalar_type() == torch::kFloat && net->scale.scalar_type() == torch::kFloat,
+              "--net {}: the saved standardisation is not one float per action dimension", path);
+  const int64_t least = int64_t(1) << saved.cfg_.eval().inverse_dynamics().stages();
+  GDLAM_CHECK(saved.height_ >= least && saved.width_ >= least, "--net {}: saved frames of {}x{} px, fewer than its "
+              "network's {} stride-2 stages need", path, saved.height_, saved.width_, saved.cfg_.eval().inverse_dynamics().stages());
+  torch::Generator gen = MakeGenerator(0);  // weights drawn only to be replaced
+  net->net = InverseDynamicsNet(saved.cfg_.eval().inverse_dynamics(), saved.height_, saved.width_, net->mean.numel(),
+                                gen);
+  const auto params = net->net->named_parameters();
+  GDLAM_CHECK(count == int64_t(params.size()), "--net {}: {} weight tensors saved, its configuration's network has {}",
+              path, count, params.size());
+  torch::NoGradGuard no_grad;
+  for (const auto& p : params) {
+    torch::Tensor t;
+    try {
+      ar.read("weight_" + p.key(), t);
+    } catch (const std::exception&) {
+      throw UserError(fmt::format("--net {}: no weight {}, which its configuration's network has", path, p.key()));
+    }
+    GDLAM_CHECK(t.sizes() == p.value().sizes() && t.scalar_type() == p.value().scalar_type(),
+                "--net {}: weight {} has shape {} ({}), its configuration's network {} ({})", path, p.key(),
+                fmt::join(t.sizes(), "x"), c10::toString(t.scalar_type()), fmt::join(p.value().sizes(), "x"),
+                c10::toString(p.value().scalar_type()));
+    p.value().copy_(t);
+  }
+  saved.net_ = net;
+  return saved;
+}
+
+int64_t SavedInverseDynamicsNet::actions() const { return net_->mean.numel(); }
+
+torch::Tensor SavedInverseDynamicsNet::Predict(const Frames& x_t, const Frames& x_t1) const {
+  GDLAM_CHECK(x_t.size(2) == height_ && x_t.size(3) == width_,
+              "inverse dynamics: {}x{} frames, but the saved network was trained on {}x{}", x_t.size(2), x_t.size(3),
+              height_, width_);
+  auto net = net_->net;  // a holder: the same module
+  return PredictAll(net, x_t, x_t1) * net_->scale + net_->mean;
+}
+
+namespace {
+
+std::vector<std::string> DimNames(int64_t A) {
+  if (A == 7) return {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"};
+  std::vector<std::string> dims;
+  for (int64_t k = 0; k < A; ++k) dims.push_back("a" + std::to_string(k));
+  return dims;
+}
+
+void PrintNmse(const std::vector<std::string>& dims, const std::string& what, double total,
+               const std::vector<double>& per_dim) {
+  std::printf("  %s %.3f; per dimension:", what.c_str(), total);
+  for (size_t k = 0; k < dims.size(); ++k) std::printf(" %s %.3f", dims[k].c_str(), per_dim[k]);
+  std::printf("\n");
+}
+
+// The held-out scoring's part of a report, printed and in j: the test NMSE per dimension and how
+// far another draw of as many held-out episodes would move it (the episodes, not the pairs, are
+// the independent draws): docs/results.md found a dimension 0.027 apart between a held-out set
+// of 64 episodes and one of 512.
+void ReportTest(nlohmann::json* j, const std::vector<std::string>& dims, const Scored& test, const torch::Tensor& pred,
+                const Pairs& pairs, uint64_t seed) {
+  constexpr int kBootstrapResamples = 1000;
+  const auto spread = GroupBootstrapNmse(pred, pairs.a, pairs.episode, kBootstrapResamples, seed ^ 0x424f4f54ull);
+  auto& r = *j;
+  r["dims"] = dims, r["nmse_per_dim"] = test.per_dim, r["nmse"] = test.total;
+  for (size_t k = 0; k < dims.size(); ++k) r["nmse_by_dim"][dims[k]] = test.per_dim[k];
+  r["nmse_per_dim_se"] = spread.se_per_dim, r["nmse_se"] = spread.se;
+  r["test_episodes"] = spread.groups, r["bootstrap_resamples"] = kBootstrapResamples;
+  // The study's information tables read it in the linear probe's column (eval/study_tables.cpp).
+  r["information"]["probe_nmse_id"] = test.total;
+  PrintNmse(dims, "test NMSE", test.total, test.per_dim);
+  PrintNmse(dims, fmt::format("its standard error over the {} test episodes ({} resamples)", spread.groups,
+                              kBootstrapResamples),
+            spread.se, spread.se_per_dim);
+}
+
+// A store made for a smaller fit (a study's data kept from before) would train on less than asked, silently.
+void WarnIfFewer(const std::string& path, uint64_t have, int want, int stride, const char* field) {
+  if (have < uint64_t(want))
+    spdlog::warn("{}: {} pairs at stride {}, fewer than eval.inverse_dynamics.{} ({}): the fit uses all {}", path, have,
+                 stride, field, want, have);
+}
+
+// The test pairs of a held-out store: a seeded shuffle of its own, so that another test set does not change the fit.
+Pairs ReadTestPairs(const data::EpisodeStore& store, const data::PairIndex& index, const pb::Config& cfg) {
+  return ReadPairs(store, index, cfg.data(),
+                   ShuffledPairs(index.size(), cfg.eval().inverse_dynamics().test_pairs(), cfg.eval().seed() ^ 0x5445535421ull),
+                   "test pairs");
+}
+
+// With --net, what may differ from the saved fit's configuration: which test pairs, and the threads.
+std::string WithoutScoringChoices(pb::Config cfg) {
+  cfg.mutable_eval()->clear_seed(), cfg.mutable_eval()->clear_threads();
+  cfg.mutable_eval()->mutable_inverse_dynamics()->clear_test_pairs();
+  return config::ToText(cfg);
+}
+
+// `--net`: a saved network scored on the held-out pairs, no fit.
+int ScoreSavedNet(const InverseDynamicsArgs& args) {
   const auto t0 = std::chrono::steady_clock::now();
+  GDLAM_CHECK(args.data.empty() && args.state.empty() && args.save_net.empty() && args.stop_at_step == 0 &&
+                  args.config_path.empty(),
+              "--net {}: scores a saved network, which carries its fit's configuration; --data, --state, --save-net, "
+              "--stop-at-step and --config belong to a fit (--set may change the scoring)",
+              args.net);
+  const auto saved = SavedInverseDynamicsNet::Load(args.net);
+  const pb::Config cfg =
+      config::LoadFromString(config::ToText(saved.config()), args.net + " (the saved fit's configuration)", args.overrides);
+  GDLAM_CHECK(WithoutScoringChoices(cfg) == WithoutScoringChoices(saved.config()),
+              "--net {}: --set may change only eval.seed, eval.threads and eval.inverse_dynamics.test_pairs: the network "
+              "and how its pairs are made (stride, image size, normalisation) are the fit's",
+              args.net);
+  torch::set_num_threads(ChooseThreads(cfg.eval().threads(), 1).threads);
+  const auto store = data::EpisodeStore::Open(args.held_out);
+  GDLAM_CHECK(int64_t(store->action_dim()) == saved.actions(),
+              "--held-out {}: {} action dimension(s), but the network of --net {} predicts {}", args.held_out,
+              store->action_dim(), args.net, saved.actions());
+  const int stride = cfg.data().stride();
+  const data::PairIndex index(*store, stride);
+  WarnIfFewer(args.held_out, index.size(), cfg.eval().inverse_dynamics().test_pairs(), stride, "test_pairs");
+  const auto test = ReadTestPairs(*store, index, cfg);
+  GDLAM_CHECK(test.a.to(torch::kDouble).var(0, /*unbiased=*/false).sum().item<double>() > 0,
+              "--held-out {}: the {} test actions are all equal; NMSE is undefined", args.held_out, test.a.size(0));
+  GDLAM_CHECK(test.x_t.size(2) == saved.height() && test.x_t.size(3) == saved.width(),
+              "--held-out {}: {}x{} frames, but the network of --net {} was trained on {}x{}", args.held_out,
+              test.x_t.size(2), test.x_t.size(3), args.net, saved.height(), saved.width());
+  const auto pred = saved.Predict(test.x_t, test.x_t1);
+  const auto dims = DimNames(saved.actions());
+  nlohmann::json j;
+  j["model_name"] = "supervised ceiling";
+  j["net"] = args.net, j["data"] = saved.trained_on(), j["held_out"] = args.held_out;
+  j["stride"] = stride, j["image_size"] = cfg.data().image_size(), j["test_pairs"] = test.x_t.size(0);
+  std::printf("inverse dynamics (supervised ceiling): the network of %s, %lld test pairs of %s\n", args.net.c_str(),
+              (long long)test.x_t.size(0), args.held_out.c_str());
+  ReportTest(&j, dims, ScorePredictions(pred, test.a), pred, test, cfg.eval().seed());
+  j["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  // The network's configuration is the fit's; what --set changed is the scoring's (which test pairs, the threads).
+  j["config"] = config::ToText(saved.config());
+  j["scoring_set"] = args.overrides, j["test_seed"] = cfg.eval().seed();
+  if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
+  return 0;
+}
+
+}  // namespace
+
+int RunInverseDynamics(const InverseDynamicsArgs& args) {
+  if (!args.net.empty()) return ScoreSavedNet(args);
+  const auto t0 = std::chrono::steady_clock::now();
+  if (!args.save_net.empty()) {  // before hours of fitting, not after
+    const auto dir = std::filesystem::absolute(args.save_net).parent_path();
+    std::error_code ec;
+    GDLAM_CHECK(std::filesystem::is_directory(dir, ec), "--save-net {}: no directory {}", args.save_net, dir.string());
+  }
   const pb::Config cfg = args.config_path.empty() ? config::LoadFromString("", "(defaults)", args.overrides)
                                                   : config::Load(args.config_path, args.overrides);
   const auto& c = cfg.eval().inverse_dynamics();
@@ -446,18 +666,11 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   GDLAM_CHECK(args.stop_at_step == 0 || !args.state.empty(), "--stop-at-step {} needs --state: where the fit is kept",
               args.stop_at_step);
   const uint64_t seed = cfg.eval().seed();
-  // A store made for a smaller fit (a study's data kept from before) would train on less than asked, silently.
-  auto fewer = [&](const std::string& path, uint64_t have, int want, const char* field) {
-    if (have < uint64_t(want))
-      spdlog::warn("{}: {} pairs at stride {}, fewer than eval.inverse_dynamics.{} ({}): the fit uses all {}", path,
-                   have, stride, field, want, have);
-  };
-  fewer(args.data, train_index.size(), c.train_pairs(), "train_pairs");
-  fewer(args.held_out, test_index.size(), c.test_pairs(), "test_pairs");
+  WarnIfFewer(args.data, train_index.size(), c.train_pairs(), stride, "train_pairs");
+  WarnIfFewer(args.held_out, test_index.size(), c.test_pairs(), stride, "test_pairs");
   const auto train = ReadPairs(*train_store, train_index, cfg.data(),
                                ShuffledPairs(train_index.size(), c.train_pairs(), seed), "training pairs");
-  const auto test = ReadPairs(*test_store, test_index, cfg.data(),
-                              ShuffledPairs(test_index.size(), c.test_pairs(), seed ^ 0x5445535421ull), "test pairs");
+  const auto test = ReadTestPairs(*test_store, test_index, cfg);
   // The state file resumes only the same fit: the same configuration (seed and sizes included),
   // the same pairs (their bytes' CRC: a store made again under the same path is another fit) and
   // the same thread count (another one changes the last bits of the sums).
@@ -485,53 +698,37 @@ int RunInverseDynamics(const InverseDynamicsArgs& args) {
   if (fit.stats.resumed_at > 0)
     std::printf("inverse dynamics: resumed after step %d from %s\n", fit.stats.resumed_at, args.state.c_str());
   if (fit.stats.stopped) {
-    std::printf("inverse dynamics: stopped after step %d; its state is in %s (run again with --state %s to go on)\n",
-                fit.stats.steps, args.state.c_str(), args.state.c_str());
+    std::printf("inverse dynamics: stopped after step %d; its state is in %s (run again with --state %s to go on)%s\n",
+                fit.stats.steps, args.state.c_str(), args.state.c_str(),
+                args.save_net.empty() ? "" : "; the network is saved when the fit ends");
     return 0;
   }
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  const int A = train_store->action_dim();
-  std::vector<std::string> dims = {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"};
-  if (A != 7) {
-    dims.clear();
-    for (int k = 0; k < A; ++k) dims.push_back("a" + std::to_string(k));
-  }
+  const auto dims = DimNames(train_store->action_dim());
   nlohmann::json j;
   j["model_name"] = "supervised ceiling";
   j["data"] = args.data, j["held_out"] = args.held_out;
   j["stride"] = stride, j["image_size"] = cfg.data().image_size();
   j["train_pairs"] = train.x_t.size(0), j["test_pairs"] = test.x_t.size(0);
-  j["dims"] = dims, j["nmse_per_dim"] = fit.nmse_per_dim, j["nmse"] = fit.nmse;
   j["train_nmse_per_dim"] = fit.train_nmse_per_dim, j["train_nmse"] = fit.train_nmse;
   j["train_scored_pairs"] = fit.train_scored;
   j["validation_nmse_per_dim"] = fit.val_nmse_per_dim, j["validation_nmse"] = fit.val_nmse;
   j["validation_pairs"] = fit.val_scored;
-  for (int k = 0; k < A; ++k) j["nmse_by_dim"][dims[size_t(k)]] = fit.nmse_per_dim[size_t(k)];
-  // How far another draw of as many held-out episodes would move the test NMSE (the episodes,
-  // not the pairs, are the independent draws): docs/results.md found a dimension 0.027 apart
-  // between a held-out set of 64 episodes and one of 512.
-  constexpr int kBootstrapResamples = 1000;
-  const auto spread = GroupBootstrapNmse(fit.test_pred, test.a, test.episode, kBootstrapResamples, seed ^ 0x424f4f54ull);
-  j["nmse_per_dim_se"] = spread.se_per_dim, j["nmse_se"] = spread.se;
-  j["test_episodes"] = spread.groups, j["bootstrap_resamples"] = kBootstrapResamples;
-  // The study's information tables read it in the linear probe's column (eval/study_tables.cpp).
-  j["information"]["probe_nmse_id"] = fit.nmse;
   j["steps"] = fit.stats.steps, j["best_step"] = fit.stats.best_step, j["seconds"] = seconds;
   j["resumed_after_step"] = fit.stats.resumed_at;  // 0: one uninterrupted fit (the numbers are the same either way)
   j["config"] = config::ToText(cfg);
   std::printf("inverse dynamics (supervised ceiling): %lld training pairs of %s, %lld test pairs of %s, %d steps "
               "(best %d), %.1f s\n", (long long)train.x_t.size(0), args.data.c_str(), (long long)test.x_t.size(0),
               args.held_out.c_str(), fit.stats.steps, fit.stats.best_step, seconds);
-  auto print = [&](const std::string& what, double total, const std::vector<double>& per_dim) {
-    std::printf("  %s %.3f; per dimension:", what.c_str(), total);
-    for (int k = 0; k < A; ++k) std::printf(" %s %.3f", dims[size_t(k)].c_str(), per_dim[size_t(k)]);
-    std::printf("\n");
-  };
-  print("test NMSE", fit.nmse, fit.nmse_per_dim);
-  print(fmt::format("its standard error over the {} test episodes ({} resamples)", spread.groups, kBootstrapResamples),
-        spread.se, spread.se_per_dim);
-  print(fmt::format("training pairs' ({}) NMSE", fit.train_scored), fit.train_nmse, fit.train_nmse_per_dim);
-  print(fmt::format("validation pairs' ({}) NMSE", fit.val_scored), fit.val_nmse, fit.val_nmse_per_dim);
+  ReportTest(&j, dims, Scored{fit.nmse_per_dim, fit.nmse}, fit.test_pred, test, seed);
+  PrintNmse(dims, fmt::format("training pairs' ({}) NMSE", fit.train_scored), fit.train_nmse, fit.train_nmse_per_dim);
+  PrintNmse(dims, fmt::format("validation pairs' ({}) NMSE", fit.val_scored), fit.val_nmse, fit.val_nmse_per_dim);
+  // The network before the report, and the state removed last: a failed write leaves the fit to resume.
+  if (!args.save_net.empty()) {
+    SavedInverseDynamicsNet::Save(args.save_net, cfg, args.data, train.x_t.size(2), train.x_t.size(3), fit);
+    std::printf("inverse dynamics: the network is in %s (score other held-out pairs with --net %s)\n",
+                args.save_net.c_str(), args.save_net.c_str());
+  }
   if (!args.out.empty()) WriteFileAtomic(args.out, j.dump(2) + "\n");
   if (!args.state.empty()) std::filesystem::remove(args.state);  // done: nothing left to resume
   return 0;

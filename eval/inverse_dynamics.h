@@ -8,6 +8,7 @@
 #include <torch/torch.h>
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -32,6 +33,11 @@ struct InverseDynamicsFit {
   int64_t val_scored = 0;
   torch::Tensor test_pred;           // [n_test, A] float: the predictions the test NMSE is of, in the action's units
   TrainStats stats;                  // early stopping on a tenth of the training pairs (or episodes)
+  // The network those NMSEs are of (the best validation's weights, by name) and the standardisation
+  // of its targets (a prediction in the action's units is its output * scale + mean, [A] each):
+  // what SavedInverseDynamicsNet keeps. Empty for a stopped fit.
+  torch::OrderedDict<std::string, torch::Tensor> weights;
+  torch::Tensor mean, scale;
 };
 
 /// Frames [n, 3, H, W] in the loader's normalisation: floats as given, or (Coded) each value as
@@ -104,6 +110,38 @@ NmseSpread GroupBootstrapNmse(const torch::Tensor& pred, const torch::Tensor& tr
 /// segment on it, wherever it is and however it moved.
 torch::Tensor SegmentMotion(const torch::Tensor& k0, const torch::Tensor& k1);
 
+/// A fitted network kept in a file (`gdlam inverse-dynamics --save-net`), so that other held-out
+/// pairs can be scored without a refit (`--net`): a fit of the study's ceiling takes hours.
+class SavedInverseDynamicsNet {
+ public:
+  /// Writes, atomically, the fit's network with what scoring needs: `cfg`, the fit's whole
+  /// configuration (the network's shape; the stride, image size and normalisation its pairs were
+  /// made with), the frame size, the targets' standardisation and the weights.
+  /// `data`: the training store's path, kept to say where the network comes from.
+  static void Save(const std::string& path, const pb::Config& cfg, const std::string& data, int64_t height,
+                   int64_t width, const InverseDynamicsFit& fit);
+  /// Reads one; a file that is not one, or whose weights do not fit the network its configuration
+  /// describes, is a UserError naming it.
+  static SavedInverseDynamicsNet Load(const std::string& path);
+
+  const pb::Config& config() const { return cfg_; }
+  const std::string& trained_on() const { return data_; }
+  int64_t height() const { return height_; }
+  int64_t width() const { return width_; }
+  int64_t actions() const;
+  /// The predictions [n, A] for pairs of the loader's frames, in the action's units: the numbers
+  /// the fit's own scoring computed for the same pairs (on as many threads).
+  torch::Tensor Predict(const Frames& x_t, const Frames& x_t1) const;
+
+ private:
+  SavedInverseDynamicsNet() = default;  // made by Load only
+  struct Net;  // the network and its standardisation (eval/inverse_dynamics.cpp)
+  pb::Config cfg_;
+  std::string data_;
+  int64_t height_ = 0, width_ = 0;
+  std::shared_ptr<const Net> net_;
+};
+
 struct InverseDynamicsArgs {
   std::string data, held_out;  // training and held-out episode stores (with actions)
   std::string config_path;     // data.* (image size, stride, normalisation) and eval.inverse_dynamics
@@ -111,6 +149,11 @@ struct InverseDynamicsArgs {
   std::string out;             // JSON report (optional)
   std::string state;           // the fit's state file (optional): resumed from when it exists
   int stop_at_step = 0;        // > 0: stop after this step, the state written, no report
+  std::string save_net;        // the fitted network is also written here (optional)
+  // A saved network to score on held_out instead of a fit (data, state and config_path then unset;
+  // overrides may change the test pairs' count and seed, and the threads, not the network or the
+  // pairs' stride, size or normalisation).
+  std::string net;
 };
 
 /// `gdlam inverse-dynamics`: prints the table, writes `out` when given; returns the exit code.

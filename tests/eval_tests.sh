@@ -308,7 +308,16 @@ diagnose)  # gdlam diagnose (issue 10): every number, its references, an oracle 
   idc=("$gdlam" inverse-dynamics --config "$smoke" --data data --held-out data-ood --log-level warn
        --set $id.steps=30 --set $id.eval_every=10 --set $id.train_pairs=96 --set $id.test_pairs=32 --set $id.width=4
        --set $id.hidden=16 --set eval.threads=1)
-  "${idc[@]}" --out id.json > id.log 2>&1 || fail "inverse-dynamics: $(cat id.log)"
+  "${idc[@]}" --out id.json --save-net id.pt > id.log 2>&1 || fail "inverse-dynamics: $(cat id.log)"
+  # Its saved network scored on the same held-out episodes: the fit's test numbers, without a fit.
+  "$gdlam" inverse-dynamics --net id.pt --held-out data-ood --set eval.threads=1 --out idnet.json > idnet.log 2>&1 ||
+    fail "inverse-dynamics --net: $(cat idnet.log)"
+  python3 -c 'import json, sys; a, b = (json.load(open(f)) for f in sys.argv[1:]); sys.exit(any(a[k] != b[k] for k in ("nmse_per_dim", "nmse", "nmse_per_dim_se", "test_episodes", "config")))' \
+    id.json idnet.json || fail "the saved network scores other numbers than its fit: $(cat idnet.log)"
+  reject "--net beside a fit's options" "belong to a fit" none "$gdlam" inverse-dynamics --net id.pt --held-out data-ood --config "$smoke"
+  reject "--net with another network" "may change only eval.seed" none "$gdlam" inverse-dynamics --net id.pt --held-out data-ood \
+    --set $id.width=8
+  reject "--net of a JSON file" "id.json: not a network saved by --save-net" none "$gdlam" inverse-dynamics --net id.json --held-out data-ood
   grep -q "test NMSE" id.log && grep -q "validation pairs. (" id.log && grep -q "standard error over the [0-9]* test episodes" id.log ||
     fail "inverse-dynamics printed no test or validation NMSE, or no standard error: $(cat id.log)"
   # Asked for more pairs than the store has: it says so, naming the store, and uses them all.

@@ -301,6 +301,47 @@ TEST(InverseDynamics, AStoppedFitGoesOnFromItsStateBitForBit) {
   }
 }
 
+// A fit's network written with SavedInverseDynamicsNet and read back predicts, for the fit's own
+// test pairs, what the fit scored, bit for bit (the same weights through the same code). A file
+// that is not one, or whose configuration describes another network, is refused by name.
+TEST(InverseDynamics, ASavedNetworkPredictsWhatTheFitScored) {
+  torch::set_num_threads(1);
+  const Toy train = MakeToy(100, 3), test = MakeToy(40, 4);
+  const auto dir = std::filesystem::path(::testing::TempDir());
+  const auto path = (dir / "inverse_dynamics_net.pt").string(), state = (dir / "inverse_dynamics_net_state.pt").string();
+  pb::Config cfg;
+  auto& c = *cfg.mutable_eval()->mutable_inverse_dynamics();
+  c = Small(), c.set_steps(60), c.set_keypoint_motion(true), c.set_group_norm(true);
+  const auto fit = FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11);
+  SavedInverseDynamicsNet::Save(path, cfg, "toy", 16, 16, fit);
+  const auto saved = SavedInverseDynamicsNet::Load(path);
+  EXPECT_EQ(saved.trained_on(), "toy");
+  EXPECT_EQ(saved.actions(), 3);
+  EXPECT_TRUE(saved.config().eval().inverse_dynamics().keypoint_motion());
+  EXPECT_TRUE(torch::equal(saved.Predict(test.x_t, test.x_t1), fit.test_pred));
+
+  auto refused = [](const std::string& file, const std::string& message) {
+    try {
+      SavedInverseDynamicsNet::Load(file);
+      ADD_FAILURE() << "accepted: " << file;
+    } catch (const std::exception& e) {
+      EXPECT_NE(std::string(e.what()).find(file), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find(message), std::string::npos) << e.what();
+    }
+  };
+  refused((dir / "no_such_net.pt").string(), "no such file");
+  std::filesystem::remove(state);  // a fit's state is a torch archive too, but not a network
+  FitInverseDynamics(train.x_t, train.x_t1, train.a, test.x_t, test.x_t1, test.a, c, 11, {}, {},
+                     FitResume{state, "key", 10});
+  refused(state, "not a network saved by gdlam inverse-dynamics --save-net");
+  auto wider = cfg;
+  wider.mutable_eval()->mutable_inverse_dynamics()->set_width(16);
+  SavedInverseDynamicsNet::Save(path, wider, "toy", 16, 16, fit);
+  refused(path, "has shape");
+  const InverseDynamicsFit stopped;
+  EXPECT_THROW(SavedInverseDynamicsNet::Save(path, cfg, "toy", 16, 16, stopped), std::exception);
+}
+
 // cosine_lr: a parameter whose loss is itself has gradient 1 at every step, so each of Adam's
 // steps moves it by that step's rate (m_hat / sqrt(v_hat) = 1). Four steps at 0.1 along the half
 // cosine: 0.1 * (1 + 0.853553 + 0.5 + 0.146447) = 0.25; at a constant rate, 0.4. The rate is the
