@@ -96,8 +96,10 @@ ceiling() {  # SEED: the supervised ceiling on the ceiling data, scored on the h
   mkdir -p "$out"
   local t0=$SECONDS
   # Its state (every validation) survives a killed study: the rerun goes on from it, bit for bit.
+  # Its network is kept beside it (--save-net): `inverse-dynamics --net` scores it on other held-out episodes.
   $G inverse-dynamics --config configs/study/base.pbtxt --data "$RUNS/data/ceiling" --held-out "$RUNS/data/held" \
     --set eval.seed="$k" "${CEILING[@]}" "${CEILING_EXTRA[@]}" --out "$out/report.json" --state "$RUNS/ceiling-seed$k.state" \
+    --save-net "$RUNS/ceiling-seed$k.pt" \
     --log-level warn >> "$out/ceiling.log" 2>&1 ||
     { echo "study: supervised-ceiling seed $k: failed, see $out/ceiling.log" >&2; return 1; }
   echo "study: supervised-ceiling seed $k: $((SECONDS - t0)) s"

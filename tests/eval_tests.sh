@@ -382,6 +382,7 @@ study)  # the CI miniature of scripts/study.sh: every model family, a few steps,
   grep -q "synth.seed=5" "$STUDY_RUNS/data/ceiling.args" || fail "the ceiling's set was not made again: $(cat "$STUDY_RUNS/data/ceiling.args")"
   [ "$(cat "$STUDY_RUNS"/data/train/* | cksum)" = "$train_sum" ] || fail "the given training set was made again"
   "$check" has "$STUDY_OUT/supervised-ceiling/seed1/report.json" nmse
+  [ -s "$STUDY_RUNS/ceiling-seed1.pt" ] || fail "the study kept no network of its ceiling: $(ls "$STUDY_RUNS")"
   # One run's learning over its kept checkpoints (steps 3 and 6): a report each, a table, a picture.
   bash "$src/scripts/study.sh" --over-training n4 > study-over.log 2>&1 || fail "study.sh --over-training: $(cat study-over.log)"
   for c in 3 6; do
