@@ -373,7 +373,7 @@ InverseDynamicsFit FitInverseDynamics(const Frames& x_t, const Frames& x_t1, con
   torch::Tensor train_idx, val_idx;
   if (groups.defined()) {
     GDLAM_CHECK(groups.numel() == n, "inverse dynamics: {} group labels for {} pairs", groups.numel(), n);
-    const auto ids = std::get<0>(torch::_unique(groups.to(torch::kLong), /*sorted=*/true));
+    const auto ids = std::get<0>(torch::unique_dim(groups.to(torch::kLong), 0, /*sorted=*/true));
     GDLAM_CHECK(ids.numel() >= 2, "inverse dynamics: the training pairs come from one episode; validation needs two");
     const auto order = ids.index_select(0, torch::randperm(ids.numel(), gen, torch::kLong));
     const auto held = torch::isin(groups.to(torch::kLong), order.narrow(0, 0, std::max<int64_t>(1, ids.numel() / 10)));
