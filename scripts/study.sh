@@ -84,10 +84,10 @@ one() {  # VARIANT SEED: train (or continue) and evaluate one run
 # pairs, of many scenes (on the study's 192 episodes it learns the episodes; on 2,048 it is still
 # short of pairs; 16-frame episodes miss the poses of long ones: docs/results.md); it is scored on
 # the same held-out data. The keypoint-motion network with GroupNorm, a 512-unit head and the rate
-# along a half cosine: the one that read the most (docs/results.md, "The ceiling on the limited
-# wrist").
-CEILING=(--set eval.inverse_dynamics.train_pairs=114688 --set eval.inverse_dynamics.steps=6000
-         --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=6
+# along a half cosine over 12,000 steps: the one that read the most, and the first to read every
+# dimension within 0.15 (docs/results.md, "The ceiling on the limited wrist").
+CEILING=(--set eval.inverse_dynamics.train_pairs=114688 --set eval.inverse_dynamics.steps=12000
+         --set eval.inverse_dynamics.eval_every=250 --set eval.inverse_dynamics.patience=12
          --set eval.inverse_dynamics.keypoint_motion=true --set eval.inverse_dynamics.group_norm=true
          --set eval.inverse_dynamics.hidden=512 --set eval.inverse_dynamics.cosine_lr=true)
 ceiling() {  # SEED: the supervised ceiling on the ceiling data, scored on the held-out data
