@@ -12,8 +12,9 @@ namespace gdlam::model {
 
 torch::Tensor ToSignedUnit(const torch::Tensor& x, bool imagenet) {
   if (!imagenet) return 2 * x - 1;
-  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({1, 3, 1, 1});
-  const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}).view({1, 3, 1, 1});
+  const auto on = torch::TensorOptions().device(x.device());  // on the frames' device (a GPU's)
+  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}, on).view({1, 3, 1, 1});
+  const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}, on).view({1, 3, 1, 1});
   return 2 * (x * sd + mean) - 1;
 }
 
@@ -151,7 +152,8 @@ StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tenso
   }
   const auto target = e_t1.c.detach();           // sg[z_{t+1}]
   // Anti-leak (DESIGN 5): with probability p the predictor is fed sg[z_{t+1}] instead of z_t.
-  out.anti_leak = (noise.anti_leak.defined() ? noise.anti_leak : torch::rand({B})) < anti_leak_p;
+  const auto u = noise.anti_leak.defined() ? noise.anti_leak : torch::rand({B}, torch::TensorOptions().device(target.device()));
+  out.anti_leak = u < anti_leak_p;
   auto input = torch::where(out.anti_leak.view({B, 1, 1}), target, e_t.c);
   out.prediction = predictor(input, out.latents.a);
 
@@ -163,7 +165,7 @@ StepOutputs GdlamModelImpl::Forward(const torch::Tensor& x_t, const torch::Tenso
   L.pixel_mse = (x_hat - x_t1).pow(2).mean();
   const bool imagenet = cfg_.data().normalize() == pb::DataConfig::IMAGENET;
   L.pixel_lpips = has_lpips() ? Fp32(lpips(ToSignedUnit(x_hat, imagenet), ToSignedUnit(x_t1, imagenet))).mean()
-                              : torch::zeros({});
+                              : torch::zeros({}, x_hat.options());  // on the device: the trainer concatenates the terms
   L.rec = w.pixel_mse * L.pixel_mse + w.pixel_lpips * L.pixel_lpips + w.anchor * L.anchor + w.latent_mse * L.latent_mse +
           w.latent_cos * L.latent_cos;
   L.kl_per_group = LossKlPerGroup(out.latents.mu, out.latents.logvar);

@@ -10,11 +10,15 @@
 
 #include <cmath>
 
+#include <torch/library.h>  // TORCH_LIBRARY_IMPL: the test's meta convolution
+
+#include "common/error.h"           // GDLAM_CHECK
 #include "config/config.h"          // config::Load
 #include "model/family.h"           // BuildModel
 #include "model/dreamdojo_lam.h"    // DreamdojoLamImpl
 #include "model/gdlam_model.h"      // GdlamModelImpl
 #include "model/lapa_lam.h"         // LapaLamImpl
+#include "model/lpips.h"            // Lpips
 #include "model/nsvq.h"             // NoiseSubstitutionVq
 #include "model/moto_lam.h"         // MotoLamImpl
 #include "model/space_time.h"       // SpaceTimeBlock, Sinusoidal1d, Patchify
@@ -587,6 +591,212 @@ TEST(Lapa, AfterStepCountsUsesAndReplacesDeadCodesAtStep10) {
   const auto after = l.vq->codebook.detach();
   EXPECT_TRUE(torch::equal(after[0], before[0]) && torch::equal(after[2], before[2]));
   EXPECT_TRUE(torch::equal(after[1], before[0]) && torch::equal(after[3], before[2]));  // in index order
+}
+
+}  // namespace
+}  // namespace gdlam::model
+
+namespace gdlam::model {
+namespace {
+
+// The GPU path's placement, checked without a GPU: every family's training and evaluation
+// forward, and the backward, on LibTorch's meta device. A tensor made on the CPU inside them (a
+// constant, a draw, an index) then meets the parameters' device as it would on a GPU and throws
+// ("not on the expected device"); only 0-d CPU tensors pass, on a GPU as here. Meta tensors carry
+// shapes and no values, so the paper's full-size model runs in this test as well.
+struct PlacementCase {
+  std::string name;
+  pb::Config cfg;
+};
+
+std::vector<PlacementCase> PlacementCases() {
+  const std::string cfgs = kSrc + "/configs/";
+  std::vector<PlacementCase> c = {
+      {"smoke", Smoke()},
+      {"smoke, checkpointing", Smoke({"train.activation_checkpointing=true"})},
+      {"smoke, deterministic", Smoke({"train.deterministic=true"})},  // the gate's upsampling as a matmul
+      {"smoke, math attention", Smoke({"model.attention=MATH"})},
+      {"smoke, shared bottleneck", Smoke({"model.ablation.shared_bottleneck=true"})},
+      {"smoke, uniform gate", Smoke({"model.ablation.uniform_gate=true"})},
+      {"smoke, gate variants", Smoke({"model.predictor.gate_competition=true", "model.predictor.gate_reads_tokens=true",
+                                      "model.predictor.global_condition=MEAN"})},
+      {"smoke, code-free condition", Smoke({"model.predictor.global_condition=CODE_FREE"})},
+      {"smoke, patch tokenizer", Smoke({"model.tokenizer.kind=PATCH", "model.tokenizer.use_swiglu=true"})},
+      {"study n4", config::Load(cfgs + "study/n4.pbtxt")},
+      {"study n1", config::Load(cfgs + "study/n1.pbtxt")},
+      {"paper", config::Load(cfgs + "paper.pbtxt")},
+      {"univla", UnivlaSmoke()},
+      {"dreamdojo", DreamdojoSmoke()},
+      {"moto", MotoSmoke()},
+      {"lapa", LapaSmoke()},
+  };
+  for (const char* f : {"univla", "dreamdojo", "moto", "lapa"})
+    c.push_back({std::string("study ") + f, config::Load(cfgs + "study/baselines/" + f + ".pbtxt")});
+  return c;
+}
+
+// LibTorch's C++ build has no meta kernels for a number of operators (theirs are written in Python,
+// torch/_meta_registrations.py): for those the test registers one that first checks the devices as
+// a GPU kernel would (a CPU tensor of one or more dimensions beside a meta one is refused), then
+// runs the CPU kernel on zeros of the arguments' shapes and hands its outputs back as meta tensors.
+bool IsMeta(const c10::IValue& v) { return v.isTensor() && v.toTensor().defined() && v.toTensor().is_meta(); }
+
+// Applies f to every tensor an IValue holds (a tensor, a list of tensors or of optional ones).
+template <class F>
+c10::IValue MapTensors(const c10::IValue& v, F f) {
+  if (v.isTensor()) return v.toTensor().defined() ? c10::IValue(f(v.toTensor())) : v;
+  if (v.isTensorList()) {
+    std::vector<torch::Tensor> out;
+    for (const auto& t : v.toTensorVector()) out.push_back(t.defined() ? f(t) : t);
+    return out;
+  }
+  if (v.isOptionalTensorList()) {
+    c10::List<std::optional<torch::Tensor>> out;
+    for (const std::optional<torch::Tensor> t : v.toOptionalTensorList())
+      out.push_back(t.has_value() && t->defined() ? std::optional<torch::Tensor>(f(*t)) : t);
+    return out;
+  }
+  return v;
+}
+
+void ViaCpu(const c10::OperatorHandle& op, torch::jit::Stack* stack) {
+  const auto& schema = op.schema();
+  const size_t n = schema.arguments().size(), first = stack->size() - n;
+  for (size_t i = first; i < stack->size(); ++i)
+    MapTensors((*stack)[i], [&](const torch::Tensor& t) {
+      TORCH_CHECK(t.is_meta() || t.dim() == 0, schema.name(), ": a tensor of shape ", t.sizes(), " on ", t.device(),
+                  " met tensors on meta (the device placement check; \"not on the expected device\" on a GPU)");
+      return t;
+    });
+  std::vector<c10::IValue> given(stack->begin() + long(first), stack->end());  // an out= variant's meta outputs
+  for (size_t i = first; i < stack->size(); ++i) {
+    auto& a = (*stack)[i];
+    if (a.isDevice() && a.toDevice().is_meta()) a = c10::Device(torch::kCPU);
+    else a = MapTensors(a, [](const torch::Tensor& t) {
+      return t.is_meta() ? torch::zeros(t.sizes(), t.options().device(torch::kCPU)) : t;
+    });
+  }
+  std::vector<c10::IValue> cpu(stack->begin() + long(first), stack->end());
+  {
+    at::AutoDispatchBelowADInplaceOrView below_autograd;
+    op.callBoxed(stack);
+  }
+  // An argument the operator writes (an out= tensor) takes the shape the CPU kernel gave its copy,
+  // and a result that is such an argument is the caller's own meta tensor.
+  c10::IValue written;
+  for (size_t i = 0; i < n; ++i) {
+    const auto* alias = schema.arguments()[i].alias_info();
+    if (alias && alias->isWrite() && IsMeta(given[i])) {
+      given[i].toTensor().resize_(cpu[i].toTensor().sizes());
+      if (written.isNone()) written = given[i];
+    }
+  }
+  for (size_t k = 0, i = stack->size() - schema.returns().size(); i < stack->size(); ++k, ++i)
+    (*stack)[i] = schema.returns()[k].alias_info() && !written.isNone()
+                      ? written
+                      : MapTensors((*stack)[i], [](const torch::Tensor& t) { return t.to(torch::kMeta); });
+}
+
+// The operators the families reach that have no C++ meta kernel (found by running this test).
+TORCH_LIBRARY_IMPL(aten, Meta, m) {
+  for (const char* op : {"convolution", "convolution_backward", "native_batch_norm", "native_layer_norm_backward", "relu",
+                         "where.self", "where.self_out", "abs.out", "logical_and.out", "index_select"})
+    m.impl(op, torch::CppFunction::makeFromBoxedFunction<&ViaCpu>());
+}
+
+// Moves a module built on the CPU (as every caller builds) to the meta device. Module::to would
+// refuse (its set_data allows only CPU-to-GPU kinds of moves), so each parameter's and buffer's
+// tensor is replaced in place, as set_data does after its check: the module's own handles then
+// see meta tensors. Only for modules that have not run a backward yet (no gradient accumulators).
+void MoveToMeta(torch::nn::Module& m) {
+  torch::NoGradGuard no_grad;
+  auto move = [](const torch::Tensor& t) {
+    if (t.device().is_meta()) return;  // a tied tensor, moved already
+    const auto meta = t.detach().to(torch::kMeta);
+    t.unsafeGetTensorImpl()->shallow_copy_from(meta.getIntrusivePtr());
+  };
+  for (const auto& p : m.parameters()) move(p);
+  for (const auto& b : m.buffers()) move(b);
+}
+
+LatentActionModelPtr OnMeta(const pb::Config& cfg) {
+  auto m = BuildModel(cfg);
+  MoveToMeta(*m);
+  return m;
+}
+
+TEST(Families, EveryForwardAndBackwardKeepsItsTensorsOnTheParametersDevice) {
+  const auto meta = torch::TensorOptions().device(torch::kMeta);
+  for (const auto& [name, cfg] : PlacementCases()) {
+    SCOPED_TRACE(name);
+    auto m = OnMeta(cfg);
+    const int64_t B = 2, S = cfg.data().image_size();
+    const auto x = torch::empty({B, 3, S, S}, meta);
+    std::vector<int64_t> tokens;  // the feature cache's [B, P, D], as the tokenizer gives them
+    {
+      torch::NoGradGuard no_grad;
+      tokens = m->Tokenize(x).sizes().vec();
+    }
+    std::vector<int64_t> eps_shape = {B};
+    for (int64_t s : m->NoiseShape()) eps_shape.push_back(s);
+    // Pixels and the feature cache's tokens; the caller's noise and the family's own draws.
+    for (const bool cache : {false, true})
+      for (const bool given_noise : {false, true}) {
+        SCOPED_TRACE(std::string(cache ? "cache" : "pixels") + (given_noise ? ", given noise" : ", own noise"));
+        m->train();
+        TrainInputs in;
+        in.x_t = x, in.x_t1 = x;
+        if (cache) in.u_t = torch::empty(tokens, meta), in.u_t1 = in.u_t;
+        in.weights.beta_kl = 1e-3, in.weights.lambda_mx = 0.1, in.weights.lambda_gs = 0.05;
+        in.weights.lambda_ge = 0.05, in.weights.lambda_orth = 0.1;
+        in.anti_leak_p = 0.5;
+        if (given_noise) {
+          if (eps_shape.size() > 1) in.noise.eps = torch::empty(eps_shape, meta);
+          in.noise.anti_leak = torch::empty({B}, meta);
+        }
+        TrainOutputs out;
+        ASSERT_NO_THROW(out = m->TrainForward(in));
+        ASSERT_TRUE(out.total.device().is_meta());
+        for (const auto& [term, v] : out.terms) EXPECT_TRUE(v.device().is_meta()) << term;
+        for (const auto& [diag, v] : out.diagnostics) EXPECT_TRUE(v.device().is_meta()) << diag;
+        ASSERT_NO_THROW(out.total.backward());
+        for (const auto& p : m->parameters()) {
+          EXPECT_TRUE(!p.grad().defined() || p.grad().device().is_meta());
+        }
+      }
+    // Evaluation: what eval, diagnose, encode and precompute call.
+    torch::NoGradGuard no_grad;
+    m->eval();
+    PairEncoding e;
+    ASSERT_NO_THROW(e = m->EncodePair(x, x));
+    EXPECT_NO_THROW(m->EncodeCode(x, x));
+    EXPECT_NO_THROW(m->Tokenize(x));
+    EXPECT_NO_THROW(m->PredictNext(e.frame, e.code));
+    EXPECT_NO_THROW(m->Reencode(e.frame, e.future));
+    EXPECT_NO_THROW(m->TokenizerSpace(e.future));
+    EXPECT_NO_THROW(m->ProjectCode(e.code));
+    if (m->variational()) {
+      const auto pc = m->EncodeCode(x, x);
+      EXPECT_NO_THROW(m->PosteriorSample(pc.mu, pc.logvar, torch::empty(pc.mu.sizes(), meta)));
+    }
+    if (m->has_gates()) {
+      EXPECT_NO_THROW(m->Gates(e.frame, e.code));
+    }
+    if (m->has_code_attention()) {
+      EXPECT_NO_THROW(m->CodeAttention(e.frame, e.code));
+    }
+  }
+}
+
+// LPIPS (user weights, so no config of the list above has it) and its input scaling.
+TEST(Families, LpipsAndItsInputScalingKeepTheirTensorsOnTheInputsDevice) {
+  const auto x = torch::empty({2, 3, 64, 64}, torch::TensorOptions().device(torch::kMeta));
+  Lpips lp;
+  MoveToMeta(*lp);
+  torch::Tensor d;
+  ASSERT_NO_THROW(d = lp(ToSignedUnit(x, /*imagenet=*/true), ToSignedUnit(x, /*imagenet=*/false)));
+  EXPECT_TRUE(d.device().is_meta());
+  EXPECT_EQ(d.sizes(), torch::IntArrayRef({2}));
 }
 
 }  // namespace
