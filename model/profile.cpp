@@ -7,13 +7,23 @@
 #include <atomic>
 #include <chrono>
 #include <cstring>
+#include <mutex>
+
+#include "common/error.h"  // GDLAM_CHECK
 
 namespace gdlam::model {
 
 namespace {
 
-thread_local double t_flops = 0;
-thread_local std::map<std::string, double>* t_by_op = nullptr;
+// The callbacks are thread-local, and LibTorch carries them to the threads that run work for
+// this one (the CUDA autograd thread runs a GPU backward): so the counts are shared, under a
+// lock, and only the nesting of ops is per thread. One counter and one profiler at a time.
+struct FlopTotals {
+  std::mutex mu;
+  double flops = 0;
+  std::map<std::string, double> by_op;
+};
+std::atomic<FlopTotals*> g_flops{nullptr};
 
 int64_t Numel(c10::IntArrayRef s) {
   int64_t n = 1;
@@ -65,28 +75,33 @@ double OpFlops(const at::RecordFunction& fn) {
 
 std::unique_ptr<at::ObserverContext> OnStart(const at::RecordFunction& fn) {
   const double f = OpFlops(fn);
-  if (f > 0) {
-    t_flops += f;
-    if (t_by_op) (*t_by_op)[fn.name()] += f;
+  FlopTotals* totals = g_flops.load();
+  if (f > 0 && totals) {
+    std::lock_guard<std::mutex> lock(totals->mu);
+    totals->flops += f;
+    totals->by_op[fn.name()] += f;
   }
   return nullptr;
 }
 
-// OpProfiler: self time per operator. Each op's context holds its start; a thread-local stack
-// holds the time its children took, which is taken out of its own.
+// OpProfiler: self time per operator. Each op's context holds its start; a stack per thread
+// holds the time its children took, which is taken out of its own. The rows are shared.
 using ProfClock = std::chrono::steady_clock;
 struct OpContext final : at::ObserverContext {
   ProfClock::time_point start;
 };
-thread_local std::vector<double>* t_child = nullptr;  // [depth] seconds spent in children
-thread_local std::map<std::string, OpProfiler::Row>* t_rows = nullptr;
-
-thread_local bool t_shapes = false;
+struct ProfRows {
+  std::mutex mu;
+  std::map<std::string, OpProfiler::Row> rows;
+  bool shapes = false;
+};
+std::atomic<ProfRows*> g_prof{nullptr};
+thread_local std::vector<double> t_child;  // [depth] seconds spent in children (balanced per op)
 
 // The row an op is counted in: its name, and with shapes its input tensors' sizes.
-std::string RowKey(const at::RecordFunction& fn) {
+std::string RowKey(const at::RecordFunction& fn, bool shapes) {
   std::string key = fn.name();
-  if (!t_shapes) return key;
+  if (!shapes) return key;
   for (const auto& in : fn.inputs())
     if (in.isTensor()) {
       key += " [";
@@ -97,20 +112,28 @@ std::string RowKey(const at::RecordFunction& fn) {
 }
 
 std::unique_ptr<at::ObserverContext> OnProfStart(const at::RecordFunction& fn) {
+  ProfRows* prof = g_prof.load();
+  if (!prof) return nullptr;
   auto ctx = std::make_unique<OpContext>();
-  auto& row = (*t_rows)[RowKey(fn)];
-  row.flops += OpFlops(fn);
-  t_child->push_back(0);
+  const double f = OpFlops(fn);
+  {
+    std::lock_guard<std::mutex> lock(prof->mu);
+    prof->rows[RowKey(fn, prof->shapes)].flops += f;
+  }
+  t_child.push_back(0);
   ctx->start = ProfClock::now();
   return ctx;
 }
 
 void OnProfEnd(const at::RecordFunction& fn, at::ObserverContext* c) {
+  ProfRows* prof = g_prof.load();
+  if (!prof || !c || t_child.empty()) return;  // began before the profiler did
   const double took = std::chrono::duration<double>(ProfClock::now() - static_cast<OpContext*>(c)->start).count();
-  const double children = t_child->back();
-  t_child->pop_back();
-  if (!t_child->empty()) t_child->back() += took;
-  auto& row = (*t_rows)[RowKey(fn)];
+  const double children = t_child.back();
+  t_child.pop_back();
+  if (!t_child.empty()) t_child.back() += took;
+  std::lock_guard<std::mutex> lock(prof->mu);
+  auto& row = prof->rows[RowKey(fn, prof->shapes)];
   row.self_s += took - children;
   ++row.calls;
 }
@@ -149,41 +172,48 @@ struct CountingAllocator final : c10::Allocator {
 }  // namespace
 
 FlopCounter::FlopCounter() {
-  t_flops = 0;
-  t_by_op = new std::map<std::string, double>();
+  auto* totals = new FlopTotals();
+  FlopTotals* none = nullptr;
+  GDLAM_CHECK(g_flops.compare_exchange_strong(none, totals), "a FlopCounter is already counting");
   handle_ = at::addThreadLocalCallback(at::RecordFunctionCallback(&OnStart).needsInputs(true).scopes({at::RecordScope::FUNCTION}));
 }
 
 FlopCounter::~FlopCounter() {
   at::removeCallback(handle_);
-  delete t_by_op;
-  t_by_op = nullptr;
+  delete g_flops.exchange(nullptr);
 }
 
-double FlopCounter::flops() const { return t_flops; }
-std::map<std::string, double> FlopCounter::by_op() const { return t_by_op ? *t_by_op : std::map<std::string, double>(); }
+double FlopCounter::flops() const {
+  std::lock_guard<std::mutex> lock(g_flops.load()->mu);
+  return g_flops.load()->flops;
+}
+std::map<std::string, double> FlopCounter::by_op() const {
+  std::lock_guard<std::mutex> lock(g_flops.load()->mu);
+  return g_flops.load()->by_op;
+}
 
 OpProfiler::OpProfiler(bool shapes) {
-  t_shapes = shapes;
-  t_child = new std::vector<double>();
-  t_rows = new std::map<std::string, Row>();
+  auto* prof = new ProfRows();
+  prof->shapes = shapes;
+  ProfRows* none = nullptr;
+  GDLAM_CHECK(g_prof.compare_exchange_strong(none, prof), "an OpProfiler is already profiling");
   handle_ = at::addThreadLocalCallback(
       at::RecordFunctionCallback(&OnProfStart, &OnProfEnd).needsInputs(true).scopes({at::RecordScope::FUNCTION}));
 }
 
 OpProfiler::~OpProfiler() {
   at::removeCallback(handle_);
-  delete t_child;
-  delete t_rows;
-  t_child = nullptr;
-  t_rows = nullptr;
+  delete g_prof.exchange(nullptr);
 }
 
 std::vector<OpProfiler::Row> OpProfiler::rows() const {
   std::vector<Row> out;
-  for (const auto& [name, r] : *t_rows) {
-    out.push_back(r);
-    out.back().name = name;
+  {
+    std::lock_guard<std::mutex> lock(g_prof.load()->mu);
+    for (const auto& [name, r] : g_prof.load()->rows) {
+      out.push_back(r);
+      out.back().name = name;
+    }
   }
   std::sort(out.begin(), out.end(), [](const Row& a, const Row& b) { return a.self_s > b.self_s; });
   return out;

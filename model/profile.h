@@ -11,8 +11,10 @@
 
 namespace gdlam::model {
 
-/// Counts 2 * multiply-adds of every matrix product and convolution dispatched on this thread
-/// while alive (aten::mm, addmm, bmm, baddbmm, convolution), from the operators' input shapes.
+/// Counts 2 * multiply-adds of every matrix product and convolution dispatched while alive on
+/// this thread and on the threads LibTorch runs its work on (a GPU backward's autograd thread):
+/// aten::mm, addmm, bmm, baddbmm, fused attention, convolution, from the operators' input shapes.
+/// One at a time in a process.
 class FlopCounter {
  public:
   FlopCounter();
@@ -26,9 +28,9 @@ class FlopCounter {
   uint64_t handle_;
 };
 
-/// Self time of every operator dispatched on this thread while alive (its time less its
-/// children's), with call counts and the FlopCounter's FLOPs: where a step's time goes. Backward
-/// ops run on the calling thread on the CPU, so they are included.
+/// Self time of every operator dispatched while alive on this thread and those LibTorch runs its
+/// work on (its time less its children's, on the host), with call counts and the FlopCounter's
+/// FLOPs: where a step's time goes, backward included. One at a time in a process.
 class OpProfiler {
  public:
   struct Row {

@@ -12,10 +12,13 @@
 #include "model/device.h"        // ParseDeviceFlag, ChooseWorkerDevice
 #include "model/gdlam_model.h"   // GdlamModel
 #include "model/losses.h"        // Loss*
-#include "model/profile.h"       // MemoryCounter
+#include "model/profile.h"       // MemoryCounter, FlopCounter, OpProfiler
 #include "common/safetensors.h"  // WriteSafetensors
 
 #include <filesystem>
+#include <thread>
+
+#include <ATen/ThreadLocalState.h>  // ThreadLocalState: what LibTorch hands its autograd threads
 
 namespace gdlam::model {
 namespace {
@@ -624,6 +627,45 @@ TEST(Model, LpipsLoadsUserWeightsAndJoinsThePixelLoss) {
   w.erase("lin0.model.1.weight");
   WriteSafetensors(path, w);
   EXPECT_THROW(lp->LoadSafetensors(path), UserError);
+}
+
+// The profiler count of Appendix J's compute table on hand values: C = A B with A [2, 3] and
+// B [3, 4] is 2 * 2 * 3 * 4 = 48 FLOPs; its backward, dA = G B^T and dB = A^T G, 48 each. An op
+// on a thread given this thread's LibTorch state, as a GPU backward's autograd thread is, counts
+// into the same totals (and is profiled without a stack of its own made first).
+TEST(Profile, CountsHandComputedProductsOnEveryThreadThatRunsTheWork) {
+  const auto a = torch::rand({2, 3}, torch::requires_grad()), b = torch::rand({3, 4}, torch::requires_grad());
+  const auto on_another_thread = [&] {
+    const at::ThreadLocalState state;
+    std::thread([&] {
+      at::ThreadLocalStateGuard guard(state);
+      torch::NoGradGuard g;
+      torch::mm(a, b);
+    }).join();
+  };
+  {
+    FlopCounter counter;
+    auto c = torch::mm(a, b);
+    EXPECT_DOUBLE_EQ(counter.flops(), 48);
+    c.sum().backward();
+    EXPECT_DOUBLE_EQ(counter.flops(), 3 * 48);
+    on_another_thread();
+    EXPECT_DOUBLE_EQ(counter.flops(), 4 * 48);
+    EXPECT_DOUBLE_EQ(counter.by_op().at("aten::mm"), 4 * 48);
+  }
+  {
+    FlopCounter counter;  // a new count starts at zero
+    EXPECT_DOUBLE_EQ(counter.flops(), 0);
+  }
+  OpProfiler prof;
+  torch::mm(a, b);
+  on_another_thread();
+  int64_t calls = 0;
+  double flops = 0;
+  for (const auto& r : prof.rows())
+    if (r.name == "aten::mm") calls = r.calls, flops = r.flops;
+  EXPECT_EQ(calls, 2);
+  EXPECT_DOUBLE_EQ(flops, 2 * 48);
 }
 
 }  // namespace
