@@ -21,8 +21,10 @@ namespace gdlam::apps {
 namespace {
 
 int Train(protocol::TrainArgs args, const ConfigArgs& cfg_args, const std::string& level) {
+  // Serialized, not funneled: a GPU worker reducing over MPI (train.nccl = false) calls MPI from
+  // its gradient hooks, which run on LibTorch's autograd thread while the main thread waits.
   int provided = 0;
-  MPI_Init_thread(nullptr, nullptr, MPI_THREAD_FUNNELED, &provided);
+  MPI_Init_thread(nullptr, nullptr, MPI_THREAD_SERIALIZED, &provided);
   MPI_Comm_size(MPI_COMM_WORLD, &args.world_size);
   MPI_Comm_rank(MPI_COMM_WORLD, &args.world_rank);
   spdlog::drop_all();
@@ -31,6 +33,9 @@ int Train(protocol::TrainArgs args, const ConfigArgs& cfg_args, const std::strin
   // says why once.
   std::string error;
   try {
+    GDLAM_CHECK(provided >= MPI_THREAD_SERIALIZED,
+                "this MPI library gives thread level {}; gdlam train needs MPI_THREAD_SERIALIZED ({})", provided,
+                int(MPI_THREAD_SERIALIZED));
     args.cfg = cfg_args.Load(args.weights);
     const int W = args.world_size - 1;
     GDLAM_CHECK(W >= 1, "gdlam train needs 1 coordinator + at least 1 worker, got {} rank(s): launch with "

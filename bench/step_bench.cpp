@@ -188,9 +188,9 @@ StepBench RunStepBench(const pb::Config& cfg_in, const std::string& name, int ba
         forward_s = Since(t0);
       }
       out.loss.total.backward();
-      loss = out.loss.total.item<double>();
       opt.Step(1e-4);
       model::Synchronize(dev);  // the step ends when the device has finished it
+      loss = out.loss.total.item<double>();  // read after: a read mid-step would idle a GPU
     };
     StepMode mode;
     mode.name = plan.name;

@@ -71,10 +71,15 @@ std::vector<PlanItem> PlanCheckpoint(LoadedModel& m, const data::EpisodeStore& s
   const torch::Device device = model::DeviceOf(*m.model);
   const auto x = torch::randn({B, 3, S, S}).to(device), x1 = torch::randn({B, 3, S, S}).to(device);
   const auto pair = m.model->EncodePair(x, x1);
-  const double encode = SecondsPerUnit([&](int k) { for (int i = 0; i < k; ++i) m.model->EncodePair(x, x1); }) / double(B);
+  // Each timed run ends when the device has done its work (a GPU's kernels run after the call returns).
+  const double encode = SecondsPerUnit([&](int k) {
+    for (int i = 0; i < k; ++i) m.model->EncodePair(x, x1);
+    model::Synchronize(device);
+  }) / double(B);
   // A decode of the response matrix: the predictor, then the encoder re-reads the result.
   const double decode = SecondsPerUnit([&](int k) {
     for (int i = 0; i < k; ++i) m.model->Reencode(pair.frame, m.model->PredictNext(pair.frame, pair.code));
+    model::Synchronize(device);
   }) / double(B);
   const int Nc = N > 1 ? N : 2, P = e.swap_partners();
   // Per causal pair and seed: donors encoded for resampling (Nc) and swaps (P); decodes for noise

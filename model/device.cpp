@@ -110,6 +110,11 @@ void Synchronize(torch::Device device) {
 #endif
 }
 
+torch::Tensor ToDevice(const torch::Tensor& host, torch::Device device) {
+  if (device.is_cpu()) return host;
+  return host.pin_memory().to(device, /*non_blocking=*/true);
+}
+
 std::string OutOfMemoryMessage(torch::Device device, int64_t step, int64_t per_worker_batch, int64_t grad_accum,
                                bool activation_checkpointing) {
   const auto m = MemoryOf(device);

@@ -39,6 +39,10 @@ DeviceMemory MemoryOf(torch::Device device);
 size_t ResetPeakMemory(torch::Device device);
 /// Waits for the device's queued work (nothing to wait for on the CPU).
 void Synchronize(torch::Device device);
+/// Host bytes to `device` without a host wait: the tensor itself on the CPU, else a pinned copy
+/// sent asynchronously (a pageable copy would wait for the stream; LibTorch's caching host
+/// allocator keeps the pinned block until the copy is done).
+torch::Tensor ToDevice(const torch::Tensor& host, torch::Device device);
 
 /// The one line an out-of-memory error of a training step becomes: the device, the step, the
 /// per-worker batch (and its micro-batches), the peak and the limit where the device has them, and

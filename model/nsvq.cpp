@@ -3,6 +3,7 @@
 #include <ATen/CPUGeneratorImpl.h>  // at::make_generator<at::CPUGeneratorImpl>
 
 #include "common/error.h"             // GDLAM_ASSERT
+#include "model/device.h"            // ToDevice
 #include "model/precision.h"         // Fp32
 #include "model/vector_quantizer.h"  // NearestCode
 
@@ -40,7 +41,8 @@ torch::Tensor NoiseSubstitutionVqImpl::Project(const torch::Tensor& z) {
 void NoiseSubstitutionVqImpl::CountUse(const torch::Tensor& usage) {
   GDLAM_ASSERT(usage.numel() == codes(), "usage of {} codes for a codebook of {}", usage.numel(), codes());
   torch::NoGradGuard g;
-  uses.add_((usage.to(uses.device(), torch::kFloat) > 0).to(torch::kFloat));
+  // On the host, then one copy that does not wait for the step's work queued on a GPU.
+  uses.add_(ToDevice((usage.to(torch::kCPU) > 0).to(torch::kFloat), uses.device()));
 }
 
 int64_t NoiseSubstitutionVqImpl::ReplaceDead(double below, uint64_t seed) {

@@ -1,13 +1,11 @@
 #include "worker/device_inputs.h"
 
 #include "common/error.h"  // GDLAM_ASSERT
+#include "model/device.h"  // ToDevice
 
 namespace gdlam::worker {
 
-torch::Tensor ToDevice(const torch::Tensor& host, torch::Device device) {
-  if (device.is_cpu()) return host;
-  return host.pin_memory().to(device, /*non_blocking=*/true);
-}
+using model::ToDevice;
 
 torch::Tensor NormalizeFrames(const torch::Tensor& rgb, pb::DataConfig::Normalize normalize) {
   GDLAM_ASSERT(rgb.dim() == 4 && rgb.size(3) == 3 && rgb.scalar_type() == torch::kByte, "NormalizeFrames: {} of {}",

@@ -12,10 +12,6 @@
 
 namespace gdlam::worker {
 
-/// Host bytes to `device`: a view on the CPU, else a pinned copy sent without waiting (LibTorch's
-/// caching host allocator keeps the block until the copy is done).
-torch::Tensor ToDevice(const torch::Tensor& host, torch::Device device);
-
 /// uint8 RGB frames [N, H, W, 3] -> planar floats [N, 3, H, W] under `normalize`, on their device,
 /// bit for bit data::NormalizeFrame's floats.
 torch::Tensor NormalizeFrames(const torch::Tensor& rgb, pb::DataConfig::Normalize normalize);

@@ -143,8 +143,9 @@ model::StepNoise Trainer::Noise(const data::Batch& b) const {
     if (!shape.empty()) eps.push_back(at::randn(shape, gen, torch::TensorOptions().dtype(torch::kFloat)));
     u.push_back(at::rand({1}, gen, torch::TensorOptions().dtype(torch::kFloat)));
   }
-  // Drawn on the CPU and copied: a CPU run and a GPU run see the same noise.
-  model::StepNoise noise{eps.empty() ? torch::Tensor() : torch::stack(eps).to(device_), torch::cat(u).to(device_), {}};
+  // Drawn on the CPU and copied without a host wait: a CPU run and a GPU run see the same noise.
+  model::StepNoise noise{eps.empty() ? torch::Tensor() : model::ToDevice(torch::stack(eps), device_),
+                         model::ToDevice(torch::cat(u), device_), {}};
   // train.oracle_code: the pair's true action or factors (a diagnostic, config.proto).
   const auto oracle = cfg_.train().oracle_code();
   if (oracle != pb::TrainConfig::OFF) {
@@ -154,7 +155,8 @@ model::StepNoise Trainer::Noise(const data::Batch& b) const {
                 "train.oracle_code = {}: the training data ({}) have no {} per pair", action ? "ACTION" : "FACTORS",
                 cfg_.data().sources_size() ? "data.sources" : cfg_.data().path(),
                 action ? "common actions" : "ground-truth factors (synthetic data only)");
-    noise.oracle = torch::from_blob(const_cast<float*>(v.data()), {b.size, int64_t(v.size()) / b.size}, torch::kFloat).clone().to(device_);
+    const auto values = torch::from_blob(const_cast<float*>(v.data()), {b.size, int64_t(v.size()) / b.size}, torch::kFloat);
+    noise.oracle = model::ToDevice(values.clone(), device_);
   }
   return noise;
 }
