@@ -32,22 +32,27 @@ ShardedAdamW::ShardedAdamW(std::vector<std::pair<std::string, torch::Tensor>> pa
   v_ = torch::zeros({n}, on.dtype(torch::kFloat));
 }
 
-double ShardedAdamW::GradSquaredNorm() {
+torch::Tensor ShardedAdamW::GradSquaredParts() {
   // ATen's float sums (cascaded) per segment, at most one 4 MB piece each, added in double on the
-  // host in segment order, as the replicated path sums per tensor; one host read for them all
-  // (on a GPU one read per segment would wait once per segment). One float-to-double cast of the
-  // whole shard instead took 1.6 s per 50 M parameters (bench_optimizer); BLAS sdot's single
-  // float accumulator was 1e-5 off.
+  // host in segment order, as the replicated path sums per tensor; the caller reads them with its
+  // other values (on a GPU one read per segment would wait once per segment). One float-to-double
+  // cast of the whole shard instead took 1.6 s per 50 M parameters (bench_optimizer); BLAS sdot's
+  // single float accumulator was 1e-5 off.
   const auto g = buckets_->flat();
   std::vector<torch::Tensor> each;
   for (const auto& s : segments_) each.push_back(g.narrow(0, int64_t(s.flat), int64_t(s.count)).pow(2).sum().reshape({1}));
+  return each.empty() ? torch::empty({0}, g.options()) : torch::cat(each);
+}
+
+double ShardedAdamW::GradSquaredNorm(const double* parts) {
   double local = 0;
-  if (!each.empty()) {
-    const auto host = torch::cat(each).cpu();
-    const float* h = host.data_ptr<float>();
-    for (size_t i = 0; i < each.size(); ++i) local += double(h[i]);
-  }
+  for (size_t i = 0; i < segments_.size(); ++i) local += parts[i];
   return comm_->AllreduceSumDouble(local);
+}
+
+double ShardedAdamW::GradSquaredNorm() {
+  const auto host = GradSquaredParts().to(torch::kCPU, torch::kDouble).contiguous();  // float to double: exact
+  return GradSquaredNorm(host.data_ptr<double>());
 }
 
 void ShardedAdamW::ScaleGrad(double scale) {

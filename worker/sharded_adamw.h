@@ -31,7 +31,13 @@ class ShardedAdamW {
   /// in flat() and all-gathers every worker's into the parameters (collective). Returns the
   /// all-gather seconds.
   double Step(double lr);
-  /// Sum of squares of the averaged gradient over every worker (collective).
+  /// This worker's share of the squared gradient norm: one float sum per segment, in segment
+  /// order, on the gradients' device ([segments]; read on the host with the caller's other values).
+  torch::Tensor GradSquaredParts();
+  /// Sum of squares of the averaged gradient over every worker (collective), from this worker's
+  /// GradSquaredParts as read on the host.
+  double GradSquaredNorm(const double* parts);
+  /// The same, reading the parts itself (one host read).
   double GradSquaredNorm();
   /// Scales this worker's averaged gradient (global-norm clipping).
   void ScaleGrad(double scale);

@@ -239,10 +239,13 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   r.set_comm_exposed_s(exposed);
 
   t0 = Clock::now();
-  // Replicated: each parameter's squared gradient norm (a float sum) goes into the same one copy
-  // and is added in double on the host, in parameter order.
+  // The squared gradient norm's float sums (replicated: one per parameter; sharded: one per
+  // segment of this worker's shard) go into the same one copy and are added in double on the
+  // host, in order.
   std::vector<torch::Tensor> host_parts = {scalars};
-  if (!sharded_) {
+  if (sharded_) {
+    host_parts.push_back(sharded_->GradSquaredParts().to(torch::kDouble));
+  } else {
     std::vector<torch::Tensor> sq_each;
     for (auto& [n, p] : trainable_) sq_each.push_back(p.grad().pow(2).sum().reshape({1}));
     host_parts.push_back(torch::cat(sq_each).to(torch::kDouble));
@@ -260,10 +263,11 @@ pb::StepReport Trainer::Step(const pb::StepPlan& plan) {
   r.set_comm_total_s(buckets_->comm_total_s());  // after the host read: on a GPU it reads CUDA events
   r.set_forward_s(timer_->Elapsed(kForward));
   r.set_backward_s(timer_->Elapsed(kBackward));
+  const double* sq_parts = hv + n_terms + G + diag_names.size();
   double sq = 0;
-  if (sharded_) sq = sharded_->GradSquaredNorm();
+  if (sharded_) sq = sharded_->GradSquaredNorm(sq_parts);
   else
-    for (size_t i = 0; i < trainable_.size(); ++i) sq += hv[n_terms + G + diag_names.size() + i];
+    for (size_t i = 0; i < trainable_.size(); ++i) sq += sq_parts[i];
   const double norm = std::sqrt(sq);
   r.set_grad_norm(norm);
   // Skip together: one small allreduce decides for every worker (gradients are identical after
