@@ -7,6 +7,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstring>
+#include <memory>
 #include <mutex>
 
 #include "common/error.h"  // GDLAM_CHECK
@@ -169,12 +170,18 @@ struct CountingAllocator final : c10::Allocator {
   void copy_data(void* dest, const void* src, std::size_t count) const override { default_copy_data(dest, src, count); }
 };
 
+// Makes `slot` hold `what` (owned from then on), if no other instance holds it.
+template <class T>
+void Claim(std::atomic<T*>& slot, std::unique_ptr<T> what, const char* who) {
+  T* none = nullptr;
+  GDLAM_CHECK(slot.compare_exchange_strong(none, what.get()), "a {} is already running (one at a time)", who);
+  what.release();
+}
+
 }  // namespace
 
 FlopCounter::FlopCounter() {
-  auto* totals = new FlopTotals();
-  FlopTotals* none = nullptr;
-  GDLAM_CHECK(g_flops.compare_exchange_strong(none, totals), "a FlopCounter is already counting");
+  Claim(g_flops, std::make_unique<FlopTotals>(), "FlopCounter");
   handle_ = at::addThreadLocalCallback(at::RecordFunctionCallback(&OnStart).needsInputs(true).scopes({at::RecordScope::FUNCTION}));
 }
 
@@ -184,19 +191,20 @@ FlopCounter::~FlopCounter() {
 }
 
 double FlopCounter::flops() const {
-  std::lock_guard<std::mutex> lock(g_flops.load()->mu);
-  return g_flops.load()->flops;
+  FlopTotals* totals = g_flops.load();
+  std::lock_guard<std::mutex> lock(totals->mu);
+  return totals->flops;
 }
 std::map<std::string, double> FlopCounter::by_op() const {
-  std::lock_guard<std::mutex> lock(g_flops.load()->mu);
-  return g_flops.load()->by_op;
+  FlopTotals* totals = g_flops.load();
+  std::lock_guard<std::mutex> lock(totals->mu);
+  return totals->by_op;
 }
 
 OpProfiler::OpProfiler(bool shapes) {
-  auto* prof = new ProfRows();
+  auto prof = std::make_unique<ProfRows>();
   prof->shapes = shapes;
-  ProfRows* none = nullptr;
-  GDLAM_CHECK(g_prof.compare_exchange_strong(none, prof), "an OpProfiler is already profiling");
+  Claim(g_prof, std::move(prof), "OpProfiler");
   handle_ = at::addThreadLocalCallback(
       at::RecordFunctionCallback(&OnProfStart, &OnProfEnd).needsInputs(true).scopes({at::RecordScope::FUNCTION}));
 }
@@ -209,8 +217,9 @@ OpProfiler::~OpProfiler() {
 std::vector<OpProfiler::Row> OpProfiler::rows() const {
   std::vector<Row> out;
   {
-    std::lock_guard<std::mutex> lock(g_prof.load()->mu);
-    for (const auto& [name, r] : g_prof.load()->rows) {
+    ProfRows* prof = g_prof.load();
+    std::lock_guard<std::mutex> lock(prof->mu);
+    for (const auto& [name, r] : prof->rows) {
       out.push_back(r);
       out.back().name = name;
     }
