@@ -79,7 +79,7 @@ std::vector<double> ResponseSums::Floor() const {
 
 // Appendix H (1): the gate-weighted, normalised change of the decoded feature map.
 void AccumulateResponse(const CausalSubject& s, const torch::Tensor& a, const torch::Tensor& a_j, int j, double eps0,
-                        ResponseSums* out) {
+                        ResponseSums* out, DeviceReads* reads) {
   GDLAM_ASSERT(out->groups == s.groups && j >= 0 && j < s.groups, "response sums for {} groups, intervention {}",
                out->groups, j);
   torch::NoGradGuard no_grad;
@@ -90,14 +90,14 @@ void AccumulateResponse(const CausalSubject& s, const torch::Tensor& a, const to
   const auto den = (gate * base.unsqueeze(1)).flatten(2).norm(2, -1) + eps0;  // [B, N]
   auto response = [&](const torch::Tensor& from, const torch::Tensor& to) {   // [N] sums over samples
     const auto num = (gate * (to - from).unsqueeze(1)).flatten(2).norm(2, -1);  // [B, N]
-    return (num / den).sum(0).to(torch::kCPU, torch::kDouble).contiguous();  // read element by element below
+    return (num / den).sum(0);
   };
   const auto m = response(base, moved), m_rt = response(base_rt, moved), fl = response(base, base_rt);
-  for (int i = 0; i < s.groups; ++i) {
-    out->sum[size_t(i * s.groups + j)] += m[i].item<double>();
-    out->sum_rt[size_t(i * s.groups + j)] += m_rt[i].item<double>();
-    out->floor[size_t(i)] += fl[i].item<double>();
-  }
+  const int64_t N = s.groups;  // column j of the row-major [N, N] sums: every N-th element from j
+  GDLAM_ASSERT(m.numel() == N, "the gates have {} groups, the subject {}", m.numel(), N);
+  reads->AddTo(out->sum.data() + j, m, N);
+  reads->AddTo(out->sum_rt.data() + j, m_rt, N);
+  reads->AddTo(out->floor.data(), fl);
   out->count[size_t(j)] += double(a.size(0));
   out->floor_count += double(a.size(0));
 }

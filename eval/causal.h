@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "eval/device_reads.h"          // DeviceReads
 #include "model/latent_action_model.h"  // LatentActionModel
 
 namespace gdlam::eval {
@@ -82,8 +83,9 @@ struct ResponseSums {
 ///   M_ij = || Gate^(i) (.) (D(z, a') - D(z, a)) ||_2 / (|| Gate^(i) (.) D(z, a) ||_2 + eps0),
 /// Gate^(i) from the unperturbed code, broadcast over features; the same with D(z, a'_0) in place
 /// of D(z, a) (from the round trip), and the floor with D(z, a'_0) in place of D(z, a').
+/// The sums land in `out` through `reads` (at once on the CPU, at reads->Wait() on a GPU).
 void AccumulateResponse(const CausalSubject& s, const torch::Tensor& a, const torch::Tensor& a_j, int j, double eps0,
-                        ResponseSums* out);
+                        ResponseSums* out, DeviceReads* reads);
 
 /// a with group j replaced by project(a_j + sigma * noise) (noise [B, U] standard normal).
 torch::Tensor NoiseIntervention(const CausalSubject& s, const torch::Tensor& a, int j, double sigma,

@@ -15,6 +15,7 @@
 #include "common/threads.h"         // ChooseThreads
 #include "data/pair_loader.h"       // PairIndex, FillPairs
 #include "eval/checkpoint_model.h"  // LoadCheckpointModel
+#include "eval/device_reads.h"      // DeviceReads
 #include "eval/encode.h"            // CheckDataMatchesModel
 #include "eval/linear_probe.h"      // LinearProbe, Nmse
 #include "model/device.h"           // ParseDeviceFlag
@@ -31,11 +32,12 @@ torch::Tensor PerPairMse(const torch::Tensor& a, const torch::Tensor& b) {
   return (a - b).pow(2).flatten(1).mean(1);  // [B]
 }
 
-// Running sums of per-pair values, reported as means over the pairs.
+// Running sums of per-pair values, reported as means over the pairs; they land through `reads`.
 struct Sums {
-  std::map<std::string, double> v;
+  DeviceReads* reads = nullptr;
+  std::map<std::string, double> v;  // a map: `reads` holds pointers to its values
   double n = 0;
-  void Add(const std::string& k, const torch::Tensor& per_pair) { v[k] += per_pair.sum().item<double>(); }
+  void Add(const std::string& k, const torch::Tensor& per_pair) { reads->AddTo(&v[k], per_pair.sum()); }
   double Mean(const std::string& k) const { return v.at(k) / n; }
 };
 
@@ -47,16 +49,13 @@ torch::Tensor TangentNorm(const torch::Tensor& g, const torch::Tensor& a) {
   return t.pow(2).sum({2, 3}).sqrt().mean(1) * double(a.size(0));  // [B]
 }
 
-void AppendRows(std::vector<double>* rows, const torch::Tensor& t) {  // [B, ...] -> rows of doubles
-  const auto f = t.to(torch::kCPU, torch::kDouble).contiguous();
-  rows->insert(rows->end(), f.data_ptr<double>(), f.data_ptr<double>() + f.numel());
-}
-
 // How much of the action a linear probe (Appendix B's) reads from features [n, C]: the first
 // three quarters of the pairs fit it, the rest score it. Per action dimension and overall.
-json ProbeFeatures(const std::vector<double>& rows, const std::vector<double>& act, int64_t n, int64_t A) {
+json ProbeFeatures(const std::vector<float>& rows, const std::vector<float>& act, int64_t n, int64_t A) {
   const int64_t C = int64_t(rows.size()) / n, n_fit = n * 3 / 4;
-  Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>> z(rows.data(), n, C), a(act.data(), n, A);
+  using RowMajor = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  const Matrix z = Eigen::Map<const RowMajor>(rows.data(), n, C).cast<double>();
+  const Matrix a = Eigen::Map<const RowMajor>(act.data(), n, A).cast<double>();
   const Matrix zf = z.topRows(n_fit), af = a.topRows(n_fit), zt = z.bottomRows(n - n_fit), at = a.bottomRows(n - n_fit);
   const auto probe = LinearProbe::Fit(zf, af);
   const Matrix err = probe.Predict(zt) - at;
@@ -95,17 +94,19 @@ int RunDiagnose(const DiagnoseArgs& args) {
   const int64_t N = m.cfg.model().num_groups();
 
   torch::NoGradGuard no_grad;
+  DeviceReads reads;  // declared first: it holds pointers into what follows
   Sums s;
+  s.reads = &reads;
   torch::Tensor c_sum, c_sq, gate_sum, a_sum;
-  std::vector<double> f_code, f_tokens, f_frozen, f_action;  // rows per pair, for the probes
+  std::vector<float> f_code, f_tokens, f_frozen, f_action;  // rows per pair, for the probes
   data::Batch b;
   for (size_t begin = 0; begin < ids.size(); begin += size_t(batch)) {
     std::vector<uint64_t> part(ids.begin() + long(begin), ids.begin() + long(std::min(ids.size(), begin + size_t(batch))));
     if (part.size() < 2) break;  // a partner is another pair of the same batch
     data::FillPairs(*store, index, m.cfg.data(), part, &b);
     const int64_t B = b.size;
-    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat).to(device);
-    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat).to(device);
+    auto x_t = model::ToDevice(torch::from_blob(b.x_t.data(), {B, 3, b.height, b.width}, torch::kFloat), device);
+    auto x_t1 = model::ToDevice(torch::from_blob(b.x_t1.data(), {B, 3, b.height, b.width}, torch::kFloat), device);
     auto [e_t, e_t1] = gm.EncodeFrames(x_t, x_t1);
     const auto& c_t = e_t.c;
     const auto& c_t1 = e_t1.c;
@@ -115,7 +116,8 @@ int RunDiagnose(const DiagnoseArgs& args) {
       const auto& v = m.cfg.train().oracle_code() == pb::TrainConfig::ACTION ? b.net_action : b.factors;
       GDLAM_CHECK(!v.empty(), "{}: the checkpoint was trained with train.oracle_code, and the data has no actions or "
                               "factors", args.data);
-      const auto vals = torch::from_blob(const_cast<float*>(v.data()), {B, int64_t(v.size()) / B}, torch::kFloat).to(device);
+      const auto vals =
+          model::ToDevice(torch::from_blob(const_cast<float*>(v.data()), {B, int64_t(v.size()) / B}, torch::kFloat), device);
       a = model::OracleCode(vals, a.size(1), a.size(2), a.size(3));
     }
     s.Add("code/mu_norm", lat.mu.pow(2).sum({2, 3}).sqrt().mean(1));
@@ -149,10 +151,10 @@ int RunDiagnose(const DiagnoseArgs& args) {
       else s.Add("grad/regularisers", torch::zeros({B}, x_t.options()));
     }
     if (store->action_dim() > 0) {  // where is the action linearly visible: code, compressed tokens, frozen tokens
-      AppendRows(&f_code, a);
-      AppendRows(&f_tokens, c_t1 - c_t);
+      reads.AppendTo(&f_code, a);
+      reads.AppendTo(&f_tokens, c_t1 - c_t);
       const auto u = gm.Tokenize(torch::cat({x_t, x_t1}, 0));
-      AppendRows(&f_frozen, u.narrow(0, B, B) - u.narrow(0, 0, B));
+      reads.AppendTo(&f_frozen, u.narrow(0, B, B) - u.narrow(0, 0, B));
       f_action.insert(f_action.end(), b.net_action.begin(), b.net_action.end());
     }
     const auto dec_t = gm.Decode(c_t), dec_t1 = gm.Decode(c_t1);
@@ -171,6 +173,7 @@ int RunDiagnose(const DiagnoseArgs& args) {
     a_sum = a_sum.defined() ? a_sum + as : as;
     s.n += double(B);
   }
+  reads.Wait();  // the one wait for the device (eval/device_reads.h)
   // Variance of the compressed tokens across pairs, per token and channel, averaged: how much
   // the tokens vary between scenes, against how much they change within a pair (latent/copy).
   const auto mean = c_sum / s.n;

@@ -9,6 +9,7 @@
 #include "config/config.h"       // ToText
 #include "common/hdf5_util.h"      // h5::
 #include "data/pair_loader.h"    // PairIndex, FillPairs
+#include "eval/device_reads.h"   // DeviceReads
 #include "model/device.h"        // DeviceOf
 
 namespace gdlam::eval {
@@ -21,11 +22,6 @@ Matrix ToMatrix(const std::vector<float>& v, int64_t rows, int64_t cols) {
   for (int64_t i = 0; i < rows; ++i)
     for (int64_t j = 0; j < cols; ++j) m(i, j) = double(v[size_t(i * cols + j)]);
   return m;
-}
-
-std::vector<float> Flat(const torch::Tensor& t) {
-  auto c = t.to(torch::kCPU, torch::kFloat).contiguous();
-  return std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
 }
 
 void Append(std::vector<float>* dst, const std::vector<float>& src) { dst->insert(dst->end(), src.begin(), src.end()); }
@@ -56,17 +52,18 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
   local.num_factors = int(store.factor_names().size());
   torch::NoGradGuard no_grad;
   const torch::Device device = model::DeviceOf(*m.model);  // --device moved it
+  DeviceReads reads;  // the codes land in `local` at the one wait after the loop
   data::Batch b;
   for (int64_t s = begin; s < end; s += batch_size) {
     const int64_t e = std::min<int64_t>(end, s + batch_size);
     std::vector<uint64_t> ids(pairs.begin() + s, pairs.begin() + e);
     data::FillPairs(store, index, m.cfg.data(), ids, &b);
     const int64_t B = b.size, H = b.height, W = b.width;
-    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).to(device);
-    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).to(device);
+    auto x_t = model::ToDevice(torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat), device);
+    auto x_t1 = model::ToDevice(torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat), device);
     const auto lat = m.model->EncodeCode(x_t, x_t1);  // [B, N, tau, d]
     local.units = int(lat.code.size(2) * lat.code.size(3));
-    Append(&local.code, Flat(lat.code));
+    reads.AppendTo(&local.code, lat.code);
     if (local.variational) {  // a variational family: its posterior and samples of it too
       // Posterior samples keyed by pair index: the same pair gets the same eps on any rank or batch.
       std::vector<torch::Tensor> eps;
@@ -75,10 +72,10 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
         eps.push_back(at::normal(0.0, 1.0, lat.mu[i].sizes(), gen));
       }
       // Drawn on the CPU and copied: the same samples on any device.
-      const auto sample = m.model->PosteriorSample(lat.mu, lat.logvar, torch::stack(eps).to(device));
-      Append(&local.mu, Flat(lat.mu));
-      Append(&local.logvar, Flat(lat.logvar));
-      Append(&local.sample, Flat(sample));
+      const auto sample = m.model->PosteriorSample(lat.mu, lat.logvar, model::ToDevice(torch::stack(eps), device));
+      reads.AppendTo(&local.mu, lat.mu);
+      reads.AppendTo(&local.logvar, lat.logvar);
+      reads.AppendTo(&local.sample, sample);
     }
     Append(&local.net_action, b.net_action);
     Append(&local.factors, b.factors);
@@ -89,6 +86,7 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
     }
     if (progress && ranks.root()) progress(std::min<int64_t>(int64_t(pairs.size()), (e - begin) * ranks.size), int64_t(pairs.size()));
   }
+  reads.Wait();
   if (local.units == 0) {  // this rank had no pairs: the unit count still has to be known
     local.units = int(shape.tokens * shape.dim);
   }

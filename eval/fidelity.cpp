@@ -11,7 +11,7 @@ std::pair<torch::Tensor, torch::Tensor> TokenMseCos(const torch::Tensor& pred, c
 }
 
 void AccumulateFidelity(model::LatentActionModel& m, const torch::Tensor& x_t, const torch::Tensor& x_t1,
-                        const model::PairEncoding& pair, FidelitySums* out) {
+                        const model::PairEncoding& pair, FidelitySums* out, DeviceReads* reads) {
   torch::NoGradGuard no_grad;
   const auto pred = m.PredictNext(pair.frame, pair.code);  // [B, P, F]
   auto [lm, lc] = TokenMseCos(pred, pair.future);
@@ -19,12 +19,12 @@ void AccumulateFidelity(model::LatentActionModel& m, const torch::Tensor& x_t, c
   const auto target = m.Tokenize(x_t1);
   auto [tm, tc] = TokenMseCos(m.TokenizerSpace(pred), target);
   auto [cm, cc] = TokenMseCos(m.Tokenize(x_t), target);
-  out->latent_mse += lm.sum().item<double>();
-  out->latent_cos += lc.sum().item<double>();
-  out->tokenizer_mse += tm.sum().item<double>();
-  out->tokenizer_cos += tc.sum().item<double>();
-  out->copy_mse += cm.sum().item<double>();
-  out->copy_cos += cc.sum().item<double>();
+  reads->AddTo(&out->latent_mse, lm.sum());
+  reads->AddTo(&out->latent_cos, lc.sum());
+  reads->AddTo(&out->tokenizer_mse, tm.sum());
+  reads->AddTo(&out->tokenizer_cos, tc.sum());
+  reads->AddTo(&out->copy_mse, cm.sum());
+  reads->AddTo(&out->copy_cos, cc.sum());
   out->count += double(pair.code.size(0));
 }
 

@@ -7,6 +7,7 @@
 
 #include <torch/torch.h>
 
+#include "eval/device_reads.h"          // DeviceReads
 #include "model/latent_action_model.h"  // LatentActionModel
 
 namespace gdlam::eval {
@@ -23,8 +24,9 @@ struct FidelitySums {
 /// family's own prediction space (GDLAM: the compressed tokens; feature-space families: the
 /// tokenizer's, where both readings agree). "copy": Tokenize(x_t) against Tokenize(x_t1), the
 /// error of predicting no change, which a model's prediction has to beat to say anything.
+/// The sums land in `out` through `reads` (at once on the CPU, at reads->Wait() on a GPU).
 void AccumulateFidelity(model::LatentActionModel& m, const torch::Tensor& x_t, const torch::Tensor& x_t1,
-                        const model::PairEncoding& pair, FidelitySums* out);
+                        const model::PairEncoding& pair, FidelitySums* out, DeviceReads* reads);
 
 /// Per-sample MSE and cosine of token maps [B, P, D] (exposed for tests).
 std::pair<torch::Tensor, torch::Tensor> TokenMseCos(const torch::Tensor& pred, const torch::Tensor& target);

@@ -4,10 +4,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <deque>
 
 #include "common/error.h"         // UserError
 #include "common/progress.h"      // Progress
 #include "data/pair_loader.h"     // PairIndex, FillPairs
+#include "eval/device_reads.h"     // DeviceReads
 #include "eval/gate_leakage.h"
 #include "eval/gate_maps.h"
 #include "eval/phase_information.h"  // CrossR2Stat
@@ -25,8 +27,8 @@ torch::Tensor SubjectCodes(LoadedModel& m, const data::EpisodeStore& store, cons
   data::FillPairs(store, index, m.cfg.data(), ids, b);
   const int64_t B = b->size, H = b->height, W = b->width;
   const torch::Device device = model::DeviceOf(*m.model);
-  auto x_t = torch::from_blob(b->x_t.data(), {B, 3, H, W}, torch::kFloat).to(device);
-  auto x_t1 = torch::from_blob(b->x_t1.data(), {B, 3, H, W}, torch::kFloat).to(device);
+  auto x_t = model::ToDevice(torch::from_blob(b->x_t.data(), {B, 3, H, W}, torch::kFloat), device);
+  auto x_t1 = model::ToDevice(torch::from_blob(b->x_t1.data(), {B, 3, H, W}, torch::kFloat), device);
   return SubjectCode(m.model->EncodePair(x_t, x_t1).code);
 }
 
@@ -126,6 +128,8 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   zero.resample = zero.swap = zero.noise;
   if (model_groups >= 2) zero.gate_mean = zero.gate_coverage = std::vector<double>(size_t(model_groups), 0.0);
   std::vector<double> per_batch;  // [local batches][accumulators]
+  std::deque<CausalResult> batch_sums;  // a deque: `reads` holds pointers into its elements
+  DeviceReads reads;
   int bg_bit = -1;
   for (size_t i = 0; i < store.mask_names().size(); ++i)
     if (store.mask_names()[i] == "background") bg_bit = int(i);
@@ -137,63 +141,62 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
   for (int64_t s = begin; s < end; s += e.batch_size()) {
     const int64_t stop = std::min<int64_t>(end, s + e.batch_size());
     std::vector<uint64_t> ids(causal.begin() + s, causal.begin() + stop);
-    CausalResult acc = zero;  // this batch's sums
+    CausalResult& acc = batch_sums.emplace_back(zero);  // this batch's sums, landed after the loop
     data::FillPairs(store, index, m.cfg.data(), ids, &b);
     const int64_t B = b.size, H = b.height, W = b.width;
-    auto x_t = torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).clone().to(device);
-    auto x_t1 = torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).clone().to(device);
+    auto x_t = model::ToDevice(torch::from_blob(b.x_t.data(), {B, 3, H, W}, torch::kFloat).clone(), device);
+    auto x_t1 = model::ToDevice(torch::from_blob(b.x_t1.data(), {B, 3, H, W}, torch::kFloat).clone(), device);
     const auto pair = m.model->EncodePair(x_t, x_t1);
     const auto subject = ModelSubject(*m.model, pair.frame);
     const auto A = SubjectCode(pair.code);  // [B, N', U']
     const int64_t U = A.size(2);
-    AccumulateFidelity(*m.model, x_t, x_t1, pair, &acc.fidelity);
+    AccumulateFidelity(*m.model, x_t, x_t1, pair, &acc.fidelity, &reads);
     const auto gates = m.model->Gates(pair.frame, pair.code);  // [B, N, P], undefined without gates
     if (with_masks && bg_bit >= 0 && gates.defined()) {
       auto masks = torch::empty({B, H, W}, torch::kUInt8);
       for (int64_t i = 0; i < B; ++i) store.ReadMask(b.episode[size_t(i)], b.t[size_t(i)], masks[i].data_ptr<uint8_t>());
-      const auto background = BackgroundPerToken(masks, bg_bit, G).to(device);
+      const auto background = model::ToDevice(BackgroundPerToken(masks, bg_bit, G), device);
       const auto leak = GateLeakage(gates, background, m.model->static_group());
-      acc.leak_sum += leak.sum().item<double>();
+      reads.AddTo(&acc.leak_sum, leak.sum());
       acc.leak_count += double(B);
     }
     if (model_groups >= 2) {  // how the groups' gate maps differ (eval/gate_maps.h)
       const auto shapes = GateMapShapes(gates);
-      const auto mean = shapes.mean.to(torch::kDouble).sum(0).to(torch::kCPU);
-      const auto cover = shapes.coverage.to(torch::kDouble).sum(0).to(torch::kCPU);
-      for (int k = 0; k < model_groups; ++k) {
-        acc.gate_mean[size_t(k)] += mean[k].item<double>();
-        acc.gate_coverage[size_t(k)] += cover[k].item<double>();
-      }
-      acc.gate_distance += shapes.distance.to(torch::kDouble).sum().item<double>();
+      const auto mean = shapes.mean.to(torch::kDouble).sum(0), cover = shapes.coverage.to(torch::kDouble).sum(0);
+      GDLAM_ASSERT(mean.numel() == model_groups && cover.numel() == model_groups, "gate maps of {} groups, the model's {}",
+                   mean.numel(), model_groups);
+      reads.AddTo(acc.gate_mean.data(), mean);
+      reads.AddTo(acc.gate_coverage.data(), cover);
+      reads.AddTo(&acc.gate_distance, shapes.distance.to(torch::kDouble).sum());
       acc.gate_count += double(B);
     }
-    {
-      auto flat = A.reshape({B, -1}).to(torch::kCPU).contiguous();
-      out.codes.insert(out.codes.end(), flat.data_ptr<float>(), flat.data_ptr<float>() + flat.numel());
-    }
+    reads.AppendTo(&out.codes, A.reshape({B, -1}));
     for (size_t si = 0; si < seeds.size(); ++si) {
       const uint64_t seed = seeds[si];
       for (int j = 0; j < N; ++j) {
         // (1) noise with the group's standard deviation.
         std::vector<torch::Tensor> eps;
         for (int64_t i = 0; i < B; ++i) eps.push_back(Noise(seed, ids[size_t(i)], j, U));
-        AccumulateResponse(subject, A, NoiseIntervention(subject, A, j, sigma[size_t(j)], torch::stack(eps).to(device)), j,
-                           e.response_eps(), &acc.noise[si]);
+        const auto noise = model::ToDevice(torch::stack(eps), device);
+        AccumulateResponse(subject, A, NoiseIntervention(subject, A, j, sigma[size_t(j)], noise), j, e.response_eps(),
+                           &acc.noise[si], &reads);
         // (1') resampling from the group's marginal: group j of another held-out pair.
         const auto donors = Donors(causal, ids, seed ^ 0x52455341ull, uint64_t(j));
         AccumulateResponse(subject, A, SpliceGroup(A, SubjectCodes(m, store, index, donors, &donor_batch), j), j,
-                           e.response_eps(), &acc.resample[si]);
+                           e.response_eps(), &acc.resample[si], &reads);
       }
       // (3) group-swap sweep: for each partner clip, every group k spliced in turn.
       for (int p = 0; p < e.swap_partners(); ++p) {
         const auto donor = SubjectCodes(m, store, index, Donors(causal, ids, seed ^ 0x53574150ull, uint64_t(p)),
                                         &donor_batch);
-        for (int k = 0; k < N; ++k) AccumulateResponse(subject, A, SpliceGroup(A, donor, k), k, e.response_eps(), &acc.swap[si]);
+        for (int k = 0; k < N; ++k)
+          AccumulateResponse(subject, A, SpliceGroup(A, donor, k), k, e.response_eps(), &acc.swap[si], &reads);
       }
     }
-    pack(acc, &per_batch, false);
     if (ranks.root()) progress.Update(double(std::min<int64_t>(R, (stop - begin) * ranks.size)));
   }
+  reads.Wait();  // the one wait for the device (eval/device_reads.h)
+  for (auto& acc : batch_sums) pack(acc, &per_batch, false);
   // Batch sums gathered in batch order, added on rank 0 in that order, and sent to every rank.
   out.noise = zero.noise, out.resample = zero.resample, out.swap = zero.swap;
   out.gate_mean = zero.gate_mean, out.gate_coverage = zero.gate_coverage;

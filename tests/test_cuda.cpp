@@ -26,6 +26,7 @@
 #include "data/feature_cache.h"     // FeatureCache
 #include "data/mixture.h"           // Mixture
 #include "data/synth_world.h"       // WriteSynthDataset
+#include "eval/device_reads.h"      // DeviceReads
 #include "eval/diagnose.h"          // RunDiagnose
 #include "eval/runner.h"            // RunEval
 #include "model/device.h"           // CudaDeviceCount
@@ -74,6 +75,37 @@ class Cuda : public ::testing::Test {
     at::globalContext().setAllowTF32CuDNN(false);
   }
 };
+
+// eval/device_reads.h on the GPU: the values wait in pinned memory until Wait(), and land in the
+// order given, a CPU value behind GPU values too, so a host sum adds what the CPU path adds.
+TEST_F(Cuda, DeviceReadsLandAtTheWaitInTheOrderGiven) {
+  GDLAM_SKIP_IN_DRY_RUN("values deferred behind a GPU's queue");
+  const torch::Device gpu = Gpu();
+  torch::manual_seed(9);
+  const auto big = torch::randn({512, 512}).to(gpu);
+  const auto m = torch::matmul(big, big).sum({1}).narrow(0, 0, 3);  // real work queued ahead of the copies
+  const auto a = torch::randn({3}), b = torch::randn({3}), a_given = a.clone();
+  eval::DeviceReads reads;
+  std::vector<double> sums(6, 0.5);
+  std::vector<float> rows;
+  reads.AddTo(sums.data(), m, 2);
+  reads.AddTo(sums.data(), a);  // CPU, behind a GPU value: queued as well, as a copy
+  a.add_(100.0f);               // so the caller may reuse its tensor
+  reads.AppendTo(&rows, b.to(gpu).view({3, 1}));
+  reads.AddTo(sums.data() + 1, a_given.to(gpu));
+  EXPECT_EQ(reads.pending(), 4u);
+  EXPECT_EQ(sums, std::vector<double>(6, 0.5));  // nothing lands before the wait
+  EXPECT_TRUE(rows.empty());
+  reads.Wait();
+  EXPECT_EQ(reads.pending(), 0u);
+  const auto m_host = m.to(torch::kCPU, torch::kDouble);
+  std::vector<double> want(6, 0.5);  // the same adds in the same order, on the host
+  for (int k = 0; k < 3; ++k) want[size_t(2 * k)] += m_host[k].item<double>();
+  for (int k = 0; k < 3; ++k) want[size_t(k)] += double(a_given[k].item<float>());
+  for (int k = 0; k < 3; ++k) want[size_t(k + 1)] += double(a_given[k].item<float>());
+  EXPECT_EQ(sums, want);
+  EXPECT_EQ(rows, (std::vector<float>{b[0].item<float>(), b[1].item<float>(), b[2].item<float>()}));
+}
 
 TEST_F(Cuda, EveryModuleForwardAndBackwardMatchesTheCpu) {
   const torch::Device gpu = Gpu();

@@ -8,6 +8,7 @@
 
 #include "common/error.h"  // UserError
 #include "eval/causal.h"
+#include "eval/device_reads.h"
 #include "eval/fidelity.h"
 #include "eval/gate_leakage.h"
 #include "eval/gate_maps.h"
@@ -51,8 +52,10 @@ ResponseSums NoiseResponses(const CausalSubject& s) {
   torch::manual_seed(5);
   const auto a = torch::randn({64, kGroups, kUnits});
   ResponseSums sums(kGroups);
+  DeviceReads reads;
   for (int j = 0; j < kGroups; ++j)
-    AccumulateResponse(s, a, NoiseIntervention(s, a, j, 0.5, torch::randn({64, kUnits})), j, 1e-6, &sums);
+    AccumulateResponse(s, a, NoiseIntervention(s, a, j, 0.5, torch::randn({64, kUnits})), j, 1e-6, &sums, &reads);
+  reads.Wait();
   return sums;
 }
 
@@ -100,7 +103,9 @@ TEST(ResponseMatrix, SwappingInAnotherClipsGroupIsLocalForDisjointGroups) {
   torch::manual_seed(7);
   const auto a = torch::randn({16, kGroups, kUnits}), donor = torch::randn({16, kGroups, kUnits});
   ResponseSums sums(kGroups);
-  for (int k = 0; k < kGroups; ++k) AccumulateResponse(s, a, SpliceGroup(a, donor, k), k, 1e-6, &sums);
+  DeviceReads reads;
+  for (int k = 0; k < kGroups; ++k) AccumulateResponse(s, a, SpliceGroup(a, donor, k), k, 1e-6, &sums, &reads);
+  reads.Wait();
   EXPECT_LT(sums.Leakage(), 1e-5);
   EXPECT_GT(sums.Diag(), 0.1);
 }
@@ -114,16 +119,18 @@ TEST(ResponseMatrix, OneSampleMatchesTheAppendixHFormulaByHand) {
   s.reencode = [](const torch::Tensor& f) { return ((f - 1) / 2).view({f.size(0), 1, 1}); };
   s.gates = [](const torch::Tensor& a) { return torch::ones({a.size(0), 1, 1}); };
   s.project = [](const torch::Tensor& a) { return a; };
-  ResponseSums sums(1);
-  AccumulateResponse(s, torch::ones({1, 1, 1}), torch::full({1, 1, 1}, 2.0f), 0, 0.0, &sums);
+  ResponseSums sums(1), off(1);
+  DeviceReads reads;
+  AccumulateResponse(s, torch::ones({1, 1, 1}), torch::full({1, 1, 1}, 2.0f), 0, 0.0, &sums, &reads);
+  reads.Wait();
   EXPECT_NEAR(sums.M(0, 0), 2.0 / 3.0, 1e-6);
   EXPECT_NEAR(sums.MFromRoundTrip(0, 0), 2.0 / 3.0, 1e-6);  // an exact round trip: both readings agree
   EXPECT_NEAR(sums.Floor()[0], 0.0, 1e-7);
   // Re-encoding off by +0.5: a'_0 = E(3) = 1.5 -> D = 4; a' = E(5) = 2.5 -> D = 6.
   // Literal |6 - 3| / 3 = 1; from the round trip |6 - 4| / 3 = 2/3; floor |4 - 3| / 3 = 1/3.
   s.reencode = [](const torch::Tensor& f) { return ((f - 1) / 2 + 0.5).view({f.size(0), 1, 1}); };
-  ResponseSums off(1);
-  AccumulateResponse(s, torch::ones({1, 1, 1}), torch::full({1, 1, 1}, 2.0f), 0, 0.0, &off);
+  AccumulateResponse(s, torch::ones({1, 1, 1}), torch::full({1, 1, 1}, 2.0f), 0, 0.0, &off, &reads);
+  reads.Wait();
   EXPECT_NEAR(off.M(0, 0), 1.0, 1e-6);
   EXPECT_NEAR(off.MFromRoundTrip(0, 0), 2.0 / 3.0, 1e-6);
   EXPECT_NEAR(off.Floor()[0], 1.0 / 3.0, 1e-6);
@@ -230,10 +237,13 @@ TEST(Fidelity, CopyingTheCurrentFrameIsScoredAgainstTheNextFramesTokens) {
   m->eval();
   const auto x = torch::randn({2, 3, 64, 64}), x1 = torch::randn({2, 3, 64, 64});
   FidelitySums same, other;
-  AccumulateFidelity(*m, x, x, m->EncodePair(x, x), &same);
+  DeviceReads reads;
+  AccumulateFidelity(*m, x, x, m->EncodePair(x, x), &same, &reads);
+  reads.Wait();
   EXPECT_NEAR(same.copy_mse, 0.0, 1e-12);
   EXPECT_NEAR(same.copy_cos, 2.0, 1e-5);  // a sum over the 2 samples
-  AccumulateFidelity(*m, x, x1, m->EncodePair(x, x1), &other);
+  AccumulateFidelity(*m, x, x1, m->EncodePair(x, x1), &other, &reads);
+  reads.Wait();
   torch::NoGradGuard g;
   const auto [mse, cos] = TokenMseCos(m->Tokenize(x), m->Tokenize(x1));
   EXPECT_NEAR(other.copy_mse, mse.sum().item<double>(), 1e-9);
@@ -255,6 +265,25 @@ TEST(Report, SeedStatAndFormatting) {
                                                        {"cross_r2", SeedStat({0.1})}}}};
   const auto md = RenderMarkdown(r);
   EXPECT_NE(md.find("| m | 0.90 | 0.05 | 0.10 |"), std::string::npos) << md;
+}
+
+// Host sums filled from tensors (eval/device_reads.h). On the CPU the values land at once; the
+// GPU's deferred landing is tests/test_cuda.cpp's.
+TEST(DeviceReads, AddsWidenedValuesAtAStrideAndAppendsRowMajor) {
+  DeviceReads reads;
+  std::vector<double> to{1, 2, 3, 4, 5, 6};
+  reads.AddTo(to.data() + 1, torch::tensor({10.f, 20.f, 30.f}), 2);  // a column of a [3, 2] row-major matrix
+  EXPECT_EQ(reads.pending(), 0u);
+  EXPECT_EQ(to, (std::vector<double>{1, 12, 3, 24, 5, 36}));
+  double x = 0;
+  reads.AddTo(&x, torch::tensor({0.1f}));
+  EXPECT_EQ(x, double(0.1f));  // the float's value widened, as a host `item<double>()` gives
+  EXPECT_NE(x, 0.1);
+  std::vector<float> rows{-1.f};
+  reads.AppendTo(&rows, torch::arange(4, torch::kDouble).view({2, 2}).t());  // not contiguous: [[0, 2], [1, 3]]
+  EXPECT_EQ(rows, (std::vector<float>{-1, 0, 2, 1, 3}));
+  reads.Wait();  // nothing left to land
+  EXPECT_EQ(to[1], 12);
 }
 
 }  // namespace
