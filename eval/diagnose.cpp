@@ -172,6 +172,7 @@ int RunDiagnose(const DiagnoseArgs& args) {
     const auto as = a.sum(0);
     a_sum = a_sum.defined() ? a_sum + as : as;
     s.n += double(B);
+    reads.Flush();  // this batch's values: one copy to the host, no wait
   }
   reads.Wait();  // the one wait for the device (eval/device_reads.h)
   // Variance of the compressed tokens across pairs, per token and channel, averaged: how much

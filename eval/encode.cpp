@@ -84,6 +84,7 @@ EncodedPairs EncodePairs(LoadedModel& m, const data::EpisodeStore& store, const 
       local.episode.push_back(b.episode[size_t(i)]);
       local.t.push_back(b.t[size_t(i)]);
     }
+    reads.Flush();  // this batch's codes: one copy to the host, no wait
     if (progress && ranks.root()) progress(std::min<int64_t>(int64_t(pairs.size()), (e - begin) * ranks.size), int64_t(pairs.size()));
   }
   reads.Wait();

@@ -193,6 +193,7 @@ CausalResult RunCausal(LoadedModel& m, const data::EpisodeStore& store, const st
           AccumulateResponse(subject, A, SpliceGroup(A, donor, k), k, e.response_eps(), &acc.swap[si], &reads);
       }
     }
+    reads.Flush();  // this batch's values: one copy to the host, no wait
     if (ranks.root()) progress.Update(double(std::min<int64_t>(R, (stop - begin) * ranks.size)));
   }
   reads.Wait();  // the one wait for the device (eval/device_reads.h)

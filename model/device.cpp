@@ -8,6 +8,7 @@
 #ifdef GDLAM_WITH_CUDA
 #include <ATen/cuda/CUDAEvent.h>  // at::cuda::CUDAEvent
 #include <c10/cuda/CUDACachingAllocator.h>  // getDeviceStats
+#include <c10/cuda/CUDAGuard.h>  // CUDAGuard
 #include <c10/cuda/CUDAFunctions.h>  // c10::cuda::set_device
 #include <cuda_runtime_api.h>        // cudaMemGetInfo
 #endif
@@ -104,7 +105,10 @@ size_t ResetPeakMemory(torch::Device device) {
 
 void Synchronize(torch::Device device) {
 #ifdef GDLAM_WITH_CUDA
-  if (device.is_cuda()) c10::cuda::device_synchronize();
+  if (device.is_cuda()) {
+    c10::cuda::CUDAGuard guard(device);  // this device, whichever is current
+    c10::cuda::device_synchronize();
+  }
 #else
   (void)device;
 #endif
@@ -112,7 +116,12 @@ void Synchronize(torch::Device device) {
 
 torch::Tensor ToDevice(const torch::Tensor& host, torch::Device device) {
   if (device.is_cpu()) return host;
+  if (!device.is_cuda()) return host.to(device);  // pinned memory is CUDA's (the meta device of test_families)
   return host.pin_memory().to(device, /*non_blocking=*/true);
+}
+
+torch::Tensor SmallConstant(const std::vector<float>& values, const torch::TensorOptions& options) {
+  return ToDevice(torch::tensor(values, options.device(torch::kCPU)), options.device());
 }
 
 std::string OutOfMemoryMessage(torch::Device device, int64_t step, int64_t per_worker_batch, int64_t grad_accum,

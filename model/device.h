@@ -6,6 +6,7 @@
 
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "proto/config.pb.h"  // pb::TrainConfig::Device
 
@@ -43,6 +44,10 @@ void Synchronize(torch::Device device);
 /// sent asynchronously (a pageable copy would wait for the stream; LibTorch's caching host
 /// allocator keeps the pinned block until the copy is done).
 torch::Tensor ToDevice(const torch::Tensor& host, torch::Device device);
+/// A few values known on the host (normalisation constants), with `options`' dtype and device,
+/// through ToDevice: `torch::tensor(values, cuda_options)` copies from pageable memory and so
+/// waits for everything queued on the stream.
+torch::Tensor SmallConstant(const std::vector<float>& values, const torch::TensorOptions& options);
 
 /// The one line an out-of-memory error of a training step becomes: the device, the step, the
 /// per-worker batch (and its micro-batches), the peak and the limit where the device has them, and

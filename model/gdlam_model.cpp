@@ -6,6 +6,7 @@
 #include <limits>
 
 #include "common/error.h"   // GDLAM_CHECK
+#include "model/device.h"   // SmallConstant, ToDevice
 #include "model/precision.h"  // Fp32
 
 namespace gdlam::model {
@@ -13,8 +14,8 @@ namespace gdlam::model {
 torch::Tensor ToSignedUnit(const torch::Tensor& x, bool imagenet) {
   if (!imagenet) return 2 * x - 1;
   const auto on = torch::TensorOptions().device(x.device());  // on the frames' device (a GPU's)
-  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}, on).view({1, 3, 1, 1});
-  const auto sd = torch::tensor({0.229f, 0.224f, 0.225f}, on).view({1, 3, 1, 1});
+  const auto mean = SmallConstant({0.485f, 0.456f, 0.406f}, on).view({1, 3, 1, 1});
+  const auto sd = SmallConstant({0.229f, 0.224f, 0.225f}, on).view({1, 3, 1, 1});
   return 2 * (x * sd + mean) - 1;
 }
 
@@ -23,7 +24,7 @@ torch::Tensor OracleCode(const torch::Tensor& values, int64_t N, int64_t T, int6
   auto v = values - values.mean(0, true);
   v = v / (v.pow(2).mean(0, true).sqrt() + 1e-6);  // a constant factor (std 0) stays 0
   auto gen = at::detail::createCPUGenerator(0x0AC1E);  // the same projection in every run
-  const auto proj = (at::normal(0.0, 1.0, {K, N * T * d}, gen) / std::sqrt(double(K))).to(values.device());
+  const auto proj = ToDevice(at::normal(0.0, 1.0, {K, N * T * d}, gen) / std::sqrt(double(K)), values.device());
   auto a = torch::matmul(v, proj).view({B, N, T, d});
   return torch::nn::functional::normalize(a, torch::nn::functional::NormalizeFuncOptions().dim(-1).eps(1e-6));
 }

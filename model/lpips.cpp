@@ -6,6 +6,7 @@
 
 #include "common/error.h"        // GDLAM_CHECK
 #include "common/safetensors.h"  // SafetensorsFile, ToFloat32
+#include "model/device.h"       // SmallConstant
 
 namespace gdlam::model {
 
@@ -74,8 +75,8 @@ torch::Tensor LpipsImpl::forward(const torch::Tensor& x, const torch::Tensor& y)
   // The reference's scaling layer, then per slice: unit-normalise channels, squared difference,
   // learned 1x1 weighting, spatial mean; summed over slices.
   const auto on = torch::TensorOptions().device(x.device());  // on the images' device (a GPU's)
-  const auto shift = torch::tensor({-0.030f, -0.088f, -0.188f}, on).view({1, 3, 1, 1});
-  const auto scale = torch::tensor({0.458f, 0.448f, 0.450f}, on).view({1, 3, 1, 1});
+  const auto shift = SmallConstant({-0.030f, -0.088f, -0.188f}, on).view({1, 3, 1, 1});
+  const auto scale = SmallConstant({0.458f, 0.448f, 0.450f}, on).view({1, 3, 1, 1});
   auto a = (x - shift) / scale, b = (y - shift) / scale;
   torch::Tensor total = torch::zeros({x.size(0)}, on);
   for (size_t s = 0; s < slices_.size(); ++s) {

@@ -4,6 +4,7 @@
 #include <utility>
 
 #include "common/error.h"  // GDLAM_ASSERT
+#include "model/device.h"  // SmallConstant
 
 namespace gdlam::model {
 
@@ -24,8 +25,8 @@ torch::Tensor Unpatchify(const torch::Tensor& patches, int64_t p, int64_t height
 
 namespace {
 std::pair<torch::Tensor, torch::Tensor> ImagenetMoments(const torch::Tensor& like) {
-  return {torch::tensor({0.485f, 0.456f, 0.406f}, like.options()).view({1, 3, 1, 1}),
-          torch::tensor({0.229f, 0.224f, 0.225f}, like.options()).view({1, 3, 1, 1})};
+  return {SmallConstant({0.485f, 0.456f, 0.406f}, like.options()).view({1, 3, 1, 1}),
+          SmallConstant({0.229f, 0.224f, 0.225f}, like.options()).view({1, 3, 1, 1})};
 }
 }  // namespace
 

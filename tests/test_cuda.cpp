@@ -11,6 +11,9 @@
 
 #include <torch/torch.h>
 
+#include <ATen/cuda/Sleep.h>  // at::cuda::sleep
+
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -76,35 +79,54 @@ class Cuda : public ::testing::Test {
   }
 };
 
-// eval/device_reads.h on the GPU: the values wait in pinned memory until Wait(), and land in the
-// order given, a CPU value behind GPU values too, so a host sum adds what the CPU path adds.
+// eval/device_reads.h on the GPU: the values wait behind the GPU's queue until Wait(), and land
+// in the order given, a CPU value between GPU values too, so a host sum adds what the CPU path
+// adds. The sleeping kernel keeps the copies queued: a Wait that did not wait would land
+// pinned memory not yet written.
 TEST_F(Cuda, DeviceReadsLandAtTheWaitInTheOrderGiven) {
   GDLAM_SKIP_IN_DRY_RUN("values deferred behind a GPU's queue");
   const torch::Device gpu = Gpu();
   torch::manual_seed(9);
-  const auto big = torch::randn({512, 512}).to(gpu);
-  const auto m = torch::matmul(big, big).sum({1}).narrow(0, 0, 3);  // real work queued ahead of the copies
-  const auto a = torch::randn({3}), b = torch::randn({3}), a_given = a.clone();
+  // Copied up before the sleep: a copy from pageable memory waits for the stream.
+  const double big54 = std::ldexp(1.0, 54);
+  const auto b = torch::randn({3});
+  const auto big = torch::randn({512, 512}).to(gpu), b_gpu = b.to(gpu), b2_gpu = (b * 2).to(gpu);
+  const auto up = torch::full({1}, big54, torch::kDouble).to(gpu), down = torch::full({1}, -big54, torch::kDouble).to(gpu);
+  const auto half = torch::full({1}, 0.5, torch::kDouble).to(gpu);
+  at::cuda::sleep(int64_t(2e8));  // about 0.1 s of GPU time ahead of everything below
+  const auto m = torch::matmul(big, big).sum({1}).narrow(0, 0, 3);
   eval::DeviceReads reads;
   std::vector<double> sums(6, 0.5);
   std::vector<float> rows;
   reads.AddTo(sums.data(), m, 2);
-  reads.AddTo(sums.data(), a);  // CPU, behind a GPU value: queued as well, as a copy
-  a.add_(100.0f);               // so the caller may reuse its tensor
-  reads.AppendTo(&rows, b.to(gpu).view({3, 1}));
-  reads.AddTo(sums.data() + 1, a_given.to(gpu));
-  EXPECT_EQ(reads.pending(), 4u);
+  // 2^54 - 2^54 + 1 + 0.5 = 1.5 in this order; the 1 first gives 0.5 (2^54 + 1 rounds to 2^54).
+  double order = 0;
+  auto one = torch::ones({1}, torch::kDouble);
+  reads.AddTo(&order, up * 1);  // "* 1": computed behind the sleep
+  reads.AddTo(&order, down * 1);
+  reads.AddTo(&order, one);  // CPU, behind GPU values: queued, as a copy
+  one.fill_(100.0);          // so the caller may reuse its tensor
+  reads.AddTo(&order, half * 1);
+  reads.AppendTo(&rows, (b_gpu * 1).view({3, 1}));
+  reads.AppendTo(&rows, torch::full({2}, 7.0f));  // CPU rows between GPU rows
+  reads.AppendTo(&rows, b2_gpu * 1);
+  reads.Flush();
+  EXPECT_EQ(reads.pending(), 8u);
   EXPECT_EQ(sums, std::vector<double>(6, 0.5));  // nothing lands before the wait
+  EXPECT_EQ(order, 0.0);
   EXPECT_TRUE(rows.empty());
   reads.Wait();
   EXPECT_EQ(reads.pending(), 0u);
   const auto m_host = m.to(torch::kCPU, torch::kDouble);
-  std::vector<double> want(6, 0.5);  // the same adds in the same order, on the host
+  std::vector<double> want(6, 0.5);
   for (int k = 0; k < 3; ++k) want[size_t(2 * k)] += m_host[k].item<double>();
-  for (int k = 0; k < 3; ++k) want[size_t(k)] += double(a_given[k].item<float>());
-  for (int k = 0; k < 3; ++k) want[size_t(k + 1)] += double(a_given[k].item<float>());
   EXPECT_EQ(sums, want);
-  EXPECT_EQ(rows, (std::vector<float>{b[0].item<float>(), b[1].item<float>(), b[2].item<float>()}));
+  EXPECT_EQ(order, 1.5) << "the four adds landed out of order";
+  std::vector<float> want_rows;
+  for (int k = 0; k < 3; ++k) want_rows.push_back(b[k].item<float>());
+  want_rows.insert(want_rows.end(), {7.0f, 7.0f});
+  for (int k = 0; k < 3; ++k) want_rows.push_back((b * 2)[k].item<float>());
+  EXPECT_EQ(rows, want_rows);
 }
 
 TEST_F(Cuda, EveryModuleForwardAndBackwardMatchesTheCpu) {
