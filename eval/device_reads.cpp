@@ -34,6 +34,7 @@ void DeviceReads::Give(Read r, const torch::Tensor& v) {
     device_ = flat.device();
     Staged& s = flat.scalar_type() == torch::kDouble ? doubles_ : floats_;
     s.values.push_back(flat);
+    s.versions.push_back(flat._version());
     s.reads.push_back(queue_.size());
     queue_.push_back(r);
     if (++staged_ >= kMaxStaged) Flush();
@@ -44,6 +45,8 @@ void DeviceReads::Give(Read r, const torch::Tensor& v) {
 
 void DeviceReads::Copy(Staged* s) {
   if (s->values.empty()) return;
+  for (size_t i = 0; i < s->values.size(); ++i)
+    GDLAM_ASSERT(s->values[i]._version() == s->versions[i], "a tensor given to DeviceReads changed in place before Flush");
   const auto joined = s->values.size() == 1 ? s->values[0] : torch::cat(s->values);
   // Pinned, so that the copy is asynchronous (to pageable memory it waits for the stream); the
   // caching host allocator keeps the block from reuse until the copy is done.
@@ -57,6 +60,7 @@ void DeviceReads::Copy(Staged* s) {
     at += queue_[q].n;
   }
   s->values.clear();
+  s->versions.clear();
   s->reads.clear();
 }
 

@@ -15,6 +15,7 @@ namespace gdlam::eval {
 /// Host sums and lists filled from device tensors. On the CPU each value lands at once; on a GPU
 /// it lands at Wait(). Values land in the order they were given, so a host sum adds the same
 /// numbers in the same order whatever the device, and gives the same bits.
+/// A device tensor is read at the next Flush(): it must not change in place before then (checked).
 /// The destinations must stay where they are until Wait(), which the caller calls before reading
 /// them; values may land earlier (when kMaxQueuedBytes are queued, so that a long export does not
 /// pin its whole output).
@@ -48,7 +49,8 @@ class DeviceReads {
   };
   struct Staged {  // device values of one dtype waiting for Flush
     std::vector<torch::Tensor> values;
-    std::vector<size_t> reads;  // their places in queue_
+    std::vector<int64_t> versions;  // of each value when given: an in-place change is an error
+    std::vector<size_t> reads;      // their places in queue_
   };
   void Give(Read r, const torch::Tensor& v);
   static void Land(const Read& r, const torch::Tensor& host);

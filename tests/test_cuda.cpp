@@ -12,6 +12,7 @@
 #include <torch/torch.h>
 
 #include <ATen/cuda/Sleep.h>  // at::cuda::sleep
+#include <c10/cuda/CUDAStream.h>  // getCurrentCUDAStream
 
 #include <cmath>
 #include <filesystem>
@@ -91,37 +92,40 @@ TEST_F(Cuda, DeviceReadsLandAtTheWaitInTheOrderGiven) {
   const double big54 = std::ldexp(1.0, 54);
   const auto b = torch::randn({3});
   const auto big = torch::randn({512, 512}).to(gpu), b_gpu = b.to(gpu), b2_gpu = (b * 2).to(gpu);
-  const auto up = torch::full({1}, big54, torch::kDouble).to(gpu), down = torch::full({1}, -big54, torch::kDouble).to(gpu);
-  const auto half = torch::full({1}, 0.5, torch::kDouble).to(gpu);
+  const auto unit = torch::ones({1}, torch::kDouble).to(gpu), up = torch::full({1}, big54, torch::kDouble).to(gpu);
+  const auto down = torch::full({1}, -big54, torch::kDouble).to(gpu), eight = torch::full({1}, 8.0, torch::kDouble).to(gpu);
   at::cuda::sleep(int64_t(2e8));  // about 0.1 s of GPU time ahead of everything below
   const auto m = torch::matmul(big, big).sum({1}).narrow(0, 0, 3);
   eval::DeviceReads reads;
   std::vector<double> sums(6, 0.5);
   std::vector<float> rows;
   reads.AddTo(sums.data(), m, 2);
-  // 2^54 - 2^54 + 1 + 0.5 = 1.5 in this order; the 1 first gives 0.5 (2^54 + 1 rounds to 2^54).
+  // In double, 1 + 2^54 + 2 - 2^54 + 8 = 8 in this order (the ulp at 2^54 is 4); with the CPU's
+  // 2 landed first it is 12, landed last 10, and 0 if nothing landed.
   double order = 0;
-  auto one = torch::ones({1}, torch::kDouble);
-  reads.AddTo(&order, up * 1);  // "* 1": computed behind the sleep
+  auto two = torch::full({1}, 2.0, torch::kDouble);
+  reads.AddTo(&order, unit * 1);  // "* 1": computed behind the sleep
+  reads.AddTo(&order, up * 1);
+  reads.AddTo(&order, two);  // CPU, behind GPU values: queued, as a copy
+  two.fill_(100.0);          // so the caller may reuse its tensor
   reads.AddTo(&order, down * 1);
-  reads.AddTo(&order, one);  // CPU, behind GPU values: queued, as a copy
-  one.fill_(100.0);          // so the caller may reuse its tensor
-  reads.AddTo(&order, half * 1);
+  reads.AddTo(&order, eight * 1);
   reads.AppendTo(&rows, (b_gpu * 1).view({3, 1}));
   reads.AppendTo(&rows, torch::full({2}, 7.0f));  // CPU rows between GPU rows
   reads.AppendTo(&rows, b2_gpu * 1);
   reads.Flush();
-  EXPECT_EQ(reads.pending(), 8u);
+  EXPECT_EQ(reads.pending(), 9u);
   EXPECT_EQ(sums, std::vector<double>(6, 0.5));  // nothing lands before the wait
   EXPECT_EQ(order, 0.0);
   EXPECT_TRUE(rows.empty());
+  EXPECT_FALSE(at::cuda::getCurrentCUDAStream().query()) << "the sleep is over: the test proves nothing";
   reads.Wait();
   EXPECT_EQ(reads.pending(), 0u);
   const auto m_host = m.to(torch::kCPU, torch::kDouble);
   std::vector<double> want(6, 0.5);
   for (int k = 0; k < 3; ++k) want[size_t(2 * k)] += m_host[k].item<double>();
   EXPECT_EQ(sums, want);
-  EXPECT_EQ(order, 1.5) << "the four adds landed out of order";
+  EXPECT_EQ(order, 8.0) << "the five adds landed out of order";
   std::vector<float> want_rows;
   for (int k = 0; k < 3; ++k) want_rows.push_back(b[k].item<float>());
   want_rows.insert(want_rows.end(), {7.0f, 7.0f});
