@@ -30,14 +30,15 @@ void DeviceReads::Give(Read r, const torch::Tensor& v) {
     r.chunk = int(chunks_.size()) - 1;
     queue_.push_back(r);
   } else {
-    GDLAM_ASSERT(!device_ || *device_ == flat.device(), "device reads from {} and {}", device_->str(), flat.device().str());
+    GDLAM_ASSERT(!device_ || *device_ == flat.device(), "device reads from {} and {}", device_->str(),
+                 flat.device().str());
     device_ = flat.device();
     Staged& s = flat.scalar_type() == torch::kDouble ? doubles_ : floats_;
     s.values.push_back(flat);
     s.versions.push_back(flat._version());
     s.reads.push_back(queue_.size());
     queue_.push_back(r);
-    if (++staged_ >= kMaxStaged) Flush();
+    if (doubles_.values.size() + floats_.values.size() >= kMaxStaged) Flush();
   }
   queued_bytes_ += size_t(flat.nbytes());  // on the device until Flush, then on the host
   if (queued_bytes_ >= kMaxQueuedBytes) Wait();
@@ -67,7 +68,6 @@ void DeviceReads::Copy(Staged* s) {
 void DeviceReads::Flush() {
   Copy(&doubles_);
   Copy(&floats_);
-  staged_ = 0;
 }
 
 void DeviceReads::Land(const Read& r, const torch::Tensor& host) {

@@ -58,7 +58,7 @@ class DeviceReads {
   std::vector<Read> queue_;
   std::vector<torch::Tensor> chunks_;  // host float64 or float32, pinned for device copies
   Staged doubles_, floats_;
-  size_t staged_ = 0, queued_bytes_ = 0;
+  size_t queued_bytes_ = 0;
   std::optional<torch::Device> device_;  // of the values queued: the one to wait for
 };
 
